@@ -1,0 +1,1 @@
+"""Code generation: one simplified, CSE'd function description, one printer per backend."""

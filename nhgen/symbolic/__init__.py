@@ -1,0 +1,1 @@
+"""Symbolic analysis in SymPy: dynamics, PFL, Lie brackets, SMC laws, trajectory ODEs."""
