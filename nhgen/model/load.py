@@ -28,7 +28,7 @@ VARIANT_KEYS = {"description", "definitions", "parameters"}
 TRANSFORM_KEYS = {"description", "variant", "reference", "new_inputs", "coordinates", "inverse",
                   "abbreviations", "equations"}
 ACTUATOR_KEYS = {"description", "inputs", "map", "limits"}
-CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "variant", "expect_rank"}
+CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "expect_rank", "expect_brockett"}
 
 
 @dataclass(frozen=True)
@@ -410,8 +410,18 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
         sysname = _string(checks["system"], file, "checks.system")
         if sysname != "model" and sysname not in transforms:
             raise ModelError(file, "checks.system", f"unknown system {sysname!r} (use 'model' or a transform name)")
-    if "equilibrium" in checks and not isinstance(checks["equilibrium"], dict):
-        raise ModelError(file, "checks.equilibrium", "expected a table name = value")
+    if "equilibrium" in checks:
+        eqm = checks["equilibrium"]
+        if not isinstance(eqm, dict):
+            raise ModelError(file, "checks.equilibrium", "expected a table name = value")
+        for k, val in eqm.items():
+            _real(val, file, f"checks.equilibrium.{k}")
+    if "expect_rank" in checks:
+        d = checks["expect_rank"]
+        if isinstance(d, bool) or not isinstance(d, int) or d < 1:
+            raise ModelError(file, "checks.expect_rank", f"expected a positive integer, got {d!r}")
+    if "expect_brockett" in checks and not isinstance(checks["expect_brockett"], bool):
+        raise ModelError(file, "checks.expect_brockett", "expected true or false")
 
     return Model(name, path, _string(meta.get("title"), file, "model.title"),
                  _string(meta.get("source"), file, "model.source"), states, inputs, params, limits,
