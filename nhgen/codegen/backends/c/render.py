@@ -1,0 +1,154 @@
+"""Render one header and one source per bundle, the shared nh_math.h, and the float32 mirror."""
+from __future__ import annotations
+
+import re
+import textwrap
+
+from ...expr import FlatFunction, identifier
+from ...render import header_lines, jinja_env
+from ...spec import Bundle
+from ..numpy.render import _function_context
+from .c_code_printer import MirrorPrinter, NhCPrinter
+from .c_config import CConfig
+
+COMMON_DIR = "c_common"
+
+
+def default_config() -> CConfig:
+    return CConfig()
+
+
+def c_ident(name: str) -> str:
+    return re.sub(r"[^0-9A-Za-z_]", "_", name)
+
+
+def c_names(bundle: Bundle, cfg: CConfig | None = None) -> dict:
+    """Names of the C entities of a bundle (also used by the harness and the bench)."""
+    cfg = cfg or CConfig()
+    m, b = c_ident(bundle.model), c_ident(bundle.name)
+    return dict(
+        params_t=f"{cfg.prefix}_{m}_{b}_params_t",
+        guard=f"NH_{m.upper()}_{b.upper()}_H",
+        functions={f.name: f"{cfg.prefix}_{m}_{c_ident(f.name)}" for f in bundle.functions},
+    )
+
+
+def param_fields(bundle: Bundle) -> dict:
+    """Parameter symbol -> struct field, over every parameter argument of the bundle (in order)."""
+    fields: dict = {}
+    used: set[str] = set()
+    for f in bundle.functions:
+        for a in f.inputs:
+            if not a.is_parameters:
+                continue
+            for s in a.symbols:
+                if s in fields:
+                    continue
+                base = identifier(s.name)
+                name, k = base, 1
+                while name in used:
+                    name, k = f"{base}_{k}", k + 1
+                used.add(name)
+                fields[s] = name
+    return fields
+
+
+def _wrap_and(items: list[str], indent: str) -> str:
+    text = " & ".join(items)
+    return "\n".join(textwrap.wrap(text, 96, subsequent_indent=indent, break_long_words=False,
+                                   break_on_hyphens=False))
+
+
+def _c_function(f: FlatFunction, bundle: Bundle, cfg: CConfig, fields: dict, names: dict) -> dict:
+    pr = NhCPrinter(f.names)
+    params = []
+    locals_ = []
+    for a in f.inputs:
+        if a.is_parameters:
+            params.append(f"const {names['params_t']} *{a.name}")
+            for s in a.symbols:
+                locals_.append(f"const float {f.names[s]} = {a.name}->{fields[s]};")
+        else:
+            params.append(f"const float {a.name}[{len(a.symbols)}]")
+            for k, s in enumerate(a.symbols):
+                locals_.append(f"const float {f.names[s]} = {a.name}[{k}];")
+    for o in f.outputs:
+        params.append(f"float {o.spec.name}[{len(o.exprs)}]")
+    body = []
+    for s in f.statements:
+        t = pr._print(s.target)
+        if s.is_guard:
+            d, eps = s.expr.args
+            body.append(f"const float {t} = nh_guardf({pr._print(d)}, {pr._print(eps)}, &status);")
+        else:
+            body.append(f"const float {t} = {pr._print(s.expr)};")
+    outs, checks, fallback = [], [], []
+    for o in f.outputs:
+        for k, e in enumerate(o.exprs):
+            outs.append(f"{o.spec.name}[{k}] = {pr._print(e)};")
+            checks.append(f"nh_isfinitef({o.spec.name}[{k}])")
+            fallback.append(f"{o.spec.name}[{k}] = {pr._lit(o.fallback[k])};")
+    in_checks = [f"nh_isfinitef({f.names[s]})" for s in f.spec.input_symbols]
+    return dict(
+        cname=names["functions"][f.name],
+        signature=",\n    ".join(params),
+        locals=locals_, body=body, outs=outs,
+        finite=_wrap_and(in_checks + checks, " " * 12),
+        fallback=fallback,
+    )
+
+
+def _mirror_function(f: FlatFunction) -> dict:
+    pr = MirrorPrinter(f.names)
+    conv, unpack = [], []
+    for i, a in enumerate(f.inputs):
+        conv.append((f"_a{i}", a.name, len(a.symbols)))
+        for k, s in enumerate(a.symbols):
+            unpack.append(f"{f.names[s]} = _a{i}[..., {k}]")
+    body = []
+    for s in f.statements:
+        t = pr._print(s.target)
+        if s.is_guard:
+            d, eps = s.expr.args
+            body.append(f"{t}, _m = nh_guardf({pr._print(d)}, {pr._print(eps)})")
+            body.append("status = numpy.where(_m, STATUS_SINGULAR, status)")
+        else:
+            body.append(f"{t} = {pr._print(s.expr)}")
+    outs = []
+    for j, o in enumerate(f.outputs):
+        outs.append(dict(var=f"_o{j}", n=len(o.exprs), exprs=[pr._print(e) for e in o.exprs],
+                         fallback="[" + ", ".join(repr(float(v)) for v in o.fallback) + "]"))
+    return dict(conv=conv, unpack=unpack, body=body, outs=outs)
+
+
+def render(bundle: Bundle, flats: list[FlatFunction], cfg: CConfig) -> dict[str, str]:
+    env = jinja_env()
+    names = c_names(bundle, cfg)
+    fields = param_fields(bundle)
+    funcs = []
+    for f in flats:
+        ctx = _function_context(f)
+        ctx["c"] = _c_function(f, bundle, cfg, fields, names)
+        ctx["mirror"] = _mirror_function(f)
+        funcs.append(ctx)
+    common = dict(bundle=bundle, functions=funcs, names=names, fields=list(fields.items()),
+                  header=header_lines(bundle, flats, "C (float, ARMv4T-safe) code"))
+    base = f"{bundle.model}/c/{bundle.name}"
+    files = {
+        base + ".h": env.get_template("c/bundle.h.jinja").render(**common),
+        base + ".c": env.get_template("c/bundle.c.jinja").render(**common),
+    }
+    if cfg.mirror:
+        common["header"] = header_lines(bundle, flats, "float32 numpy mirror of the C code,")
+        common["math_mirror"] = env.get_template("c/nh_math_f32.py.jinja").render()
+        files[base + "_f32.py"] = env.get_template("c/mirror.py.jinja").render(**common)
+    return files
+
+
+def common_files() -> dict[str, str]:
+    env = jinja_env()
+    header = [
+        "Shared elementary functions generated by nhgen for every C bundle.",
+        "Do not edit: regenerate with `nhgen derive --all`.",
+    ]
+    return {f"{COMMON_DIR}/nh_math.h": env.get_template("c/nh_math.h.jinja").render(header=header)}

@@ -1,0 +1,5 @@
+"""CasADi backend: a Python module building ``casadi.Function`` objects (SX graphs)."""
+from .casadi_config import CasadiConfig
+from .render import default_config, render
+
+__all__ = ["CasadiConfig", "default_config", "render"]

@@ -1,0 +1,40 @@
+"""``nhgen derive`` and ``nhgen verify``."""
+from __future__ import annotations
+
+from ..errors import ArgumentError
+
+
+def _derive(args) -> int:
+    from .derive import derive
+
+    if not args.models and not args.all and not args.check:
+        raise ArgumentError("MODEL", "name at least one model, or use --all")
+    return derive(args.models, all_models=args.all, check=args.check)
+
+
+def _verify(args) -> int:
+    from ..verify.compare import verify_cli
+
+    if not args.models and not args.all:
+        raise ArgumentError("MODEL", "name at least one model, or use --all")
+    if args.points < 1:
+        raise ArgumentError("--points", "must be at least 1")
+    return verify_cli(args.models, all_models=args.all, points=args.points, arm=not args.no_arm,
+                      seed=args.seed)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("derive", help="generate numpy, CasADi and C code for the registered laws")
+    p.add_argument("models", nargs="*", metavar="MODEL")
+    p.add_argument("--all", action="store_true", help="every registered model")
+    p.add_argument("--check", action="store_true",
+                   help="write nothing; exit 1 naming stale, missing or extra files in generated/")
+    p.set_defaults(func=_derive)
+
+    v = subparsers.add_parser("verify", help="check every generated backend against SymPy (C also on ARMv4T)")
+    v.add_argument("models", nargs="*", metavar="MODEL")
+    v.add_argument("--all", action="store_true", help="every registered model")
+    v.add_argument("--points", type=int, default=1000, help="random points per function (default 1000)")
+    v.add_argument("--no-arm", action="store_true", help="skip the cross-compiled ARMv4T run")
+    v.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    v.set_defaults(func=_verify)

@@ -1,0 +1,114 @@
+"""``nhgen derive``: render every registered bundle in memory, then write generated/ atomically."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from .. import GENERATED_DIR
+from ..errors import ArgumentError, NhgenError
+from ..fileio import atomic_write_tree
+from .render import BACKENDS, common_files, render_bundle
+
+#: files in generated/ never considered stale
+_IGNORED_DIRS = {"__pycache__"}
+_IGNORED_SUFFIXES = (".pyc", ".tmp")
+
+
+def resolve_models(models, all_models: bool) -> list[str]:
+    from ..laws import registry
+
+    reg = registry()
+    if all_models or not models:
+        return list(reg)
+    for m in models:
+        if m not in reg:
+            known = ", ".join(reg) or "none"
+            raise ArgumentError("MODEL", f"unknown model '{m}' (registered: {known})")
+    return list(dict.fromkeys(models))
+
+
+def render_models(models: list[str], progress=True) -> dict[str, str]:
+    """All files (relative to generated/) for ``models``; raises before anything is written."""
+    from ..laws import registry
+
+    reg = registry()
+    files: dict[str, str] = {}
+    for model in models:
+        for bname, fn in reg[model].items():
+            t0 = time.perf_counter()
+            try:
+                bundle = fn()
+            except NhgenError:
+                raise
+            rb = render_bundle(bundle)
+            if bundle.model != model or bundle.name != bname:
+                raise NhgenError(f"law {model}/{bname} returned a bundle named {bundle.model}/{bundle.name}")
+            files.update(rb.files)
+            if progress:
+                print(f"nhgen derive: {model}/{bname}: {len(rb.flats)} function(s), "
+                      f"{sum(f.op_count() for f in rb.flats)} ops, {time.perf_counter() - t0:.1f} s",
+                      file=sys.stderr)
+    if files:
+        files.update(common_files())
+    return files
+
+
+def existing_files(root: Path, model: str) -> list[str]:
+    out = []
+    base = root / model
+    if not base.is_dir():
+        return out
+    for dirpath, dirnames, filenames in os.walk(base):
+        dirnames[:] = sorted(d for d in dirnames if d not in _IGNORED_DIRS)
+        for fn in sorted(filenames):
+            if fn.endswith(_IGNORED_SUFFIXES) or fn.startswith("."):
+                continue
+            out.append(str((Path(dirpath) / fn).relative_to(root)))
+    return out
+
+
+def diff(files: dict[str, str], models: list[str], root: Path) -> dict[str, list[str]]:
+    """stale (differs), missing (not on disk) and extra (no longer produced) files."""
+    res = {"stale": [], "missing": [], "extra": []}
+    for rel, text in sorted(files.items()):
+        p = root / rel
+        if not p.is_file():
+            res["missing"].append(rel)
+        elif p.read_bytes() != text.encode("utf-8"):
+            res["stale"].append(rel)
+    scopes = list(models) + (["c_common"] if files else [])
+    for m in scopes:
+        for rel in existing_files(root, m):
+            if rel not in files:
+                res["extra"].append(rel)
+    return res
+
+
+def derive(models=(), all_models=False, check=False, root: Path | None = None, progress=True) -> int:
+    root = Path(root) if root else GENERATED_DIR
+    names = resolve_models(list(models), all_models)
+    files = render_models(names, progress=progress)
+    d = diff(files, names, root)
+    if check:
+        bad = [(k, r) for k in ("stale", "missing", "extra") for r in d[k]]
+        for kind, rel in bad:
+            print(f"nhgen derive --check: {kind}: generated/{rel}", file=sys.stderr)
+        if bad:
+            print(f"nhgen derive --check: {len(bad)} file(s) differ; run `nhgen derive "
+                  f"{' '.join(names) if not all_models else '--all'}`", file=sys.stderr)
+            return 1
+        return 0
+    changed = {root / rel: files[rel] for rel in d["stale"] + d["missing"]}
+    atomic_write_tree(changed, argument="generated/")
+    for rel in d["extra"]:
+        (root / rel).unlink()
+    for rel in d["stale"] + d["missing"]:
+        print(f"nhgen derive: wrote generated/{rel}", file=sys.stderr)
+    for rel in d["extra"]:
+        print(f"nhgen derive: removed stale generated/{rel}", file=sys.stderr)
+    return 0
+
+
+__all__ = ["derive", "render_models", "diff", "BACKENDS"]

@@ -1,0 +1,238 @@
+"""One simplified, CSE'd description of a generated function, shared by every backend.
+
+A :class:`~nhgen.codegen.spec.FunctionSpec` is turned, once, into a
+:class:`FlatFunction`: a straight-line list of assignments ``_tmpN = expr``
+followed by the output expressions, all in terms of the input symbols and
+earlier temporaries.  Every ``guard(d, eps)`` becomes a statement of its own
+(``_gN = guard(d, eps)``) so that each backend can print it as a helper that
+also sets the ``STATUS_SINGULAR`` bit.
+
+Everything here is deterministic: temporaries come from a numbered symbol
+generator, ``sympy.cse`` runs with canonical ordering, and no ``set`` is ever
+iterated, so two derivations produce byte-identical code.
+"""
+from __future__ import annotations
+
+import keyword
+import re
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from ..symbolic.functions import guard, guards_in
+from .spec import Argument, FunctionSpec, Output
+
+#: Names no generated identifier may take (C and Python keywords, helper names).
+RESERVED = frozenset(
+    set(keyword.kwlist)
+    | {
+        "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+        "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+        "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+        "union", "unsigned", "void", "volatile", "while", "math", "np", "ca", "status", "p",
+        "out", "self", "inf", "nan", "pi", "e", "E", "I", "N",
+    }
+)
+
+
+#: integer powers up to this exponent are printed as multiplications by every backend
+MAX_EXPAND = 8
+
+
+@dataclass(frozen=True)
+class Statement:
+    """``target = expr``; ``is_guard`` marks ``target = guard(d, eps)`` (``expr`` is the guard)."""
+
+    target: sp.Symbol
+    expr: sp.Expr
+    is_guard: bool = False
+
+
+@dataclass(frozen=True)
+class FlatOutput:
+    spec: Output
+    exprs: tuple[sp.Expr, ...]
+    #: value returned for each component when the status is NONFINITE:
+    #: ``safe`` (default 0) clamped to ``[lower, upper]``.
+    fallback: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class FlatFunction:
+    spec: FunctionSpec
+    statements: tuple[Statement, ...]
+    outputs: tuple[FlatOutput, ...]
+    #: identifier used for each input symbol in generated code
+    names: dict
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def inputs(self) -> tuple[Argument, ...]:
+        return self.spec.inputs
+
+    @property
+    def guards(self) -> tuple[Statement, ...]:
+        return tuple(s for s in self.statements if s.is_guard)
+
+    def op_count(self) -> int:
+        """Operations after CSE, counted by ``sympy.count_ops`` (each guard counts as one call)."""
+        n = 0
+        for s in self.statements:
+            n += int(sp.count_ops(s.expr))
+        for o in self.outputs:
+            n += sum(int(sp.count_ops(e)) for e in o.exprs)
+        return n
+
+
+def identifier(name: str) -> str:
+    """A C- and Python-safe identifier for a symbol name (``m_{11}`` -> ``m_11``)."""
+    ident = re.sub(r"[^0-9A-Za-z_]", "_", name)
+    ident = re.sub(r"_+", "_", ident).strip("_") or "v"
+    if ident[0].isdigit():
+        ident = "v" + ident
+    if ident in RESERVED or ident.startswith("_tmp") or ident.startswith("_g"):
+        ident = ident + "_"
+    return ident
+
+
+def input_names(spec: FunctionSpec) -> dict:
+    """Unique identifiers for every input symbol, in argument order."""
+    names: dict = {}
+    used: dict[str, int] = {a.name: 1 for a in spec.inputs}
+    used.update({o.name: 1 for o in spec.outputs})
+    for arg in spec.inputs:
+        for s in arg.symbols:
+            if s in names:
+                continue
+            base = identifier(s.name)
+            ident = base
+            k = 1
+            while ident in used:
+                ident = f"{base}_{k}"
+                k += 1
+            used[ident] = 1
+            names[s] = ident
+    return names
+
+
+def fallback_values(out: Output) -> tuple[float, ...]:
+    n = len(out.exprs)
+    safe = list(out.safe) if out.safe is not None else [0.0] * n
+    vals = []
+    for i in range(n):
+        v = float(safe[i])
+        if out.lower is not None:
+            v = max(v, float(out.lower[i]))
+        if out.upper is not None:
+            v = min(v, float(out.upper[i]))
+        vals.append(v)
+    return tuple(vals)
+
+
+def _prepare(expr: sp.Expr) -> sp.Expr:
+    """Cheap, predictable clean-up before CSE (no full ``simplify``: it is slow on large laws
+    and changes nothing the C compiler or CSE would not)."""
+    expr = sp.sympify(expr)
+    # Floats equal to small integers print better as integers (exact in every backend).
+    reps = {}
+    for a in sp.preorder_traversal(expr):
+        if isinstance(a, sp.Float) and a == int(a) and abs(a) < 2**24:
+            reps[a] = sp.Integer(int(a))
+    if reps:
+        expr = expr.xreplace(reps)
+    return expr
+
+
+def _repeats_base(exp) -> bool:
+    """Whether a power with this exponent prints its base more than once."""
+    if exp.is_Integer:
+        return 2 <= abs(int(exp)) <= MAX_EXPAND
+    if exp.is_Rational and exp.q == 2:
+        return 3 <= abs(exp.p) <= 2 * MAX_EXPAND + 1
+    return False
+
+
+def flatten(spec: FunctionSpec) -> FlatFunction:
+    """CSE and guard extraction for one function; the only place expressions are optimised."""
+    names = input_names(spec)
+    for o in spec.outputs:
+        for e in o.exprs:
+            free = sorted(e.free_symbols - set(spec.input_symbols), key=sp.default_sort_key)
+            if free:
+                raise ValueError(
+                    f"function {spec.name}: output {o.name} uses symbols that are not inputs: "
+                    + ", ".join(str(s) for s in free)
+                )
+    exprs = [_prepare(e) for o in spec.outputs for e in o.exprs]
+    tmp_gen = sp.numbered_symbols("_tmp", start=0)
+    replacements, reduced = sp.cse(exprs, symbols=tmp_gen, optimizations="basic", order="canonical")
+
+    statements: list[Statement] = []
+    guard_syms: dict = {}
+    base_syms: dict = {}
+    counter = [0]
+
+    def extract(e: sp.Expr) -> sp.Expr:
+        """Post-order: every guard(...) node becomes a guard statement of its own."""
+        if not e.args:
+            return e
+        new_args = [extract(a) for a in e.args]
+        if any(na is not a for na, a in zip(new_args, e.args)):
+            e = e.func(*new_args, evaluate=False) if isinstance(e, (sp.Add, sp.Mul, sp.Pow)) else e.func(*new_args)
+        if isinstance(e, sp.Pow) and not isinstance(e.base, sp.Symbol) and _repeats_base(e.exp):
+            # z**n prints as z*z*...: give a compound base a name of its own first
+            base = e.base
+            if base not in base_syms:
+                t = next(tmp_gen)
+                base_syms[base] = t
+                statements.append(Statement(t, base))
+            e = sp.Pow(base_syms[base], e.exp, evaluate=False)
+        if isinstance(e, guard):
+            if e in guard_syms:
+                return guard_syms[e]
+            g = sp.Symbol(f"_g{counter[0]}", real=True)
+            counter[0] += 1
+            guard_syms[e] = g
+            statements.append(Statement(g, e, True))
+            return g
+        return e
+
+    for sym, e in replacements:
+        e2 = extract(e)
+        if isinstance(e2, sp.Symbol) and e2 in guard_syms.values():
+            # the whole temporary was a guard: keep its name pointing at the guard value
+            statements.append(Statement(sym, e2))
+        else:
+            statements.append(Statement(sym, e2))
+    flat_exprs = [extract(e) for e in reduced]
+
+    outputs = []
+    i = 0
+    for o in spec.outputs:
+        n = len(o.exprs)
+        outputs.append(FlatOutput(o, tuple(flat_exprs[i:i + n]), fallback_values(o)))
+        i += n
+    return FlatFunction(spec, tuple(statements), tuple(outputs), names)
+
+
+def spec_guards(spec: FunctionSpec) -> list:
+    """The guards of a function as written in its spec (for documentation)."""
+    found = []
+    for o in spec.outputs:
+        for e in o.exprs:
+            for g in guards_in(e):
+                if g not in found:
+                    found.append(g)
+    return found
+
+
+def float32_hex(value: float) -> str:
+    """The float32 nearest to ``value`` as an exact hexadecimal literal (no suffix)."""
+    v = np.float32(value)
+    if not np.isfinite(v):
+        raise ValueError(f"constant {value!r} is not representable as a finite float32")
+    return float(v).hex()
