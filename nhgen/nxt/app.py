@@ -1,0 +1,486 @@
+"""nxtOSEK application descriptions (models/nxt/*.toml) and app generation.
+
+An app description names the controller bundles it uses (copied from
+``generated/<model>/c/``), the float variables of the app, the order in which
+the generated functions are called in each command mode, the drive (per-wheel
+speed loop for the robot, thrust->PWM table for the USV) and the task periods.
+:func:`render_app` turns it into the files of an nxtOSEK app, all rendered in
+memory first; :func:`write_app` writes them atomically.
+
+The thesis' NXT software (Appendix C) is lost; the structure here is this
+project's own (docs/nxt.md).
+"""
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jinja2
+
+from .. import GENERATED_DIR, MODELS_DIR, TEMPLATES_DIR
+from ..errors import ArgumentError, ModelError, NhgenError
+
+APPS_DIR = MODELS_DIR / "nxt"
+NXT_TEMPLATES = TEMPLATES_DIR / "nxt"
+STUB_INCLUDE = NXT_TEMPLATES / "stub"
+HOST_DIR = NXT_TEMPLATES / "host"
+
+PORTS = {"A": "NXT_PORT_A", "B": "NXT_PORT_B", "C": "NXT_PORT_C"}
+#: task priorities: control preempts communication, which preempts background
+TASK_PRIORITY = {"Control": 3, "Comm": 2, "Background": 1}
+#: one COMMAND fits in a 126-byte packet: 8 bytes overhead + mode byte + floats
+MAX_COMMAND_FLOATS = (126 - 8 - 1) // 4
+MAX_TELEMETRY_FLOATS = (254 - 8 - 28 - 3) // 4
+
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class AppError(NhgenError):
+    """A problem with an app description or the controller code it uses."""
+
+
+@dataclass
+class Call:
+    name: str
+    function: str
+    params: str
+    inputs: list[list[str]]
+    outputs: list[list[str]]
+    modes: list[str]
+    always: bool
+    integrate: list[tuple[str, str]]
+
+
+@dataclass
+class App:
+    """A validated app description."""
+
+    name: str
+    source: Path
+    doc: str
+    period_ms: int
+    comm_period_ms: int
+    telemetry_period_ms: int
+    link_timeout_ms: int
+    bt_pin: str
+    stacks: dict[str, int]
+    timing: dict[str, float]
+    bundles: list[tuple[str, str]]
+    params: list[dict]
+    vars: list[dict]
+    calls: list[Call]
+    modes: list[dict]
+    drive: dict
+    motors: list[dict]
+    telemetry: list[str]
+    raw: dict = field(repr=False, default_factory=dict)
+
+    # ---- derived tables shared by the C templates and the Python host ----
+    @property
+    def param_table(self) -> list[dict]:
+        """Settable parameters, in the index order used by PARAM_SET."""
+        fields: list[tuple[str, str]] = [(p["var"], f) for p in self.params for f, _ in p["fields"]]
+        counts: dict[str, int] = {}
+        for _, f in fields:
+            counts[f] = counts.get(f, 0) + 1
+        table = [
+            {"name": f if counts[f] == 1 else f"{var}.{f}", "lvalue": f"{var}.{f}",
+             "default": dict(next(p for p in self.params if p["var"] == var)["fields"])[f]}
+            for var, f in fields
+        ]
+        if self.drive["kind"] == "speed_loop":
+            for k in ("ff", "kp", "ki", "alpha"):
+                table.append({"name": f"speed_{k}", "lvalue": f"nh_speed_{k}",
+                              "default": self.drive["speed_loop"][k]})
+        return table
+
+    @property
+    def mode_ids(self) -> dict[str, int]:
+        return {m["name"]: m["id"] for m in self.modes}
+
+    @property
+    def max_sets(self) -> int:
+        return max([len(m["sets"]) for m in self.modes] + [1])
+
+    @property
+    def tasks(self) -> list[dict]:
+        return [
+            {"name": "Control", "priority": TASK_PRIORITY["Control"], "stack": self.stacks["control"], "autostart": False},
+            {"name": "Comm", "priority": TASK_PRIORITY["Comm"], "stack": self.stacks["comm"], "autostart": False},
+            {"name": "Background", "priority": TASK_PRIORITY["Background"], "stack": self.stacks["background"],
+             "autostart": True},
+        ]
+
+    @property
+    def alarms(self) -> list[dict]:
+        return [
+            {"name": "AlarmControl", "task": "Control", "cycle": self.period_ms},
+            {"name": "AlarmComm", "task": "Comm", "cycle": self.comm_period_ms},
+        ]
+
+    @property
+    def headers(self) -> list[str]:
+        return [f"{b}.h" for _, b in self.bundles]
+
+    @property
+    def sources(self) -> list[str]:
+        return [f"{self.name}_app.c", "nh_app.c", "nh_proto.c"] + [f"{b}.c" for _, b in self.bundles]
+
+    def manifest(self) -> dict:
+        """What the host needs to talk to this app (written as nhgen_app.json)."""
+        return {
+            "app": self.name,
+            "protocol_version": 1,
+            "period_ms": self.period_ms,
+            "link_timeout_ms": self.link_timeout_ms,
+            "telemetry_period_ms": self.telemetry_period_ms,
+            "modes": [{"name": m["name"], "id": m["id"], "sets": m["sets"]} for m in self.modes],
+            "params": [{"index": i, "name": p["name"], "default": p["default"]} for i, p in enumerate(self.param_table)],
+            "telemetry": self.telemetry,
+            "motors": [m["port"] for m in self.motors],
+            "vars": [v["name"] for v in self.vars],
+        }
+
+
+# --------------------------------------------------------------------------- loading
+def app_path(app: str | Path) -> Path:
+    """``robot`` -> models/nxt/robot.toml; a path to a .toml is used as is."""
+    p = Path(app)
+    if p.suffix == ".toml":
+        if not p.is_file():
+            raise ArgumentError("--app", f"no app description {p}")
+        return p
+    if not _IDENT.match(str(app)):
+        raise ArgumentError("--app", f"unknown app {app!r}")
+    p = APPS_DIR / f"{app}.toml"
+    if not p.is_file():
+        known = ", ".join(sorted(q.stem for q in APPS_DIR.glob("*.toml"))) or "none"
+        raise ArgumentError("--app", f"unknown app {app!r} (known: {known})")
+    return p
+
+
+def _req(d: dict, key: str, typ, file: Path, where: str):
+    if key not in d:
+        raise ModelError(file, f"{where}{key}", "missing")
+    v = d[key]
+    if typ is float and isinstance(v, int) and not isinstance(v, bool):
+        v = float(v)
+    if not isinstance(v, typ) or isinstance(v, bool) and typ is not bool:
+        raise ModelError(file, f"{where}{key}", f"expected {typ.__name__}, got {type(v).__name__}")
+    return v
+
+
+def _ident(name, file, key) -> str:
+    if not isinstance(name, str) or not _IDENT.match(name):
+        raise ModelError(file, key, f"{name!r} is not a C identifier")
+    return name
+
+
+def load_app(app: str | Path, period_ms: int | None = None) -> App:
+    """Parse and validate an app description; every error names the file and key."""
+    file = app_path(app)
+    try:
+        raw = tomllib.loads(file.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(file, None, f"invalid TOML: {exc}") from None
+    a = raw.get("app")
+    if not isinstance(a, dict):
+        raise ModelError(file, "app", "missing [app] table")
+    name = _ident(_req(a, "name", str, file, "app."), file, "app.name")
+    per = _req(a, "period_ms", int, file, "app.")
+    if period_ms is not None:
+        per = int(period_ms)
+        if per < 1:
+            raise ArgumentError("--period", f"{per} ms: the control period must be at least 1 ms (the counter tick)")
+    comm = _req(a, "comm_period_ms", int, file, "app.")
+    tele = _req(a, "telemetry_period_ms", int, file, "app.")
+    timeout = _req(a, "link_timeout_ms", int, file, "app.")
+    for key, v in (("period_ms", per), ("comm_period_ms", comm), ("telemetry_period_ms", tele)):
+        if not 1 <= v <= 10000:
+            raise ModelError(file, f"app.{key}", f"{v} ms is outside 1..10000")
+    if timeout + per + comm > 200:
+        raise ModelError(file, "app.link_timeout_ms",
+                         f"link timeout {timeout} ms + control period {per} ms + comm period {comm} ms "
+                         "exceeds the 200 ms stop requirement")
+    pin = _req(a, "bt_pin", str, file, "app.")
+    if not re.fullmatch(r"[0-9]{1,16}", pin):
+        raise ModelError(file, "app.bt_pin", "must be 1 to 16 digits")
+    stacks = a.get("stack_bytes", {})
+    stacks = {k: int(stacks.get(k, d)) for k, d in (("control", 1024), ("comm", 768), ("background", 256))}
+    timing = raw.get("timing", {})
+    timing = {
+        "cpu_hz": float(timing.get("cpu_hz", 48e6)),
+        "cycles_per_instruction": float(timing.get("cycles_per_instruction", 2.0)),
+        "max_utilisation": float(timing.get("max_utilisation", 0.5)),
+    }
+
+    bundles = []
+    for i, b in enumerate(raw.get("bundle", [])):
+        bundles.append((_ident(_req(b, "model", str, file, f"bundle[{i}]."), file, f"bundle[{i}].model"),
+                        _ident(_req(b, "name", str, file, f"bundle[{i}]."), file, f"bundle[{i}].name")))
+    if not bundles:
+        raise ModelError(file, "bundle", "an app needs at least one controller bundle")
+
+    params = []
+    for var, p in raw.get("params", {}).items():
+        _ident(var, file, f"params.{var}")
+        typ = _ident(_req(p, "type", str, file, f"params.{var}."), file, f"params.{var}.type")
+        vals = _req(p, "values", dict, file, f"params.{var}.")
+        fields = []
+        for f, v in vals.items():
+            _ident(f, file, f"params.{var}.values.{f}")
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ModelError(file, f"params.{var}.values.{f}", "must be a finite number")
+            fields.append((f, float(v)))
+        params.append({"var": var, "type": typ, "fields": fields})
+
+    rv = raw.get("vars", {})
+    if not isinstance(rv, dict) or not rv:
+        raise ModelError(file, "vars", "missing [vars] table")
+    vars_ = []
+    for k, v in rv.items():
+        _ident(k, file, f"vars.{k}")
+        if k in ("T", "t"):
+            raise ModelError(file, f"vars.{k}", "T and t are set by the app (period, time in mode)")
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise ModelError(file, f"vars.{k}", "initial value must be a number")
+        vars_.append({"name": k, "init": float(v)})
+    vars_ += [{"name": "T", "init": per / 1000.0}, {"name": "t", "init": 0.0}]
+    varnames = {v["name"] for v in vars_}
+
+    def _vars(lst, key):
+        if not isinstance(lst, list):
+            raise ModelError(file, key, "expected a list of variable names")
+        for j, n in enumerate(lst):
+            if n not in varnames:
+                raise ModelError(file, f"{key}[{j}]", f"unknown variable {n!r}")
+        return list(lst)
+
+    modes = []
+    for i, m in enumerate(raw.get("mode", [])):
+        mname = _ident(_req(m, "name", str, file, f"mode[{i}]."), file, f"mode[{i}].name")
+        mid = _req(m, "id", int, file, f"mode[{i}].")
+        if not 1 <= mid <= 255:
+            raise ModelError(file, f"mode[{i}].id", "must be 1..255")
+        sets = _vars(m.get("sets", []), f"mode[{i}].sets")
+        if len(sets) > MAX_COMMAND_FLOATS:
+            raise ModelError(file, f"mode[{i}].sets", f"at most {MAX_COMMAND_FLOATS} floats fit a 126-byte packet")
+        on_start = [(k, v) for k, v in m.get("on_start", {}).items()]
+        for k, v in on_start:
+            _vars([k, v], f"mode[{i}].on_start.{k}")
+        modes.append({"name": mname, "id": mid, "sets": sets, "on_start": on_start})
+    if not modes:
+        raise ModelError(file, "mode", "an app needs at least one command mode")
+    if len({m["id"] for m in modes}) != len(modes) or len({m["name"] for m in modes}) != len(modes):
+        raise ModelError(file, "mode", "mode names and ids must be unique")
+    mode_names = {m["name"] for m in modes}
+
+    pvars = {p["var"] for p in params}
+    calls = []
+    for i, c in enumerate(raw.get("call", [])):
+        where = f"call[{i}]."
+        cm = c.get("modes", [])
+        always = cm == "always"
+        if not always:
+            for j, n in enumerate(cm):
+                if n not in mode_names:
+                    raise ModelError(file, f"{where}modes[{j}]", f"unknown mode {n!r}")
+        pv = _req(c, "params", str, file, where)
+        if pv not in pvars:
+            raise ModelError(file, f"{where}params", f"unknown parameter block {pv!r}")
+        integ = [(k, v) for k, v in c.get("integrate", {}).items()]
+        for k, v in integ:
+            _vars([k, v], f"{where}integrate.{k}")
+        calls.append(Call(
+            name=_ident(_req(c, "name", str, file, where), file, where + "name"),
+            function=_ident(_req(c, "function", str, file, where), file, where + "function"),
+            params=pv,
+            inputs=[_vars(x, f"{where}inputs[{j}]") for j, x in enumerate(_req(c, "inputs", list, file, where))],
+            outputs=[_vars(x, f"{where}outputs[{j}]") for j, x in enumerate(_req(c, "outputs", list, file, where))],
+            modes=[] if always else list(cm), always=always, integrate=integ))
+
+    d = raw.get("drive")
+    if not isinstance(d, dict):
+        raise ModelError(file, "drive", "missing [drive] table")
+    kind = d.get("kind")
+    motors = []
+    if kind == "speed_loop":
+        for j, w in enumerate(d.get("wheel", [])):
+            port = w.get("port")
+            if port not in PORTS:
+                raise ModelError(file, f"drive.wheel[{j}].port", f"{port!r} is not one of A, B, C")
+            _vars([w.get("measured"), w.get("setpoint")], f"drive.wheel[{j}]")
+            motors.append({"port": port, "port_macro": PORTS[port], "measured": w["measured"],
+                           "setpoint": w["setpoint"]})
+        sl = d.get("speed_loop", {})
+        drive = {"kind": kind, "speed_loop": {k: float(_req(sl, k, float, file, "drive.speed_loop."))
+                                              for k in ("ff", "kp", "ki", "alpha")}}
+        if not 0.0 < drive["speed_loop"]["alpha"] <= 1.0:
+            raise ModelError(file, "drive.speed_loop.alpha", "filter coefficient must be in (0, 1]")
+    elif kind == "thrust_table":
+        for j, w in enumerate(d.get("propeller", [])):
+            port = w.get("port")
+            if port not in PORTS:
+                raise ModelError(file, f"drive.propeller[{j}].port", f"{port!r} is not one of A, B, C")
+            _vars([w.get("thrust")], f"drive.propeller[{j}].thrust")
+            motors.append({"port": port, "port_macro": PORTS[port], "thrust": w["thrust"]})
+        t = d.get("thrust_table", {})
+        thrust = [float(x) for x in _req(t, "thrust_n", list, file, "drive.thrust_table.")]
+        pwm = [float(x) for x in _req(t, "pwm", list, file, "drive.thrust_table.")]
+        if len(thrust) != len(pwm) or len(thrust) < 2:
+            raise ModelError(file, "drive.thrust_table", "thrust_n and pwm need the same length, at least 2")
+        if any(b <= a for a, b in zip(thrust, thrust[1:])):
+            raise ModelError(file, "drive.thrust_table.thrust_n", "must be strictly increasing")
+        if any(b < a for a, b in zip(pwm, pwm[1:])) or any(abs(p) > 100 for p in pwm):
+            raise ModelError(file, "drive.thrust_table.pwm", "must be non-decreasing and within -100..100")
+        drive = {"kind": kind, "table_thrust": thrust, "table_pwm": pwm}
+    else:
+        raise ModelError(file, "drive.kind", f"{kind!r} is not 'speed_loop' or 'thrust_table'")
+    if not motors:
+        raise ModelError(file, "drive", "no motors declared")
+    if len({m["port"] for m in motors}) != len(motors):
+        raise ModelError(file, "drive", "two motors on one port")
+
+    tel = _vars(raw.get("telemetry", {}).get("vars", []), "telemetry.vars")
+    if len(tel) > MAX_TELEMETRY_FLOATS:
+        raise ModelError(file, "telemetry", f"at most {MAX_TELEMETRY_FLOATS} floats fit a telemetry packet")
+
+    return App(name=name, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
+               telemetry_period_ms=tele, link_timeout_ms=timeout, bt_pin=pin, stacks=stacks, timing=timing,
+               bundles=bundles, params=params, vars=vars_, calls=calls, modes=modes, drive=drive,
+               motors=motors, telemetry=tel, raw=raw)
+
+
+# --------------------------------------------------------------------------- controller C
+_DOUBLE_PATTERNS = [
+    (re.compile(r"\bdouble\b"), "uses the type double"),
+    (re.compile(r"\b(sin|cos|tan|atan2|atan|asin|acos|exp|log|pow|sqrt|fabs|floor|ceil|fmod|hypot)\s*\("),
+     "calls a double-precision math function"),
+    (re.compile(r"(?<![\w.])(\d+\.\d*|\.\d+)([eE][-+]?\d+)?(?![\w.])"), "has an unsuffixed (double) literal"),
+    (re.compile(r"(?<![\w.])\d+[eE][-+]?\d+(?![\w.])"), "has an unsuffixed (double) literal"),
+]
+_DYNAMIC = re.compile(r"\b(malloc|calloc|realloc|free|alloca|new)\s*\(")
+_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
+_STRING = re.compile(r'"(?:\\.|[^"\\])*"')
+#: libm functions whose newlib and glibc results may differ by an ulp
+INEXACT_LIBM = re.compile(r"\b(sinf|cosf|tanf|atan2f|atanf|asinf|acosf|expf|logf|powf|sinhf|coshf|tanhf)\s*\(")
+
+
+def scan_controller_c(name: str, text: str) -> None:
+    """Refuse controller C that needs ``double`` or dynamic memory (no FPU, 64 KB SRAM)."""
+    code = _STRING.sub('""', _COMMENT.sub(" ", text))
+    for lineno, line in enumerate(code.splitlines(), 1):
+        if line.lstrip().startswith("#"):
+            continue
+        for pat, what in _DOUBLE_PATTERNS:
+            m = pat.search(line)
+            if m:
+                raise AppError(f"{name}:{lineno}: the controller {what} ({m.group(0).strip()!r}); "
+                               "the NXT has no FPU: regenerate the law in float")
+        m = _DYNAMIC.search(line)
+        if m:
+            raise AppError(f"{name}:{lineno}: the controller uses dynamic memory ({m.group(1)}); "
+                           "nxtOSEK apps allocate statically")
+
+
+def _c_files(gen: Path, app: App) -> dict[str, str]:
+    """The controller files copied into the app: every header of the models used,
+    the shared headers, and the .c of each bundle."""
+    files: dict[str, str] = {}
+    common = gen / "c_common"
+    if common.is_dir():
+        for f in sorted(common.iterdir()):
+            if f.suffix in (".h", ".c"):
+                files[f.name] = f.read_text()
+    for model in sorted({m for m, _ in app.bundles}):
+        d = gen / model / "c"
+        if not d.is_dir():
+            raise AppError(f"{d} does not exist: run `nhgen derive {model}` first "
+                           f"(app {app.name} needs bundles {', '.join(b for m, b in app.bundles if m == model)})")
+        for f in sorted(d.glob("*.h")):
+            files[f.name] = f.read_text()
+    for model, bundle in app.bundles:
+        for ext in (".h", ".c"):
+            f = gen / model / "c" / f"{bundle}{ext}"
+            if not f.is_file():
+                raise AppError(f"{f} does not exist: run `nhgen derive {model}` first")
+            files[f.name] = f.read_text()
+    for n, text in files.items():
+        scan_controller_c(n, text)
+    return files
+
+
+def _check_functions(app: App, cfiles: dict[str, str]) -> None:
+    """Every called function is declared in a copied header, with the number of
+    array arguments the description gives it."""
+    headers = "\n".join(t for n, t in cfiles.items() if n.endswith(".h"))
+    headers = _COMMENT.sub(" ", headers)
+    for c in app.calls:
+        m = re.search(r"\bint\s+" + re.escape(c.function) + r"\s*\(([^)]*)\)", headers)
+        if not m:
+            raise AppError(f"{app.source}: call {c.name}: {c.function} is not declared in the controller headers")
+        nargs = len([x for x in m.group(1).split(",") if x.strip()])
+        want = 1 + len(c.inputs) + len(c.outputs)
+        if nargs != want:
+            raise AppError(f"{app.source}: call {c.name}: {c.function} takes {nargs} arguments, "
+                           f"the description gives {want} (params, {len(c.inputs)} inputs, {len(c.outputs)} outputs)")
+    for p in app.params:
+        if not re.search(r"\b" + re.escape(p["type"]) + r"\b", headers):
+            raise AppError(f"{app.source}: params.{p['var']}: type {p['type']} is not defined in the controller headers")
+
+
+# --------------------------------------------------------------------------- rendering
+def _cfloat(v: float) -> str:
+    v = float(v)
+    if not math.isfinite(v):
+        raise AppError(f"non-finite constant {v}")
+    r = repr(v)
+    if "e" not in r and "." not in r:
+        r += ".0"
+    return r + "F"
+
+
+def _env() -> jinja2.Environment:
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(NXT_TEMPLATES)), undefined=jinja2.StrictUndefined,
+                             keep_trailing_newline=True, trim_blocks=False, lstrip_blocks=False)
+    env.filters["cfloat"] = _cfloat
+    return env
+
+
+def render_app(app: App, generated: Path | None = None) -> dict[str, str]:
+    """Every file of the app, rendered in memory: relative name -> text."""
+    gen = Path(generated) if generated is not None else GENERATED_DIR
+    cfiles = _c_files(gen, app)
+    _check_functions(app, cfiles)
+    env = _env()
+    ctx = {"app": app}
+    files = {
+        f"{app.name}.oil": env.get_template("app.oil.j2").render(ctx),
+        f"{app.name}_app.c": env.get_template("app.c.j2").render(ctx),
+        "nh_app.h": env.get_template("nh_app.h.j2").render(ctx),
+        "nh_app.c": env.get_template("nh_app.c.j2").render(ctx),
+        "nh_proto.h": (NXT_TEMPLATES / "nh_proto.h").read_text(),
+        "nh_proto.c": (NXT_TEMPLATES / "nh_proto.c").read_text(),
+        "kernel_cfg.c": env.get_template("kernel_cfg.c.j2").render(ctx),
+        "kernel_id.h": env.get_template("kernel_id.h.j2").render(ctx),
+        "implementation.oil": (NXT_TEMPLATES / "implementation.oil").read_text(),
+        "Makefile": env.get_template("Makefile.j2").render(ctx),
+    }
+    clash = set(files) & set(cfiles)
+    if clash:
+        raise AppError(f"controller files clash with app files: {', '.join(sorted(clash))}")
+    files.update(cfiles)
+    import json
+
+    files["nhgen_app.json"] = json.dumps(app.manifest(), indent=2, sort_keys=True) + "\n"
+    return files
+
+
+def controller_uses_inexact_libm(files: dict[str, str]) -> bool:
+    """True if the controller calls libm functions whose results differ between
+    newlib and glibc (then host and ARM builds agree only to about an ulp)."""
+    return any(INEXACT_LIBM.search(_COMMENT.sub(" ", t)) for n, t in files.items()
+               if n.endswith((".c", ".h")) and not n.startswith(("nh_app", "nh_proto")))
