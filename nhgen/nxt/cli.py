@@ -1,0 +1,128 @@
+"""CLI verbs ``deploy nxt`` and ``link`` (thin wrappers over deploy_nxt and Link)."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from ..errors import ArgumentError
+from .deploy import deploy_nxt
+from .link import Link, LinkError, format_telemetry, load_manifest
+
+
+def _deploy_nxt(args) -> int:
+    res = deploy_nxt(args.app, args.out, dry_run=args.dry_run, upload=args.upload, period_ms=args.period,
+                     generated=args.generated)
+    print(f"wrote nxtOSEK app {res.app.name} to {res.out} ({len(res.files)} files: {', '.join(res.files)})")
+    if res.timing:
+        t = res.timing
+        print(f"control step: up to {t['worst_instructions']} instructions (mode {t['worst_mode']}), "
+              f"{t['step_time_us']:.0f} us at {t['cycles_per_instruction']:g} CPI, "
+              f"{t['utilisation']:.1%} of the {res.app.period_ms} ms period")
+    else:
+        print("control step timing not measured (needs arm-none-eabi-gcc, unicorn, pyelftools)")
+    if res.built:
+        print(f"built {res.built}")
+    if res.uploaded:
+        print(f"uploaded {res.built.name}")
+    if res.next_steps:
+        print("next:")
+        for s in res.next_steps:
+            print(f"  {s}")
+    return 0
+
+
+def _parse_sets(items) -> dict[str, float]:
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        try:
+            v = float(value)
+        except ValueError:
+            v = math.nan
+        if not sep or not name or not math.isfinite(v):
+            raise ArgumentError("--set", f"{item!r}: expected NAME=VALUE with a finite number")
+        out[name] = v
+    return out
+
+
+def _parse_command(text):
+    if text is None:
+        return None
+    mode, _, vals = text.partition("=")
+    try:
+        values = [float(v) for v in vals.split(",")] if vals else []
+    except ValueError:
+        raise ArgumentError("--command", f"{text!r}: expected MODE=v1,v2,...") from None
+    return mode, values
+
+
+def _link(args) -> int:
+    manifest = load_manifest(args.manifest or args.app)
+    sets = _parse_sets(args.set)
+    command = _parse_command(args.command)
+    link = Link(args.port, manifest)
+    if sets:
+        link.param_updates(sets)  # validate names before touching the port
+    if command:
+        mode = next((m for m in manifest["modes"] if m["name"] == command[0]), None)
+        if mode is None or len(mode["sets"]) != len(command[1]):
+            raise ArgumentError("--command", f"{args.command!r} does not match the app's modes: "
+                                + ", ".join(f"{m['name']}={','.join(m['sets'])}" for m in manifest["modes"]))
+    link.open()
+    try:
+        if sets:
+            seq = link.set_params(sets)
+            print(f"parameters {', '.join(f'{k}={v:g}' for k, v in sets.items())} confirmed (seq {seq})")
+        t_end = time.monotonic() + args.duration
+        last_send = last_print = 0.0
+        while time.monotonic() < t_end:
+            now = time.monotonic()
+            try:
+                if now - last_send >= args.interval:
+                    if command:
+                        link.command(*command)
+                    else:
+                        link.heartbeat()
+                    last_send = now
+                for t in link.poll():
+                    if now - last_print >= 0.2:
+                        print(format_telemetry(t), flush=True)
+                        last_print = now
+            except LinkError as exc:
+                print(f"link lost ({exc}); reconnecting", file=sys.stderr)
+                link.reconnect()
+            time.sleep(0.005)
+        if command and not args.keep_running:
+            link.stop()
+    finally:
+        link.close()
+    print(f"telemetry frames {len(link.telemetry)}, gaps {link.gaps} missing in {len(link.gap_events)} places, "
+          f"reconnects {link.reconnects}, messages sent {len(link.sent)}")
+    return 0
+
+
+def register(subparsers) -> None:
+    dep = subparsers.add_parser("deploy", help="turn derived laws into a target application")
+    dsub = dep.add_subparsers(dest="target", metavar="TARGET", parser_class=type(dep))
+    dsub.required = True
+    nxt = dsub.add_parser("nxt", help="an nxtOSEK application for the LEGO NXT")
+    nxt.add_argument("--app", required=True, help="robot, usv, or a path to an app description .toml")
+    nxt.add_argument("--out", required=True, help="output directory of the app")
+    nxt.add_argument("--dry-run", action="store_true", help="write the app, print the build and upload commands")
+    nxt.add_argument("--upload", action="store_true", help="after `make all`, send the .rxe over USB (nxt-python)")
+    nxt.add_argument("--period", type=int, default=None, metavar="MS", help="control period (default from the app)")
+    nxt.add_argument("--generated", default=None, metavar="DIR", help="generated code tree (default generated/)")
+    nxt.set_defaults(func=_deploy_nxt)
+
+    ln = subparsers.add_parser("link", help="live telemetry and parameter updates over the NXT Bluetooth link")
+    ln.add_argument("--port", required=True, metavar="URL", help="pyserial URL: /dev/rfcomm0, socket://host:port, ...")
+    ln.add_argument("--app", default="robot", help="app whose message layout to use (default robot)")
+    ln.add_argument("--manifest", default=None, help="nhgen_app.json of a deployed app (overrides --app)")
+    ln.add_argument("--set", action="append", metavar="NAME=VALUE", help="parameter update, repeatable")
+    ln.add_argument("--command", default=None, metavar="MODE=V1,V2", help="command to stream, e.g. onboard=0.5,0.3")
+    ln.add_argument("--duration", type=float, default=10.0, metavar="S", help="how long to run (default 10 s)")
+    ln.add_argument("--interval", type=float, default=0.05, metavar="S",
+                    help="command/heartbeat interval, below the NXT's link timeout (default 0.05 s)")
+    ln.add_argument("--keep-running", action="store_true", help="do not send STOP at the end")
+    ln.set_defaults(func=_link)

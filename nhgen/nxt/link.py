@@ -1,0 +1,202 @@
+"""The host end of the NXT link (pyserial: /dev/rfcomm0, loop://, socket://, a pty, ...).
+
+Rules the host keeps (docs/nxt.md):
+
+* every message gets a fresh sequence number, also across reconnects; a
+  message is never sent twice (a lost command is superseded by the next one);
+* on (re)connect the host sends HELLO; the NXT answers with telemetry carrying
+  the last sequence number it accepted, and the host continues above it;
+* a parameter update is confirmed by the ``param_seq`` field of telemetry; if
+  it is not confirmed in time the update is sent again as a *new* message;
+* gaps in the NXT's telemetry sequence numbers are counted and reported.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..errors import NhgenError
+from . import protocol as P
+
+
+class LinkError(NhgenError):
+    """The port cannot be opened or the link failed."""
+
+
+def default_port_factory(url: str):
+    import serial
+
+    try:
+        return serial.serial_for_url(url, baudrate=115200, timeout=0, write_timeout=1.0)
+    except (serial.SerialException, ValueError, OSError) as exc:
+        raise LinkError(f"--port {url}: cannot open: {exc}") from None
+
+
+def load_manifest(app_or_json: str | Path | dict) -> dict:
+    """The link manifest of an app: a dict, an nhgen_app.json, or an app name / .toml."""
+    if isinstance(app_or_json, dict):
+        return app_or_json
+    p = Path(app_or_json)
+    if p.suffix == ".json":
+        try:
+            return json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"cannot read app manifest {p}: {exc}") from None
+    from .app import load_app
+
+    return load_app(app_or_json).manifest()
+
+
+@dataclass
+class SentRecord:
+    seq: int
+    mtype: int
+    time: float
+
+
+@dataclass
+class Link:
+    url: str
+    manifest: dict
+    port_factory: Callable = default_port_factory
+    hello_timeout: float = 1.0
+    seq: int = 0
+    sent: list[SentRecord] = field(default_factory=list)
+    telemetry: list[P.Telemetry] = field(default_factory=list)
+    gaps: int = 0
+    gap_events: list[tuple[int, int]] = field(default_factory=list)
+    reconnects: int = 0
+    bad_frames: int = 0
+
+    def __post_init__(self):
+        self.port = None
+        self.decoder = P.FrameDecoder()
+        self._last_tel_seq: int | None = None
+        self._params = {p["name"]: p["index"] for p in self.manifest["params"]}
+        self._modes = {m["name"]: m for m in self.manifest["modes"]}
+
+    # ---------------------------------------------------------------- connection
+    def open(self) -> "Link":
+        self.port = self.port_factory(self.url)
+        self.decoder = P.FrameDecoder()
+        self._send(P.HELLO)
+        deadline = time.monotonic() + self.hello_timeout
+        while time.monotonic() < deadline:
+            for t in self.poll():
+                self.seq = max(self.seq, t.last_rx_seq)
+                return self
+            time.sleep(0.002)
+        return self   # no answer yet: keep going, the NXT rejects nothing new we send
+
+    def close(self) -> None:
+        if self.port is not None:
+            try:
+                self.port.close()
+            except Exception:  # pragma: no cover - closing a vanished port
+                pass
+        self.port = None
+
+    def reconnect(self, attempts: int = 20, delay: float = 0.05) -> None:
+        self.close()
+        last = None
+        for _ in range(attempts):
+            try:
+                self.open()
+                self.reconnects += 1
+                return
+            except LinkError as exc:
+                last = exc
+                time.sleep(delay)
+        raise LinkError(f"--port {self.url}: reconnect failed: {last}")
+
+    def __enter__(self):
+        return self.open()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---------------------------------------------------------------- sending
+    def _send(self, mtype: int, body: bytes = b"") -> int:
+        if self.port is None:
+            raise LinkError(f"--port {self.url}: not open")
+        self.seq += 1
+        data = P.frame(P.encode_payload(mtype, self.seq, body))
+        self.sent.append(SentRecord(self.seq, mtype, time.monotonic()))
+        try:
+            self.port.write(data)
+        except Exception as exc:
+            raise LinkError(f"--port {self.url}: write failed: {exc}") from None
+        return self.seq
+
+    def command(self, mode: str, values) -> int:
+        m = self._modes.get(mode)
+        if m is None:
+            raise LinkError(f"unknown mode {mode!r} (modes: {', '.join(self._modes)})")
+        values = list(values)
+        if len(values) != len(m["sets"]):
+            raise LinkError(f"mode {mode} takes {len(m['sets'])} values ({', '.join(m['sets'])})")
+        return self._send(P.COMMAND, P.command_body(m["id"], values))
+
+    def heartbeat(self) -> int:
+        return self._send(P.HEARTBEAT)
+
+    def stop(self) -> int:
+        return self._send(P.STOP)
+
+    def param_updates(self, assignments: dict[str, float]) -> list[tuple[int, float]]:
+        out = []
+        for name, value in assignments.items():
+            if name not in self._params:
+                raise LinkError(f"--set {name}: unknown parameter (known: {', '.join(self._params)})")
+            out.append((self._params[name], float(value)))
+        return out
+
+    def set_params(self, assignments: dict[str, float], timeout: float = 0.5, tries: int = 3) -> int:
+        """Send a parameter update and wait for the NXT to confirm it; returns the confirmed seq."""
+        updates = self.param_updates(assignments)
+        for _ in range(tries):
+            seq = self._send(P.PARAM_SET, P.param_body(updates))
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                for t in self.poll():
+                    if t.param_seq >= seq:
+                        return seq
+                time.sleep(0.002)
+        raise LinkError(f"parameter update not confirmed after {tries} tries")
+
+    # ---------------------------------------------------------------- receiving
+    def poll(self) -> list[P.Telemetry]:
+        if self.port is None:
+            return []
+        try:
+            n = getattr(self.port, "in_waiting", 0)
+            data = self.port.read(n or 1)
+        except Exception as exc:
+            raise LinkError(f"--port {self.url}: read failed: {exc}") from None
+        out = []
+        for payload in self.decoder.feed(data or b""):
+            try:
+                mtype, seq, body = P.decode_payload(payload)
+                if mtype != P.TELEMETRY:
+                    raise P.ProtocolError(f"unexpected message type {mtype:#x}")
+                t = P.parse_telemetry(seq, body, len(self.manifest["motors"]), self.manifest["telemetry"])
+            except P.ProtocolError:
+                self.bad_frames += 1
+                continue
+            if self._last_tel_seq is not None and seq > self._last_tel_seq + 1:
+                self.gaps += seq - self._last_tel_seq - 1
+                self.gap_events.append((self._last_tel_seq, seq))
+            self._last_tel_seq = seq
+            self.telemetry.append(t)
+            out.append(t)
+        return out
+
+
+def format_telemetry(t: P.Telemetry) -> str:
+    vals = " ".join(f"{k}={v:+.4g}" for k, v in t.values.items())
+    state = "run" if t.running else f"stopped ({t.reason})"
+    return (f"[{t.time_ms / 1000:9.3f}s #{t.seq}] {state} mode={t.mode} pwm={list(t.pwm)} law={t.law_status} "
+            f"rx ok/crc/seq={t.rx_ok}/{t.rx_corrupt}/{t.rx_seq_err} txdrop={t.tx_dropped} {vals}")

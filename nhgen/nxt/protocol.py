@@ -1,0 +1,148 @@
+"""The nhgen NXT link protocol, host side (the NXT side is templates/nxt/nh_proto.c).
+
+Framing is ECRobot's Bluetooth packet: ``[len & 0xff, len >> 8]`` then ``len``
+payload bytes, at most 126 towards the NXT (``ecrobot_read_bt_packet``) and 254
+from it.  A payload is one message::
+
+    off  size  field
+    0    1     version (1)
+    1    1     type
+    2    4     sequence number, u32 LE (host and NXT count separately)
+    6    n     body
+    6+n  2     CRC-16/CCITT-FALSE of bytes 0..5+n, LE
+
+The byte layout of every body is in docs/nxt.md.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+VERSION = 1
+HEADER = 6
+OVERHEAD = 8
+MAX_TO_NXT = 126
+MAX_FROM_NXT = 254
+
+HELLO = 0x01
+HEARTBEAT = 0x02
+COMMAND = 0x10
+STOP = 0x11
+PARAM_SET = 0x20
+TELEMETRY = 0x81
+
+STOP_REASONS = {
+    0: "none",
+    1: "not started",
+    2: "link timeout",
+    3: "corrupt frame",
+    4: "out-of-order frame",
+    5: "host stop",
+    6: "bad message",
+    7: "law non-finite",
+}
+
+
+class ProtocolError(ValueError):
+    """A malformed frame or message."""
+
+
+def crc16(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF); crc16(b"123456789") == 0x29B1."""
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+            crc &= 0xFFFF
+    return crc
+
+
+def encode_payload(mtype: int, seq: int, body: bytes = b"") -> bytes:
+    head = struct.pack("<BBI", VERSION, mtype, seq & 0xFFFFFFFF) + body
+    return head + struct.pack("<H", crc16(head))
+
+
+def frame(payload: bytes, limit: int = MAX_TO_NXT) -> bytes:
+    if len(payload) > limit:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {limit}")
+    return struct.pack("<H", len(payload)) + payload
+
+
+def decode_payload(payload: bytes) -> tuple[int, int, bytes]:
+    """(type, seq, body) of a well-formed payload; ProtocolError otherwise."""
+    if len(payload) < OVERHEAD:
+        raise ProtocolError("short payload")
+    if crc16(payload[:-2]) != struct.unpack_from("<H", payload, len(payload) - 2)[0]:
+        raise ProtocolError("CRC mismatch")
+    if payload[0] != VERSION:
+        raise ProtocolError(f"protocol version {payload[0]}")
+    return payload[1], struct.unpack_from("<I", payload, 2)[0], payload[HEADER:-2]
+
+
+class FrameDecoder:
+    """Splits a byte stream into payloads; resynchronises on a bad header."""
+
+    def __init__(self, limit: int = MAX_FROM_NXT):
+        self.buf = bytearray()
+        self.limit = limit
+        self.resyncs = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        self.buf += data
+        out = []
+        while len(self.buf) >= 2:
+            n = self.buf[0] | (self.buf[1] << 8)
+            if n < OVERHEAD or n > self.limit:
+                del self.buf[0]
+                self.resyncs += 1
+                continue
+            if len(self.buf) < 2 + n:
+                break
+            out.append(bytes(self.buf[2:2 + n]))
+            del self.buf[:2 + n]
+        return out
+
+
+# ---------------------------------------------------------------- message bodies
+def command_body(mode_id: int, values) -> bytes:
+    return struct.pack("<B", mode_id) + b"".join(struct.pack("<f", float(v)) for v in values)
+
+
+def param_body(updates: list[tuple[int, float]]) -> bytes:
+    return struct.pack("<B", len(updates)) + b"".join(struct.pack("<Bf", i, float(v)) for i, v in updates)
+
+
+@dataclass
+class Telemetry:
+    """One TELEMETRY message (body layout in docs/nxt.md)."""
+
+    seq: int
+    time_ms: int
+    last_rx_seq: int
+    param_seq: int
+    control_ms: int
+    running: bool
+    stop_reason: int
+    law_status: int
+    mode: int
+    rx_ok: int
+    rx_corrupt: int
+    rx_seq_err: int
+    tx_dropped: int
+    pwm: tuple[int, ...]
+    values: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def reason(self) -> str:
+        return STOP_REASONS.get(self.stop_reason, f"reason {self.stop_reason}")
+
+
+def parse_telemetry(seq: int, body: bytes, n_motors: int, names: list[str]) -> Telemetry:
+    need = 28 + n_motors + 4 * len(names)
+    if len(body) != need:
+        raise ProtocolError(f"telemetry body of {len(body)} bytes, expected {need}")
+    t, last, pseq, cms, st, rs, ls, md, ok, cor, se, txd = struct.unpack_from("<IIIIBBBBHHHH", body, 0)
+    pwm = struct.unpack_from(f"<{n_motors}b", body, 28)
+    vals = struct.unpack_from(f"<{len(names)}f", body, 28 + n_motors)
+    return Telemetry(seq, t, last, pseq, cms, bool(st), rs, ls, md, ok, cor, se, txd, tuple(pwm),
+                     dict(zip(names, vals)))
