@@ -53,6 +53,12 @@ def param_fields(bundle: Bundle) -> dict:
     return fields
 
 
+def out_name(f: FlatFunction, o) -> str:
+    """C name of an output array: the output's name, suffixed if an input argument has it."""
+    clash = {a.name for a in f.inputs} | set(f.names.values())
+    return o.spec.name + "_out" if o.spec.name in clash else o.spec.name
+
+
 def _wrap_and(items: list[str], indent: str) -> str:
     text = " & ".join(items)
     return "\n".join(textwrap.wrap(text, 96, subsequent_indent=indent, break_long_words=False,
@@ -73,7 +79,7 @@ def _c_function(f: FlatFunction, bundle: Bundle, cfg: CConfig, fields: dict, nam
             for k, s in enumerate(a.symbols):
                 locals_.append(f"const float {f.names[s]} = {a.name}[{k}];")
     for o in f.outputs:
-        params.append(f"float {o.spec.name}[{len(o.exprs)}]")
+        params.append(f"float {out_name(f, o)}[{len(o.exprs)}]")
     body = []
     for s in f.statements:
         t = pr._print(s.target)
@@ -85,9 +91,10 @@ def _c_function(f: FlatFunction, bundle: Bundle, cfg: CConfig, fields: dict, nam
     outs, checks, fallback = [], [], []
     for o in f.outputs:
         for k, e in enumerate(o.exprs):
-            outs.append(f"{o.spec.name}[{k}] = {pr._print(e)};")
-            checks.append(f"nh_isfinitef({o.spec.name}[{k}])")
-            fallback.append(f"{o.spec.name}[{k}] = {pr._lit(o.fallback[k])};")
+            on = out_name(f, o)
+            outs.append(f"{on}[{k}] = {pr._print(e)};")
+            checks.append(f"nh_isfinitef({on}[{k}])")
+            fallback.append(f"{on}[{k}] = {pr._lit(o.fallback[k])};")
     in_checks = [f"nh_isfinitef({f.names[s]})" for s in f.spec.input_symbols]
     return dict(
         cname=names["functions"][f.name],

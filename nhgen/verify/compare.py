@@ -1,0 +1,377 @@
+"""Every generated function, every backend, against SymPy's own evaluation.
+
+Reference: ``sympy.lambdify(..., modules="numpy")`` of the *spec's* expressions
+(no CSE, none of nhgen's printers; ``guard``/``sat``/``spow`` evaluate through
+their own ``_numpycode``), in float64.  The reference status is SINGULAR where
+any guarded denominator of the spec has ``|d| < eps`` and NONFINITE where an
+input or a reference output is not finite (outputs then the safe values).
+
+Random points: every input symbol uniformly in ``FunctionSpec.ranges``; a
+parameter without a range in ``nominal +- 5 %``; anything else in
+``DEFAULT_RANGE``.  Points are rounded to float32 first so that float and
+double backends see identical inputs.
+
+Tolerances, per output component j with scale_j = max(1, max |ref_j|):
+
+* double backends (numpy scalar, numpy batched, CasADi):
+  ``|x - ref| <= 1e-9 |ref| + 1e-10 scale_j``;
+* float backends (C on the host, C on ARMv4T, float32 mirror):
+  ``|x - ref| <= 5e-5 |ref| + 1e-5 scale_j``, and the C results must be
+  bit-identical to the float32 mirror.
+
+Status codes must be identical to the reference in the double backends; for
+float backends, identical to the mirror everywhere and to the reference except
+where a guard is on its boundary (``| |d| - eps | < 1e-3 eps``, counted).
+"""
+from __future__ import annotations
+
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from .. import GENERATED_DIR
+from ..codegen import load_casadi, load_mirror, load_numpy
+from ..codegen.spec import STATUS_NONFINITE, STATUS_SINGULAR, Bundle, FunctionSpec
+from ..symbolic.functions import guards_in
+from ..codegen.expr import fallback_values
+
+DEFAULT_RANGE = (-1.0, 1.0)
+PARAM_SPREAD = 0.05
+DOUBLE_RTOL, DOUBLE_FLOOR = 1e-9, 1e-10
+FLOAT_RTOL, FLOAT_FLOOR = 5e-5, 1e-5
+BORDER = 1e-3
+
+
+def symbol_ranges(spec: FunctionSpec) -> list[tuple[float, float]]:
+    out = []
+    for a in spec.inputs:
+        for i, s in enumerate(a.symbols):
+            if s in spec.ranges:
+                lo, hi = spec.ranges[s]
+            elif a.is_parameters and a.nominal is not None:
+                v = a.nominal[i]
+                lo, hi = v - PARAM_SPREAD * abs(v), v + PARAM_SPREAD * abs(v)
+            else:
+                lo, hi = DEFAULT_RANGE
+            out.append((float(lo), float(hi)))
+    return out
+
+
+def sample(spec: FunctionSpec, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, number of input symbols) float64 array of float32-representable points."""
+    r = np.array(symbol_ranges(spec)).reshape(-1, 2)
+    x = rng.uniform(r[:, 0], r[:, 1], size=(n, len(r)))
+    return x.astype(np.float32).astype(np.float64)
+
+
+def split_args(spec: FunctionSpec, X: np.ndarray) -> list[np.ndarray]:
+    out, i = [], 0
+    for a in spec.inputs:
+        k = len(a.symbols)
+        out.append(X[:, i:i + k])
+        i += k
+    return out
+
+
+@dataclass
+class Reference:
+    outputs: list[np.ndarray]        # one (N, m) array per output
+    status: np.ndarray               # (N,)
+    border: np.ndarray               # (N,) bool: a guard on its boundary
+
+
+def reference(spec: FunctionSpec, X: np.ndarray) -> Reference:
+    syms = spec.input_symbols
+    n = X.shape[0]
+    cols = [X[:, i] for i in range(X.shape[1])]
+    outs = []
+    with np.errstate(all="ignore"):
+        for o in spec.outputs:
+            f = sp.lambdify(syms, list(o.exprs), modules="numpy")
+            vals = f(*cols)
+            outs.append(np.stack([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in vals], axis=-1))
+        status = np.zeros(n, dtype=np.int64)
+        border = np.zeros(n, dtype=bool)
+        gs = []
+        for o in spec.outputs:
+            for e in o.exprs:
+                for g in guards_in(e):
+                    if g not in gs:
+                        gs.append(g)
+        for g in gs:
+            d = np.broadcast_to(np.asarray(sp.lambdify(syms, g.args[0], modules="numpy")(*cols), float), (n,))
+            eps = np.broadcast_to(np.asarray(sp.lambdify(syms, g.args[1], modules="numpy")(*cols), float), (n,))
+            status[~(np.abs(d) >= eps)] = STATUS_SINGULAR
+            border |= np.abs(np.abs(d) - eps) < BORDER * np.abs(eps)
+        ok = np.isfinite(X).all(axis=1)
+        for v in outs:
+            ok &= np.isfinite(v).all(axis=1)
+        status[~ok] = STATUS_NONFINITE
+        for j, o in enumerate(spec.outputs):
+            v = np.array(outs[j])
+            v[~ok] = fallback_values(o)
+            outs[j] = v
+    return Reference(outs, status, border)
+
+
+@dataclass
+class BackendResult:
+    backend: str
+    max_rel: float = 0.0      # max |x-ref| / (|ref| + floor/rtol) style figure, see worst()
+    max_abs: float = 0.0
+    failures: int = 0
+    status_mismatch: int = 0
+    bit_mismatch: int | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.failures == 0 and self.status_mismatch == 0 and not self.bit_mismatch
+
+
+def compare_values(name, outs, status, ref: Reference, double: bool, check_border=True) -> BackendResult:
+    rtol, floor = (DOUBLE_RTOL, DOUBLE_FLOOR) if double else (FLOAT_RTOL, FLOAT_FLOOR)
+    res = BackendResult(name)
+    for got, want in zip(outs, ref.outputs):
+        got = np.asarray(got, dtype=np.float64)
+        scale = np.maximum(1.0, np.max(np.abs(want), axis=0))
+        err = np.abs(got - want)
+        tol = rtol * np.abs(want) + floor * scale
+        bad = ~(err <= tol)
+        res.failures += int(bad.any(axis=1).sum())
+        with np.errstate(all="ignore"):
+            rel = np.where(np.abs(want) > 0, err / np.abs(want), err)
+        res.max_abs = max(res.max_abs, float(np.nanmax(err)) if err.size else 0.0)
+        # relative error where the reference is not near zero (|ref| > 1e-3 scale_j)
+        sig = np.abs(want) > 1e-3 * scale
+        res.max_rel = max(res.max_rel, float(np.nanmax(np.where(sig, rel, 0.0))) if err.size else 0.0)
+    st = np.asarray(status)
+    mism = st != ref.status
+    if not double and check_border:
+        nb = int((mism & ref.border).sum())
+        if nb:
+            res.notes.append(f"{nb} status difference(s) on a guard boundary (float rounding)")
+        mism &= ~ref.border
+    res.status_mismatch = int(mism.sum())
+    return res
+
+
+def bits_equal(a_list, b_list) -> int:
+    """Number of rows whose float32 bit patterns differ."""
+    bad = None
+    for a, b in zip(a_list, b_list):
+        ua = np.asarray(a, dtype=np.float32).view(np.uint32)
+        ub = np.asarray(b, dtype=np.float32).view(np.uint32)
+        row = (ua != ub).any(axis=1)
+        bad = row if bad is None else (bad | row)
+    return int(bad.sum()) if bad is not None else 0
+
+
+# ------------------------------------------------------------- backends ---
+def eval_scalar(mod, spec, X):
+    f = getattr(mod, spec.name)
+    args = split_args(spec, X)
+    n = X.shape[0]
+    outs = [np.empty((n, len(o.exprs))) for o in spec.outputs]
+    status = np.empty(n, dtype=np.int64)
+    lists = [a.tolist() for a in args]
+    for i in range(n):
+        r = f(*[lst[i] for lst in lists])
+        for j in range(len(outs)):
+            outs[j][i] = r[j]
+        status[i] = r[-1]
+    return outs, status
+
+
+def eval_batch(mod, spec, X):
+    r = getattr(mod, spec.name)(*split_args(spec, X))
+    return list(r[:-1]), np.asarray(r[-1])
+
+
+def eval_casadi(mod, spec, X):
+    F = getattr(mod, spec.name)
+    n = X.shape[0]
+    Fm = F.map(n)
+    r = Fm(*[a.T for a in split_args(spec, X)])
+    r = r if isinstance(r, (list, tuple)) else [r]
+    outs = [np.asarray(v).reshape(len(o.exprs), n).T for v, o in zip(r[:-1], spec.outputs)]
+    return outs, np.asarray(r[-1]).reshape(n).astype(np.int64)
+
+
+def harness_lines(spec_index: int, spec: FunctionSpec, X: np.ndarray) -> list[str]:
+    bits = X.astype(np.float32).view(np.uint32)
+    return [f"{spec_index} " + " ".join(f"{b:08x}" for b in row) for row in bits]
+
+
+def parse_harness(lines: list[str], spec: FunctionSpec):
+    n = len(lines)
+    widths = [len(o.exprs) for o in spec.outputs]
+    status = np.empty(n, dtype=np.int64)
+    words = np.empty((n, sum(widths)), dtype=np.uint32)
+    for i, line in enumerate(lines):
+        parts = line.split()
+        status[i] = int(parts[0])
+        words[i] = [int(p, 16) for p in parts[1:]]
+    vals = words.view(np.float32)
+    outs, c = [], 0
+    for w in widths:
+        outs.append(vals[:, c:c + w])
+        c += w
+    return outs, status
+
+
+# ---------------------------------------------------------------- C build ---
+def build_c(bundle: Bundle, root: Path, work: Path, target: str) -> Path:
+    """Compile the bundle's generated C and the harness for ``target`` ('host' or 'arm')."""
+    from ..codegen.backends.c.render import c_names
+    from ..codegen.render import flatten_bundle, jinja_env
+    from . import arm
+
+    flats = flatten_bundle(bundle)
+    from ..codegen.backends.c.render import _c_function, param_fields
+    from ..codegen.backends.c import default_config
+    from ..codegen.backends.numpy.render import _function_context
+
+    names = c_names(bundle)
+    fields = param_fields(bundle)
+    funcs = []
+    for f in flats:
+        ctx = _function_context(f)
+        ctx["c"] = _c_function(f, bundle, default_config(), fields, names)
+        inputs, call = [], []
+        for a in f.inputs:
+            if a.is_parameters:
+                inputs.append(dict(params=True, name="a_" + a.name, fields=[fields[s] for s in a.symbols]))
+                call.append("&a_" + a.name)
+            else:
+                inputs.append(dict(params=False, name="a_" + a.name, n=len(a.symbols)))
+                call.append("a_" + a.name)
+        outputs = [("o_" + o.spec.name, len(o.exprs)) for o in f.outputs]
+        call += [n for n, _ in outputs]
+        ctx["harness"] = dict(inputs=inputs, outputs=outputs, call=", ".join(call))
+        funcs.append(ctx)
+    text = jinja_env().get_template("c/harness.c.jinja").render(bundle=bundle, functions=funcs, names=names)
+    work.mkdir(parents=True, exist_ok=True)
+    h = work / f"harness_{bundle.model}_{bundle.name}.c"
+    h.write_text(text)
+    cdir = root / bundle.model / "c"
+    inc = [str(cdir), str(root / "c_common")]
+    objs = arm.compile_objects([cdir / f"{bundle.name}.c", h], inc, work, target)
+    exe = work / f"harness_{bundle.model}_{bundle.name}.{target}"
+    return arm.link(objs, exe, target)
+
+
+def run_c(exe: Path, bundle: Bundle, samples: dict, target: str) -> dict:
+    from . import arm
+
+    lines = []
+    for i, f in enumerate(bundle.functions):
+        lines += harness_lines(i, f, samples[f.name])
+    out = arm.run(exe, "\n".join(lines) + "\n", target)
+    res, c = {}, 0
+    for f in bundle.functions:
+        n = samples[f.name].shape[0]
+        res[f.name] = parse_harness(out[c:c + n], f)
+        c += n
+    return res
+
+
+# ------------------------------------------------------------- top level ---
+def special_points(spec: FunctionSpec, X: np.ndarray) -> np.ndarray:
+    """Extra rows: a NaN and an inf in each argument (first row as the base point)."""
+    rows = []
+    base = X[0]
+    for j in range(min(X.shape[1], 64)):
+        for v in (np.nan, np.inf, -np.inf):
+            r = base.copy()
+            r[j] = v
+            rows.append(r)
+    return np.array(rows)
+
+
+def verify_bundle(bundle: Bundle, root: Path | None = None, points: int = 1000, arm: bool = True,
+                  seed: int = 0, work: Path | None = None, host_c: bool = True,
+                  extra: dict | None = None) -> dict:
+    """{function: {backend: BackendResult}} for one bundle whose code is under ``root``."""
+    root = Path(root) if root else GENERATED_DIR
+    rng = np.random.default_rng(seed)
+    samples = {}
+    for f in bundle.functions:
+        X = sample(f, points, rng)
+        parts = [X, special_points(f, X)]
+        if extra and f.name in extra:
+            parts.append(np.asarray(extra[f.name], dtype=np.float32).astype(np.float64))
+        samples[f.name] = np.vstack(parts)
+    scal = load_numpy(bundle.model, bundle.name, root=root)
+    bat = load_numpy(bundle.model, bundle.name, batch=True, root=root)
+    cas = load_casadi(bundle.model, bundle.name, root=root)
+    mir = load_mirror(bundle.model, bundle.name, root=root)
+    report = {}
+    mirror_out = {}
+    refs = {}
+    for f in bundle.functions:
+        X = samples[f.name]
+        ref = refs[f.name] = reference(f, X)
+        r = {}
+        r["numpy"] = compare_values("numpy", *eval_scalar(scal, f, X), ref, True)
+        r["numpy_batch"] = compare_values("numpy_batch", *eval_batch(bat, f, X), ref, True)
+        r["casadi"] = compare_values("casadi", *eval_casadi(cas, f, X), ref, True)
+        mo = eval_batch(mir, f, X)
+        mirror_out[f.name] = mo
+        r["float32_mirror"] = compare_values("float32_mirror", *mo, ref, False)
+        report[f.name] = r
+    targets = (["host"] if host_c else []) + (["arm"] if arm else [])
+    with tempfile.TemporaryDirectory(prefix="nhgen-verify-") as tmp:
+        w = Path(work) if work else Path(tmp)
+        for t in targets:
+            exe = build_c(bundle, root, w, t)
+            got = run_c(exe, bundle, samples, t)
+            name = "c_host" if t == "host" else "c_armv4t"
+            for f in bundle.functions:
+                res = compare_values(name, *got[f.name], refs[f.name], False)
+                res.bit_mismatch = bits_equal(got[f.name][0], mirror_out[f.name][0])
+                res.bit_mismatch += int((got[f.name][1] != mirror_out[f.name][1]).sum())
+                if t == "arm":
+                    from . import arm as armmod
+                    res.notes.append(f"Tag_CPU_arch {armmod.cpu_arch(exe)}")
+                report[f.name][name] = res
+    return report
+
+
+def format_report(bundle: Bundle, report: dict, n: int) -> list[str]:
+    lines = []
+    for fname, per in report.items():
+        for b, r in per.items():
+            flag = "ok  " if r.ok else "FAIL"
+            bits = "" if r.bit_mismatch is None else f", {r.bit_mismatch} bit diffs vs mirror"
+            notes = ("; " + "; ".join(r.notes)) if r.notes else ""
+            lines.append(f"{flag} {bundle.model}/{bundle.name}/{fname} {b:15s} max rel {r.max_rel:.2e}, "
+                         f"max abs {r.max_abs:.2e}, {r.failures} out of tolerance, "
+                         f"{r.status_mismatch} status diffs{bits} ({n} points){notes}")
+    return lines
+
+
+def verify_cli(models, all_models=False, points=1000, arm=True, seed=0) -> int:
+    from ..codegen.derive import resolve_models
+    from ..laws import registry
+
+    names = resolve_models(list(models), all_models)
+    reg = registry()
+    if arm:
+        from . import arm as armmod
+        for tool in (armmod.ARM_CC, armmod.QEMU):
+            armmod.need(tool)
+    failed = 0
+    for m in names:
+        for bname, fn in reg[m].items():
+            bundle = fn()
+            rep = verify_bundle(bundle, points=points, arm=arm, seed=seed)
+            for line in format_report(bundle, rep, points):
+                print(line)
+                failed += line.startswith("FAIL")
+    sys.stdout.flush()
+    return 1 if failed else 0
