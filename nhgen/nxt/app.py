@@ -46,12 +46,12 @@ class AppError(NhgenError):
 class Call:
     name: str
     function: str
-    params: str
-    inputs: list[list[str]]
+    #: in the generated C's order: a list of variables is a ``const float[]``
+    #: argument, a string names a parameter block passed by pointer
+    inputs: list
     outputs: list[list[str]]
     modes: list[str]
     always: bool
-    integrate: list[tuple[str, str]]
 
 
 @dataclass
@@ -76,6 +76,7 @@ class App:
     drive: dict
     motors: list[dict]
     telemetry: list[str]
+    settable_vars: list[str] = field(default_factory=list)
     raw: dict = field(repr=False, default_factory=dict)
 
     # ---- derived tables shared by the C templates and the Python host ----
@@ -83,12 +84,13 @@ class App:
     def param_table(self) -> list[dict]:
         """Settable parameters, in the index order used by PARAM_SET."""
         fields: list[tuple[str, str]] = [(p["var"], f) for p in self.params for f, _ in p["fields"]]
+        fields += [("V", v) for v in self.settable_vars]
         counts: dict[str, int] = {}
         for _, f in fields:
             counts[f] = counts.get(f, 0) + 1
         table = [
             {"name": f if counts[f] == 1 else f"{var}.{f}", "lvalue": f"{var}.{f}",
-             "default": dict(next(p for p in self.params if p["var"] == var)["fields"])[f]}
+             "default": self._default(var, f)}
             for var, f in fields
         ]
         if self.drive["kind"] == "speed_loop":
@@ -96,6 +98,11 @@ class App:
                 table.append({"name": f"speed_{k}", "lvalue": f"nh_speed_{k}",
                               "default": self.drive["speed_loop"][k]})
         return table
+
+    def _default(self, var: str, f: str) -> float:
+        if var == "V":
+            return next(v["init"] for v in self.vars if v["name"] == f)
+        return dict(next(p for p in self.params if p["var"] == var)["fields"])[f]
 
     @property
     def mode_ids(self) -> dict[str, int]:
@@ -271,7 +278,10 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
         on_start = [(k, v) for k, v in m.get("on_start", {}).items()]
         for k, v in on_start:
             _vars([k, v], f"mode[{i}].on_start.{k}")
-        modes.append({"name": mname, "id": mid, "sets": sets, "on_start": on_start})
+        integ = [(k, v) for k, v in m.get("integrate", {}).items()]
+        for k, v in integ:
+            _vars([k, v], f"mode[{i}].integrate.{k}")
+        modes.append({"name": mname, "id": mid, "sets": sets, "on_start": on_start, "integrate": integ})
     if not modes:
         raise ModelError(file, "mode", "an app needs at least one command mode")
     if len({m["id"] for m in modes}) != len(modes) or len({m["name"] for m in modes}) != len(modes):
@@ -288,19 +298,20 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
             for j, n in enumerate(cm):
                 if n not in mode_names:
                     raise ModelError(file, f"{where}modes[{j}]", f"unknown mode {n!r}")
-        pv = _req(c, "params", str, file, where)
-        if pv not in pvars:
-            raise ModelError(file, f"{where}params", f"unknown parameter block {pv!r}")
-        integ = [(k, v) for k, v in c.get("integrate", {}).items()]
-        for k, v in integ:
-            _vars([k, v], f"{where}integrate.{k}")
+        inputs = []
+        for j, x in enumerate(_req(c, "inputs", list, file, where)):
+            if isinstance(x, str):
+                if x not in pvars:
+                    raise ModelError(file, f"{where}inputs[{j}]", f"unknown parameter block {x!r}")
+                inputs.append(x)
+            else:
+                inputs.append(_vars(x, f"{where}inputs[{j}]"))
         calls.append(Call(
             name=_ident(_req(c, "name", str, file, where), file, where + "name"),
             function=_ident(_req(c, "function", str, file, where), file, where + "function"),
-            params=pv,
-            inputs=[_vars(x, f"{where}inputs[{j}]") for j, x in enumerate(_req(c, "inputs", list, file, where))],
+            inputs=inputs,
             outputs=[_vars(x, f"{where}outputs[{j}]") for j, x in enumerate(_req(c, "outputs", list, file, where))],
-            modes=[] if always else list(cm), always=always, integrate=integ))
+            modes=[] if always else list(cm), always=always))
 
     d = raw.get("drive")
     if not isinstance(d, dict):
@@ -312,9 +323,9 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
             port = w.get("port")
             if port not in PORTS:
                 raise ModelError(file, f"drive.wheel[{j}].port", f"{port!r} is not one of A, B, C")
-            _vars([w.get("measured"), w.get("setpoint")], f"drive.wheel[{j}]")
+            _vars([w.get("measured"), w.get("setpoint"), w.get("increment")], f"drive.wheel[{j}]")
             motors.append({"port": port, "port_macro": PORTS[port], "measured": w["measured"],
-                           "setpoint": w["setpoint"]})
+                           "setpoint": w["setpoint"], "increment": w["increment"]})
         sl = d.get("speed_loop", {})
         drive = {"kind": kind, "speed_loop": {k: float(_req(sl, k, float, file, "drive.speed_loop."))
                                               for k in ("ff", "kp", "ki", "alpha")}}
@@ -348,7 +359,8 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
     if len(tel) > MAX_TELEMETRY_FLOATS:
         raise ModelError(file, "telemetry", f"at most {MAX_TELEMETRY_FLOATS} floats fit a telemetry packet")
 
-    return App(name=name, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
+    settable = _vars(a.get("settable_vars", []), "app.settable_vars")
+    return App(name=name, settable_vars=settable, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
                telemetry_period_ms=tele, link_timeout_ms=timeout, bt_pin=pin, stacks=stacks, timing=timing,
                bundles=bundles, params=params, vars=vars_, calls=calls, modes=modes, drive=drive,
                motors=motors, telemetry=tel, raw=raw)
@@ -423,13 +435,22 @@ def _check_functions(app: App, cfiles: dict[str, str]) -> None:
         if not m:
             raise AppError(f"{app.source}: call {c.name}: {c.function} is not declared in the controller headers")
         nargs = len([x for x in m.group(1).split(",") if x.strip()])
-        want = 1 + len(c.inputs) + len(c.outputs)
+        want = len(c.inputs) + len(c.outputs)
         if nargs != want:
             raise AppError(f"{app.source}: call {c.name}: {c.function} takes {nargs} arguments, "
-                           f"the description gives {want} (params, {len(c.inputs)} inputs, {len(c.outputs)} outputs)")
+                           f"the description gives {want} ({len(c.inputs)} inputs, {len(c.outputs)} outputs)")
     for p in app.params:
-        if not re.search(r"\b" + re.escape(p["type"]) + r"\b", headers):
+        m = re.search(r"typedef\s+struct\s*\{([^}]*)\}\s*" + re.escape(p["type"]) + r"\s*;", headers)
+        if not m:
             raise AppError(f"{app.source}: params.{p['var']}: type {p['type']} is not defined in the controller headers")
+        have = re.findall(r"float\s+(\w+)\s*;", m.group(1))
+        given = [f for f, _ in p["fields"]]
+        missing = [f for f in have if f not in given]
+        extra = [f for f in given if f not in have]
+        if missing or extra:
+            raise AppError(f"{app.source}: params.{p['var']}: {p['type']} has fields {', '.join(have)}"
+                           + (f"; missing {', '.join(missing)}" if missing else "")
+                           + (f"; unknown {', '.join(extra)}" if extra else ""))
 
 
 # --------------------------------------------------------------------------- rendering
