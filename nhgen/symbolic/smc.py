@@ -54,7 +54,7 @@ from .functions import guard, sat, spow
 CONTROLLERS_DIR = MODELS_DIR / "controllers"
 
 TOP_KEYS = {"controller", "gains", "definitions", "derivatives", "integrals", "exogenous",
-            "surfaces", "reaching", "solve", "uncertainty", "hybrid", "outputs"}
+            "surfaces", "reaching", "solve", "uncertainty", "hybrid", "outputs", "modes"}
 CONTROLLER_KEYS = {"name", "model", "variant", "system", "source", "description"}
 GAIN_KEYS = {"value", "interval", "unit", "description"}
 SOLVE_KEYS = {"inputs", "singular", "limits"}
@@ -63,7 +63,7 @@ LAWS = {
     "finite_time_2": {"form", "beta_phi", "beta_rate", "gamma", "derivative"},
     "boundary_layer": {"k", "phi", "scale", "eta"},
 }
-FORMS_2 = ("homogeneous", "bhat_bernstein")
+FORMS_2 = ("homogeneous", "bhat_bernstein", "bhat_bernstein_scaled")
 _INTERVAL = re.compile(r"^\s*([\(\[])\s*([^,]+?)\s*,\s*([^\]\)]+?)\s*([\)\]])\s*$")
 
 
@@ -181,8 +181,12 @@ def _spow_form(expr):
     return sp.sympify(expr).replace(is_pair, rewrite)
 
 
-def load_controller(name_or_path, overrides: Mapping[str, float] | None = None) -> Controller:
-    """Parse and validate a controller file; ``overrides`` replaces gain values (validated too)."""
+def load_controller(name_or_path, overrides: Mapping[str, float] | None = None,
+                    mode: str | None = None) -> Controller:
+    """Parse and validate a controller file; ``overrides`` replaces gain values (validated too).
+
+    ``mode`` selects the reaching laws of ``[modes.<mode>.reaching]`` instead of
+    ``[reaching]`` (a hybrid law: same surfaces, another input solve)."""
     path = resolve_controller_path(name_or_path)
     if not path.exists():
         raise ModelError(path, None, "no such controller file")
@@ -332,6 +336,11 @@ def load_controller(name_or_path, overrides: Mapping[str, float] | None = None) 
 
     # --- reaching laws
     rtab = data.get("reaching", {})
+    if mode is not None:
+        modes = data.get("modes", {})
+        if mode not in modes or "reaching" not in modes[mode]:
+            raise ModelError(file, "modes", f"no mode {mode!r} with a [modes.{mode}.reaching] table")
+        rtab = modes[mode]["reaching"]
     _check_keys(rtab, set(stab), file, "reaching")
     if not rtab:
         raise ModelError(file, "reaching", "missing: one reaching law per actuated surface")
@@ -467,6 +476,11 @@ def finite_time_2(form, s, sd, beta_phi, beta_rate, gamma):
     a = gamma / (2 - gamma)
     if form == "homogeneous":
         return -beta_phi * spow(s, a) - beta_rate * spow(sd, gamma)
+    if form == "bhat_bernstein_scaled":
+        # the unit-gain 1998 law in the time scale tau = t / T with T = beta_rate^(1/(gamma-2)):
+        # phi = s + sgn(sdot)|sdot|^(2-gamma) / (beta_rate (2-gamma)), beta_phi = beta_rate^(2/(2-gamma))
+        phi = s + spow(sd, 2 - gamma) / (beta_rate * (2 - gamma))
+        return -beta_rate ** (2 / (2 - gamma)) * spow(phi, a) - beta_rate * spow(sd, gamma)
     phi = s + spow(sd, 2 - gamma) / (2 - gamma)
     return -beta_phi * spow(phi, a) - beta_rate * spow(sd, gamma)
 

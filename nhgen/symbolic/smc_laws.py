@@ -46,9 +46,9 @@ def _ranges(model, ctl):
 
 
 @lru_cache(maxsize=8)
-def setpoint_law(path: str = "usv_setpoint"):
-    """(controller, derived law) for the setpoint file (cached)."""
-    ctl = load_controller(path)
+def setpoint_law(path: str = "usv_setpoint", mode: str | None = None):
+    """(controller, derived law) for the setpoint file (cached); ``mode="surge"`` is the hybrid surge mode."""
+    ctl = load_controller(path, mode=mode)
     return ctl, derive_smc(ctl)
 
 
@@ -58,14 +58,15 @@ def tracking_law(path: str = "usv_tracking"):
     return ctl, derive_smc(ctl)
 
 
-def setpoint_function(path: str = "usv_setpoint") -> FunctionSpec:
-    ctl, L = setpoint_law(path)
+def setpoint_function(path: str = "usv_setpoint", mode: str | None = None) -> FunctionSpec:
+    ctl, L = setpoint_law(path, mode)
     m = ctl.model
     f, T = m.u
     phys = lambda e: L.to_physical(e)  # noqa: E731
     inputs = [phys(L.physical[f]), phys(L.physical[T])]
     surf_names = ["s1", "s2", "s3", "s4"]
-    surfaces = [phys(L.surfaces[n]) for n in surf_names]
+    main = setpoint_law(path)[1]
+    surfaces = [phys(main.surfaces[n]) for n in surf_names]
     z5 = phys(ctl.states[4])
     outs = [*inputs, *surfaces, z5]
     state = Argument("state", tuple(m.x), "x, y, psi, vx, vy, omega")
@@ -75,17 +76,20 @@ def setpoint_function(path: str = "usv_setpoint") -> FunctionSpec:
     xs, ys, psis = ctl.reference
     ranges.update({xs: (-2.5, 2.5), ys: (-2.5, 2.5), psis: (-3.1, 3.1),
                    m.symbol("omega"): (0.05, 1.5)})           # away from the guarded z5 = 0
+    name, what = (("setpoint_law", "USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) "
+                   "and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)")
+                  if mode is None else
+                  ("surge_law", "USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and "
+                   "s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)"))
     return FunctionSpec(
-        "setpoint_law", (state, setp, _params_argument(m, ctl, outs)),
+        name, (state, setp, _params_argument(m, ctl, outs)),
         (Output("input", tuple(inputs), ("f", "T"),
                 "surge force and yaw moment (3.27)-(3.28), saturated at f_lim, T_lim",
                 lower=(-fmax, -tmax), upper=(fmax, tmax), safe=(0.0, 0.0)),
          Output("surfaces", tuple(surfaces), tuple(surf_names), "s1 (3.20), s2, s3 (3.23), s4 = s3dot (3.24)",
                 safe=(0.0, 0.0, 0.0, 0.0)),
          Output("pivot", (z5,), ("z5",), "z5 = omega, the pivot of the surge solve (3.26)", safe=(0.0,))),
-        "USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the "
-        "homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by "
-        "guard(z5, eps_z5)", ranges)
+        what, ranges)
 
 
 def tracking_function(path: str = "usv_tracking") -> FunctionSpec:
@@ -130,7 +134,7 @@ def tracking_function(path: str = "usv_tracking") -> FunctionSpec:
 
 @law("usv", "setpoint_smc")
 def usv_setpoint_smc() -> Bundle:
-    return Bundle("usv", "setpoint_smc", (setpoint_function(),),
+    return Bundle("usv", "setpoint_smc", (setpoint_function(), setpoint_function(mode="surge")),
                   "USV setpoint sliding-mode control, Section 3.3")
 
 
