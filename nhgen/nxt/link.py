@@ -82,7 +82,7 @@ class Link:
     def open(self) -> "Link":
         self.port = self.port_factory(self.url)
         self.decoder = P.FrameDecoder()
-        self._send(P.HELLO)
+        self._send(P.HELLO)    # HELLO always carries seq 0: it is not a numbered message
         deadline = time.monotonic() + self.hello_timeout
         while time.monotonic() < deadline:
             for t in self.poll():
@@ -122,14 +122,18 @@ class Link:
     def _send(self, mtype: int, body: bytes = b"") -> int:
         if self.port is None:
             raise LinkError(f"--port {self.url}: not open")
-        self.seq += 1
-        data = P.frame(P.encode_payload(mtype, self.seq, body))
-        self.sent.append(SentRecord(self.seq, mtype, time.monotonic()))
+        if mtype == P.HELLO:
+            seq = 0
+        else:
+            self.seq += 1
+            seq = self.seq
+        data = P.frame(P.encode_payload(mtype, seq, body))
+        self.sent.append(SentRecord(seq, mtype, time.monotonic()))
         try:
             self.port.write(data)
         except Exception as exc:
             raise LinkError(f"--port {self.url}: write failed: {exc}") from None
-        return self.seq
+        return seq
 
     def command(self, mode: str, values) -> int:
         m = self._modes.get(mode)

@@ -1,0 +1,215 @@
+"""NXT apps: generation, bad input, cross-compilation with nxtOSEK's flags, size, ARMv4T, timing."""
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from conftest import require_tool
+from nhgen import GENERATED_DIR
+from nhgen.cli import main
+from nhgen.errors import NhgenError
+from nhgen.nxt import protocol as P
+from nhgen.nxt.app import STUB_INCLUDE, AppError, load_app, render_app, scan_controller_c
+from nhgen.nxt.build import NXTOSEK_FLAGS, STRICT_FLAGS, cross_compile
+
+FIX = Path(__file__).parent / "fixtures"
+FIX_GEN = FIX / "nxt_generated"
+FIX_APPS = FIX / "nxt_apps"
+
+
+def _real_laws_present(app: str) -> bool:
+    a = load_app(app)
+    return all((GENERATED_DIR / m / "c" / f"{b}.c").is_file() for m, b in a.bundles)
+
+
+APPS = [("robot", None), ("usv", None), (str(FIX_APPS / "robot.toml"), FIX_GEN), (str(FIX_APPS / "usv.toml"), FIX_GEN)]
+
+
+def _app_params(a, g):
+    if g is None and not _real_laws_present(a):
+        return pytest.param(a, g, marks=pytest.mark.skip(reason="generated laws not derived"))
+    return pytest.param(a, g)
+
+
+# ------------------------------------------------------------------ protocol
+def test_crc16_check_value_and_framing():
+    assert P.crc16(b"123456789") == 0x29B1          # CRC-16/CCITT-FALSE check value
+    pl = P.encode_payload(P.COMMAND, 0x01020304, P.command_body(1, [0.5, -0.25]))
+    assert pl[:6] == bytes([1, 0x10, 4, 3, 2, 1])
+    assert pl[6] == 1 and struct.unpack("<ff", pl[7:15]) == (0.5, -0.25)
+    fr = P.frame(pl)
+    assert fr[:2] == bytes([len(pl), 0])
+    assert P.decode_payload(pl) == (0x10, 0x01020304, pl[6:-2])
+    bad = bytearray(pl)
+    bad[8] ^= 0x40
+    with pytest.raises(P.ProtocolError):
+        P.decode_payload(bytes(bad))
+    with pytest.raises(P.ProtocolError):
+        P.frame(b"x" * 127)
+    dec = P.FrameDecoder()
+    assert dec.feed(b"\xff\x07" + fr + fr[:5]) == [pl]
+    assert dec.feed(fr[5:]) == [pl]
+
+
+# ------------------------------------------------------------------ generation
+def test_dry_run_writes_complete_app(tmp_path, capsys):
+    out = tmp_path / "robot"
+    assert main(["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(out), "--dry-run",
+                 "--generated", str(FIX_GEN)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    for f in ("robot.oil", "robot_app.c", "nh_app.c", "nh_proto.c", "kernel_cfg.c", "kernel_id.h", "Makefile",
+              "odometry.c", "kanayama.c", "target.c", "nhgen_app.json"):
+        assert f in names
+    oil = (out / "robot.oil").read_text()
+    assert '#include "implementation.oil"' in oil and "COUNTER SysTimerCnt" in oil
+    assert "CYCLETIME = 10;" in oil and "CYCLETIME = 5;" in oil and "TASK Background" in oil
+    mk = (out / "Makefile").read_text()
+    assert "include $(NXTOSEK)/ecrobot/ecrobot.mak" in mk and "TOPPERS_OSEK_OIL_SOURCE = ./robot.oil" in mk
+    cfg = (out / "kernel_cfg.c").read_text()
+    assert "const TickType alminib_cycle[TNUM_ALARM] = { 10, 5, };" in cfg
+    assert "make -C" in capsys.readouterr().out
+    man = json.loads((out / "nhgen_app.json").read_text())
+    assert [p["name"] for p in man["params"]][:3] == ["r", "l", "kx"]
+
+
+def test_period_option_changes_oil(tmp_path):
+    out = tmp_path / "usv"
+    assert main(["deploy", "nxt", "--app", str(FIX_APPS / "usv.toml"), "--out", str(out), "--dry-run",
+                 "--generated", str(FIX_GEN), "--period", "40"]) == 0
+    assert "CYCLETIME = 40;" in (out / "usv.oil").read_text()
+
+
+def _err(capsys, argv):
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err.startswith("nhgen: error:") and "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_unknown_app(tmp_path, capsys):
+    err = _err(capsys, ["deploy", "nxt", "--app", "boat", "--out", str(tmp_path / "x")])
+    assert "unknown app 'boat'" in err and not (tmp_path / "x").exists()
+
+
+def test_unwritable_out_dir(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if os.access(ro, os.W_OK):   # root ignores permissions: use a directory nobody can create in
+            target, words = Path("/proc/nhgen-nxt/app"), "--out"
+        else:
+            target, words = ro / "app", "not writable"
+        err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(target),
+                            "--dry-run", "--generated", str(FIX_GEN)])
+        assert "--out" in err and words in err
+        assert list(ro.iterdir()) == [] and not target.exists()
+    finally:
+        ro.chmod(0o700)
+    f = tmp_path / "file"
+    f.write_text("x")
+    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(f), "--dry-run",
+                        "--generated", str(FIX_GEN)])
+    assert "not a directory" in err
+
+
+def _copy_fixture(tmp_path, patch):
+    import shutil
+
+    gen = tmp_path / "gen"
+    shutil.copytree(FIX_GEN, gen)
+    p = gen / "diffdrive" / "c" / "kanayama.c"
+    p.write_text(patch(p.read_text()))
+    return gen
+
+
+@pytest.mark.parametrize("patch, words", [
+    (lambda s: s.replace("float v = ref[3]", "double v = ref[3]"), "double"),
+    (lambda s: s.replace("2.0F * p->r", "2.0 * p->r"), "unsuffixed"),
+    (lambda s: s.replace("nhf_cos(et)", "cos(et)"), "double-precision math"),
+    (lambda s: s.replace("return 0;", "{ float *q = malloc(4); (void)q; }\n    return 0;"), "dynamic memory"),
+])
+def test_law_needing_double_or_heap_is_refused(tmp_path, capsys, patch, words):
+    gen = _copy_fixture(tmp_path, patch)
+    out = tmp_path / "app"
+    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(out), "--dry-run",
+                        "--generated", str(gen)])
+    assert words in err and "kanayama.c:" in err
+    assert not out.exists()
+
+
+def test_scan_ignores_comments_and_strings():
+    scan_controller_c("x.c", '/* 1.5 double malloc( */ const char *s = "2.5";\nfloat f = 1.5F; // cos(x)\n')
+    with pytest.raises(AppError):
+        scan_controller_c("x.c", "float f = 1e3;\n")
+
+
+def test_missing_generated_laws_named(tmp_path, capsys):
+    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(tmp_path / "a"),
+                        "--generated", str(tmp_path / "nothing")])
+    assert "nhgen derive" in err
+
+
+def test_wrong_binding_is_caught(tmp_path):
+    src = (FIX_APPS / "robot.toml").read_text().replace('outputs = [["w_r_sp", "w_l_sp"]]',
+                                                        'outputs = [["w_r_sp", "w_l_sp"], ["v_r"]]')
+    p = tmp_path / "robot.toml"
+    p.write_text(src)
+    with pytest.raises(NhgenError, match="takes 4 arguments"):
+        render_app(load_app(p), FIX_GEN)
+
+
+def test_period_too_short_for_instruction_count(tmp_path, capsys):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("py:unicorn")
+    out = tmp_path / "app"
+    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(out), "--dry-run",
+                        "--generated", str(FIX_GEN), "--period", "1"])
+    assert "too short" in err and "instructions" in err and "cycles/instruction" in err
+    assert not out.exists()
+
+
+def test_port_that_does_not_open(capsys):
+    err = _err(capsys, ["link", "--port", "/dev/nhgen-no-such-port", "--app", str(FIX_APPS / "robot.toml"),
+                        "--duration", "0.1"])
+    assert "cannot open" in err
+
+
+def test_link_unknown_parameter_before_opening(capsys):
+    err = _err(capsys, ["link", "--port", "loop://", "--app", str(FIX_APPS / "robot.toml"), "--set", "nope=1"])
+    assert "unknown parameter" in err
+
+
+# ------------------------------------------------------------------ cross-compilation
+@pytest.mark.arm
+@pytest.mark.parametrize("app, gen", [_app_params(a, g) for a, g in APPS])
+def test_app_cross_compiles_warning_free_v4t_under_64k(tmp_path, app, gen):
+    require_tool("arm-none-eabi-gcc")
+    a = load_app(app)
+    d = tmp_path / "app"
+    d.mkdir()
+    for n, t in render_app(a, gen).items():
+        (d / n).write_text(t)
+    rep = cross_compile(d, tmp_path / "obj")
+    assert rep.warnings.strip() == ""
+    assert rep.cpu_arch == "v4T"
+    assert 0 < rep.total < 64 * 1024
+    print(f"\n{a.name}: app footprint text={rep.text} data={rep.data} bss={rep.bss} total={rep.total} bytes")
+    for f in ("-Wcast-align=strict", "-Wdouble-promotion", "-Werror", "-mthumb", "-mcpu=arm7tdmi"):
+        assert f in NXTOSEK_FLAGS + STRICT_FLAGS
+
+
+@pytest.mark.arm
+def test_unaligned_cast_is_rejected_by_the_flags(tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    c = tmp_path / "bad.c"
+    c.write_text("unsigned long get(const unsigned char *p) { return *(const unsigned long *)(p + 1); }\n")
+    proc = subprocess.run(["arm-none-eabi-gcc", *NXTOSEK_FLAGS, *STRICT_FLAGS, "-I", str(STUB_INCLUDE), "-c",
+                           str(c), "-o", str(tmp_path / "bad.o")], capture_output=True, text=True)
+    assert proc.returncode != 0 and "cast-align" in proc.stderr
