@@ -134,7 +134,8 @@ class UnicornCaller:
         self.uc.ctl_flush_tb()  # hooks added after translation would never fire
         self._hooks_ready = True
 
-    def call(self, name: str, blobs: list[bytes], out_sizes: list[int]) -> tuple[int, list[bytes], int]:
+    def call(self, name: str, blobs: list[bytes], out_sizes: list[int],
+             offsets: list[int] | None = None) -> tuple[int, list[bytes], int]:
         """Call ``name(ptr_0, ..., ptr_n)`` with input blobs and output buffers (all pointers).
 
         Returns (return value r0, output buffers, instructions executed)."""
@@ -144,9 +145,9 @@ class UnicornCaller:
             self._add_hooks()
         addr = self.DATA
         ptrs = []
-        for b in blobs:
+        for i, b in enumerate(blobs):
             self.uc.mem_write(addr, b)
-            ptrs.append(addr)
+            ptrs.append(addr + (offsets[i] if offsets else 0))
             addr += (len(b) + 7) & ~7
         outs = []
         for n in out_sizes:

@@ -1,0 +1,79 @@
+"""The C on an emulated ARMv4T: qemu-arm -cpu ti925t (bit-exact with the float32 mirror),
+Unicorn for instructions per call and unaligned accesses."""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from conftest import require_tool
+from nhgen.codegen.render import common_files, render_bundle
+from nhgen.codegen.sample import sample_bundle
+from nhgen.verify import arm
+from nhgen.verify.compare import build_c, format_report, verify_bundle
+
+pytestmark = pytest.mark.arm
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gen_arm")
+    files = dict(render_bundle(sample_bundle()).files)
+    files.update(common_files())
+    for rel, text in files.items():
+        p = root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    return root
+
+
+def test_qemu_armv4t_bit_exact(toy_root):
+    for t in (arm.ARM_CC, arm.QEMU, "gcc"):
+        require_tool(t)
+    b = sample_bundle()
+    rep = verify_bundle(b, root=toy_root, points=1000, arm=True, host_c=False)
+    lines = format_report(b, rep, 1000)
+    for per in rep.values():
+        r = per["c_armv4t"]
+        assert r.ok and r.bit_mismatch == 0, "\n".join(lines)
+        assert "Tag_CPU_arch v4T" in r.notes
+
+
+def test_registered_laws_on_armv4t_bit_exact_with_mirror():
+    from nhgen.laws import registry
+
+    for t in (arm.ARM_CC, arm.QEMU):
+        require_tool(t)
+    for model, bundles in registry().items():
+        for name, fn in bundles.items():
+            b = fn()
+            rep = verify_bundle(b, points=1000, arm=True, host_c=False)
+            for fname, per in rep.items():
+                r = per["c_armv4t"]
+                assert r.bit_mismatch == 0 and r.status_mismatch == 0, (model, name, fname)
+
+
+def test_unicorn_instruction_count_and_alignment(toy_root, tmp_path):
+    require_tool(arm.ARM_CC)
+    require_tool("py:unicorn")
+    require_tool("py:elftools")
+    b = sample_bundle()
+    exe = build_c(b, toy_root, tmp_path, "arm")
+    uc = arm.UnicornCaller(exe)
+    state = struct.pack("<4f", 0.3, 0.2, 0.1, 0.5)
+    params = struct.pack("<4f", 2.0, 0.5, 0.6, 1.5)
+    ref = struct.pack("<f", 0.1)
+    st, outs, n = uc.call("nh_demo_toy_law", [state, params, ref], [8, 4])
+    assert st == 0 and not uc.unaligned
+    assert 500 < n < 15000
+    from nhgen.codegen import load_mirror
+
+    mir = load_mirror("demo", "toy", root=toy_root)
+    u, w, status = mir.toy_law(np.array([0.3, 0.2, 0.1, 0.5]), np.array([2.0, 0.5, 0.6, 1.5]), np.array([0.1]))
+    assert outs[0] == u.astype(np.float32).tobytes() and outs[1] == w.astype(np.float32).tobytes()
+    # a misaligned state pointer is reported (the ARM7TDMI would silently rotate the word)
+    uc2 = arm.UnicornCaller(exe)
+    uc2.DATA += 0  # same layout; shift the first blob by 2 bytes through padding
+    st, outs, n = uc2.call("nh_demo_toy_law", [b"\0\0" + state, params, ref], [8, 4], offsets=[2, 0, 0])
+    assert uc2.unaligned

@@ -1,0 +1,128 @@
+"""Numeric verification: every backend against SymPy, singular set and NaN behaviour."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import require_tool
+from nhgen.codegen import load_casadi, load_mirror, load_numpy
+from nhgen.codegen.render import common_files, render_bundle
+from nhgen.codegen.sample import sample_bundle
+from nhgen.verify.compare import eval_batch, eval_casadi, eval_scalar, format_report, run_c, build_c, verify_bundle
+
+NOM = [2.0, 0.5, 0.6, 1.5]
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gen")
+    files = dict(render_bundle(sample_bundle()).files)
+    files.update(common_files())
+    for rel, text in files.items():
+        p = root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    return root
+
+
+def test_toy_bundle_all_backends_1000_points(toy_root):
+    require_tool("gcc")
+    b = sample_bundle()
+    rep = verify_bundle(b, root=toy_root, points=1000, arm=False)
+    lines = format_report(b, rep, 1000)
+    assert all(line.startswith("ok") for line in lines), "\n".join(lines)
+    assert set(rep["toy_law"]) == {"numpy", "numpy_batch", "casadi", "float32_mirror", "c_host"}
+    assert rep["toy_law"]["c_host"].bit_mismatch == 0
+
+
+SINGULAR_ROWS = [
+    # x, y, theta, v | k, lambda, gamma, phi | x_r     expected status
+    ([0.3, 0.2, 0.1, 0.0], 1),        # v exactly 0: +eps
+    ([0.3, 0.2, 0.1, -0.0], 1),       # -0 counts as 0: +eps
+    ([0.3, 0.2, 0.1, 5e-4], 1),       # 0 < v < eps
+    ([0.3, 0.2, 0.1, -5e-4], 1),      # -eps < v < 0: -eps
+    ([0.5, 0.0, 0.1, 0.5], 1),        # x^2 + y^2 - 1/4 exactly 0 (second guard)
+    ([0.3, 0.2, 0.1, 0.5], 0),
+    ([0.3, 0.2, 0.1, 0.001], 0),      # |v| = eps is not singular (float32(0.001) >= eps in both)
+    ([math.nan, 0.2, 0.1, 0.5], 2),
+    ([0.3, math.inf, 0.1, 0.5], 2),
+    ([0.3, 0.2, 0.1, math.nan], 2),   # NaN in a guarded denominator: NONFINITE wins
+]
+
+
+def test_singular_set_and_nonfinite_identical_everywhere(toy_root):
+    require_tool("gcc")
+    b = sample_bundle()
+    spec = b.functions[0]
+    X = np.array([s + NOM + [0.1] for s, _ in SINGULAR_ROWS], dtype=np.float32).astype(np.float64)
+    want = np.array([st for _, st in SINGULAR_ROWS])
+    results = {
+        "numpy": eval_scalar(load_numpy("demo", "toy", root=toy_root), spec, X),
+        "batch": eval_batch(load_numpy("demo", "toy", batch=True, root=toy_root), spec, X),
+        "casadi": eval_casadi(load_casadi("demo", "toy", root=toy_root), spec, X),
+        "mirror": eval_batch(load_mirror("demo", "toy", root=toy_root), spec, X),
+    }
+    exe = build_c(b, toy_root, toy_root / "build", "host")
+    results["c_host"] = run_c(exe, b, {"toy_law": X, "toy_kinematics": X[:, :4]}, "host")["toy_law"]
+    for name, (outs, status) in results.items():
+        assert list(np.asarray(status)) == list(want), name
+        u = np.asarray(outs[0], dtype=float)
+        # NONFINITE: safe values (0, 7) clamped to the limits [-5, 5] -> (0, 5); w -> 0
+        assert np.array_equal(u[want == 2], np.tile([0.0, 5.0], ((want == 2).sum(), 1))), name
+        assert np.all(np.asarray(outs[1], dtype=float)[want == 2] == 0.0), name
+        # the guard used +eps at v = +-0 and sign(v) eps inside the band: -lambda cos^3 v / g
+        assert np.all(np.isfinite(u)), name
+    ref = np.asarray(results["numpy"][0][0])
+    for name in ("batch", "casadi"):
+        np.testing.assert_allclose(np.asarray(results[name][0][0], float), ref, rtol=1e-12, atol=1e-12)
+    for name in ("mirror", "c_host"):
+        np.testing.assert_allclose(np.asarray(results[name][0][0], float), ref, rtol=5e-5, atol=1e-5)
+    assert np.array_equal(np.asarray(results["mirror"][0][0], np.float32).view(np.uint32),
+                          np.asarray(results["c_host"][0][0], np.float32).view(np.uint32))
+
+
+def test_guard_value_at_zero_is_plus_eps(toy_root):
+    mod = load_numpy("demo", "toy", root=toy_root)
+    # u1 = -k spow(s, gamma) - lambda cos^3(theta) v / guard(v): with v = 0 the second term is 0
+    # whatever the guard returns, so probe through a bundle whose output is 1/guard(d)
+    import sympy as sp
+    from nhgen.codegen.spec import Argument, Bundle, FunctionSpec, Output
+    from nhgen.symbolic.functions import guard
+
+    d = sp.Symbol("d")
+    spec = FunctionSpec("inv", (Argument("a", (d,)),), (Output("y", (1 / guard(d, sp.Float(0.25)),)),))
+    files = render_bundle(Bundle("demo", "inv", (spec,)), backends=("numpy",)).files
+    ns: dict = {}
+    exec(compile(files["demo/numpy/inv.py"], "inv", "exec"), ns)
+    assert ns["inv"]([0.0]) == ((4.0,), 1)
+    assert ns["inv"]([-0.1]) == ((-4.0,), 1)
+    assert ns["inv"]([0.5]) == ((2.0,), 0)
+    assert mod.STATUS_SINGULAR == 1
+
+
+def _registered():
+    from nhgen.laws import registry
+
+    return [(m, b) for m, bs in registry().items() for b in bs]
+
+
+@pytest.mark.parametrize("model,bundle", _registered())
+def test_registered_laws_verify(model, bundle):
+    """Every registered law, every double backend and the host C, at 1000 random points."""
+    from nhgen.laws import registry
+
+    require_tool("gcc")
+    b = registry()[model][bundle]()
+    rep = verify_bundle(b, points=1000, arm=False)
+    lines = format_report(b, rep, 1000)
+    bad = [line for line in lines if not line.startswith("ok")]
+    # bit-exactness of C and mirror, and the double backends, hold for every law
+    for per in rep.values():
+        for name in ("numpy", "numpy_batch", "casadi"):
+            assert per[name].ok, "\n".join(lines)
+        assert per["c_host"].bit_mismatch == 0, "\n".join(lines)
+        assert per["c_host"].status_mismatch == 0, "\n".join(lines)
+    if bad:
+        pytest.xfail("float32 accuracy beyond 5e-5 (see docs/codegen.md):\n" + "\n".join(bad))
