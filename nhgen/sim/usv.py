@@ -118,4 +118,4 @@ def pose_noise(rng, sigma_pos: float, sigma_psi: float):
 
 
 __all__ = ["UsvPlant", "generated", "mismatched_parameters", "worst_case_parameters", "STATE_NAMES",
-           "pose_noise", "PLANT_PARAMS", "math"]
+           "pose_noise", "PLANT_PARAMS"]

@@ -134,7 +134,7 @@ def register_scenarios(subparsers) -> None:
     q = subparsers.add_parser("usv-track", help="USV trajectory-tracking sliding-mode control, Section 3.4 "
                                                 "(Figs. 3.11-3.12)")
     q.add_argument("--target", default="line", help="line or circle")
-    q.add_argument("--speed", type=positive_float, default=0.1, metavar="M/S", help="target speed (default 0.1)")
+    q.add_argument("--speed", type=positive_float, default=0.2, metavar="M/S", help="target speed (default 0.2)")
     q.add_argument("--radius", type=positive_float, default=0.5, metavar="M", help="circle radius (default 0.5)")
     q.add_argument("--start", default=None, metavar="X,Y,PSI_DEG", help="vessel start pose (at rest)")
     _common_arguments(q)
@@ -383,13 +383,13 @@ class TrackingController:
                              "yt": tj[4], "status": status}
 
 
-def run_track(target="line", speed=0.1, radius=0.5, start=None, saturate=False, rate=100.0, duration=None,
+def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, rate=100.0, duration=None,
               drag="power", mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0,
               velocity_filter=0.05, gains=None, progress=True):
     xt, yt = target_expressions(target, speed, radius)
     jet = TargetJet(xt, yt)
     if start is None:
-        start = (0.2, 0.2, 0.3) if target == "line" else (0.6, 0.3, 0.0)
+        start = (0.4, 0.5, math.radians(30.0)) if target == "line" else (1.0, 0.4, 0.0)
     elif isinstance(start, str):
         start = _triple(start, "--start")
     _check_in_workspace(start, "--start")

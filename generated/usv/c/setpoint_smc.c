@@ -5,13 +5,16 @@
  * USV setpoint sliding-mode control, Section 3.3
  *
  * setpoint_law: USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and
- *     the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by
- *     guard(z5, eps_z5)
+ *     the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5,
+ *     eps_z5)
+ *
+ * surge_law: USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot =
+ *     -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
  */
 #include "setpoint_smc.h"
 
-/* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
- * Total ops: 78
+/* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
+ * Total ops: 83
  */
 int nh_usv_setpoint_law(
     const float state[6],
@@ -47,29 +50,32 @@ int nh_usv_setpoint_law(
     const float f_lim = params->f_lim;
     const float T_lim = params->T_lim;
     const float _tmp0 = (1.0F/m22);
-    const float _tmp1 = _tmp0*d2;
+    const float _tmp1 = _tmp0*omega;
     const float _tmp2 = nh_sinf(psi);
     const float _tmp3 = x - xs;
     const float _tmp4 = nh_cosf(psi);
     const float _tmp5 = y - ys;
     const float _tmp6 = _tmp4*_tmp5;
-    const float _tmp7 = _tmp1*(-_tmp2*_tmp3 + _tmp6);
-    const float _tmp8 = m11*vx;
-    const float _tmp9 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4);
-    const float _tmp10 = _tmp0*(_tmp8 + _tmp9);
-    const float _tmp11 = -_tmp10*omega;
-    const float _tmp12 = d3*omega;
-    const float _tmp13 = _tmp8*vy;
-    const float _tmp14 = m22*vx*vy;
-    const float _tmp15 = lam*(psi - psis) + omega;
-    const float _tmp16 = nh_satf((_tmp12 - _tmp13 + _tmp14 - m33*(beta1*nh_spowf(_tmp15, gamma1) + lam*omega))/T_lim);
+    const float _tmp7 = _tmp0*d2;
+    const float _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6);
+    const float _tmp9 = m11*vx;
+    const float _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4);
+    const float _tmp11 = _tmp10 + _tmp9;
+    const float _tmp12 = -_tmp1*_tmp11;
+    const float _tmp13 = 2.0F - gamma2;
+    const float _tmp14 = (1.0F/_tmp13);
+    const float _tmp15 = d3*omega;
+    const float _tmp16 = _tmp9*vy;
+    const float _tmp17 = m22*vx*vy;
+    const float _tmp18 = lam*(psi - psis) + omega;
+    const float _tmp19 = nh_satf((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*nh_spowf(_tmp18, gamma1) + lam*omega))/T_lim);
     const float _g0 = nh_guardf(omega, eps_z5, &status);
-    input[0] = f_lim*nh_satf(nh_satf(-(-d1*vx + m22*omega*vy - m22*(-_tmp1*omega*vx - _tmp10*(T_lim*_tmp16 - _tmp12 + _tmp13 - _tmp14)/m33 - _tmp7*(omega*omega) + beta2*nh_spowf(_tmp7 + vy, gamma2/(2.0F - gamma2)) + beta3*nh_spowf(_tmp11, gamma2))/_g0)/f_lim));
-    input[1] = T_lim*nh_satf(_tmp16);
-    surfaces[0] = _tmp15;
-    surfaces[1] = _tmp9/m11 + vx;
-    surfaces[2] = -_tmp1*(_tmp2*_tmp3 - _tmp6) + vy;
-    surfaces[3] = _tmp11;
+    input[0] = f_lim*nh_satf(nh_satf(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*nh_spowf(_tmp14*nh_spowf(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*nh_spowf(_tmp12, gamma2))/_g0)/f_lim));
+    input[1] = T_lim*nh_satf(_tmp19);
+    surfaces[0] = _tmp18;
+    surfaces[1] = _tmp10/m11 + vx;
+    surfaces[2] = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy;
+    surfaces[3] = _tmp12;
     pivot[0] = omega;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
             nh_isfinitef(omega) & nh_isfinitef(xs) & nh_isfinitef(ys) & nh_isfinitef(psis) &
@@ -77,6 +83,79 @@ int nh_usv_setpoint_law(
             nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(lam) & nh_isfinitef(beta1) &
             nh_isfinitef(gamma1) & nh_isfinitef(beta2) & nh_isfinitef(beta3) &
             nh_isfinitef(gamma2) & nh_isfinitef(eps_z5) & nh_isfinitef(f_lim) &
+            nh_isfinitef(T_lim) & nh_isfinitef(input[0]) & nh_isfinitef(input[1]) &
+            nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) & nh_isfinitef(surfaces[2]) &
+            nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {
+        input[0] = 0.0F;
+        input[1] = 0.0F;
+        surfaces[0] = 0.0F;
+        surfaces[1] = 0.0F;
+        surfaces[2] = 0.0F;
+        surfaces[3] = 0.0F;
+        pivot[0] = 0.0F;
+        return NH_STATUS_NONFINITE;
+    }
+    return status;
+}
+
+/* USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
+ * Total ops: 62
+ */
+int nh_usv_surge_law(
+    const float state[6],
+    const float setpoint[3],
+    const nh_usv_setpoint_smc_params_t *params,
+    float input[2],
+    float surfaces[4],
+    float pivot[1])
+{
+    int status = NH_STATUS_OK;
+    const float x = state[0];
+    const float y = state[1];
+    const float psi = state[2];
+    const float vx = state[3];
+    const float vy = state[4];
+    const float omega = state[5];
+    const float xs = setpoint[0];
+    const float ys = setpoint[1];
+    const float psis = setpoint[2];
+    const float m11 = params->m11;
+    const float m22 = params->m22;
+    const float m33 = params->m33;
+    const float d1 = params->d1;
+    const float d2 = params->d2;
+    const float d3 = params->d3;
+    const float lam = params->lam;
+    const float beta1 = params->beta1;
+    const float gamma1 = params->gamma1;
+    const float beta_s2 = params->beta_s2;
+    const float f_lim = params->f_lim;
+    const float T_lim = params->T_lim;
+    const float _tmp0 = m22*vy;
+    const float _tmp1 = (1.0F/m11);
+    const float _tmp2 = _tmp1*d2;
+    const float _tmp3 = nh_sinf(psi);
+    const float _tmp4 = x - xs;
+    const float _tmp5 = nh_cosf(psi);
+    const float _tmp6 = y - ys;
+    const float _tmp7 = _tmp5*_tmp6;
+    const float _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5);
+    const float _tmp9 = _tmp1*_tmp8 + vx;
+    const float _tmp10 = m11*vx;
+    const float _tmp11 = lam*(psi - psis) + omega;
+    const float _tmp12 = (1.0F/m22);
+    input[0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim));
+    input[1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*nh_spowf(_tmp11, gamma1) + lam*omega))/T_lim));
+    surfaces[0] = _tmp11;
+    surfaces[1] = _tmp9;
+    surfaces[2] = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy;
+    surfaces[3] = -_tmp12*omega*(_tmp10 + _tmp8);
+    pivot[0] = omega;
+    if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
+            nh_isfinitef(omega) & nh_isfinitef(xs) & nh_isfinitef(ys) & nh_isfinitef(psis) &
+            nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) &
+            nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(lam) & nh_isfinitef(beta1) &
+            nh_isfinitef(gamma1) & nh_isfinitef(beta_s2) & nh_isfinitef(f_lim) &
             nh_isfinitef(T_lim) & nh_isfinitef(input[0]) & nh_isfinitef(input[1]) &
             nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) & nh_isfinitef(surfaces[2]) &
             nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {

@@ -5,8 +5,11 @@
  * USV setpoint sliding-mode control, Section 3.3
  *
  * setpoint_law: USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and
- *     the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by
- *     guard(z5, eps_z5)
+ *     the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5,
+ *     eps_z5)
+ *
+ * surge_law: USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot =
+ *     -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
  */
 #ifndef NH_USV_SETPOINT_SMC_H
 #define NH_USV_SETPOINT_SMC_H
@@ -34,9 +37,10 @@ typedef struct {
     float eps_z5;  /* eps_z5 */
     float f_lim;  /* f_lim */
     float T_lim;  /* T_lim */
+    float beta_s2;  /* beta_s2 */
 } nh_usv_setpoint_smc_params_t;
 
-/* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
+/* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega
  *   in  setpoint: xs, ys, psis
  *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim
@@ -46,6 +50,22 @@ typedef struct {
  *   guard: |omega| >= eps_z5
  */
 int nh_usv_setpoint_law(
+    const float state[6],
+    const float setpoint[3],
+    const nh_usv_setpoint_smc_params_t *params,
+    float input[2],
+    float surfaces[4],
+    float pivot[1]);
+
+/* USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
+ *   in  state: x, y, psi, vx, vy, omega
+ *   in  setpoint: xs, ys, psis
+ *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim
+ *   out input: f, T (safe value 0.0, 0.0)
+ *   out surfaces: s1, s2, s3, s4 (safe value 0.0, 0.0, 0.0, 0.0)
+ *   out pivot: z5 (safe value 0.0)
+ */
+int nh_usv_surge_law(
     const float state[6],
     const float setpoint[3],
     const nh_usv_setpoint_smc_params_t *params,

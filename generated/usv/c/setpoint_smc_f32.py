@@ -4,8 +4,11 @@
 # USV setpoint sliding-mode control, Section 3.3
 #
 # setpoint_law: USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and
-#     the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by
-#     guard(z5, eps_z5)
+#     the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5,
+#     eps_z5)
+#
+# surge_law: USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot =
+#     -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
 """usv/setpoint_smc: float32 numpy mirror of ``setpoint_smc.c``.
 
 The same operations in the same order as the C code and nh_math.h, on numpy
@@ -20,7 +23,7 @@ STATUS_OK = 0
 STATUS_SINGULAR = 1
 STATUS_NONFINITE = 2
 
-FUNCTIONS = ("setpoint_law", )
+FUNCTIONS = ("setpoint_law", "surge_law", )
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -275,7 +278,7 @@ def _as_arg(value, k, name):
 
 
 def setpoint_law(state, setpoint, params):
-    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)  (float32 mirror of nh_usv_setpoint_law)"""
+    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)  (float32 mirror of nh_usv_setpoint_law)"""
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
     _a2 = _as_arg(params, 15, "params")
@@ -307,32 +310,102 @@ def setpoint_law(state, setpoint, params):
         f_lim = _a2[..., 13]
         T_lim = _a2[..., 14]
         _tmp0 = (_h("0x1.0000000000000p+0")/m22)
-        _tmp1 = _tmp0*d2
+        _tmp1 = _tmp0*omega
         _tmp2 = nh_sinf(psi)
         _tmp3 = x - xs
         _tmp4 = nh_cosf(psi)
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
-        _tmp7 = _tmp1*(-_tmp2*_tmp3 + _tmp6)
-        _tmp8 = m11*vx
-        _tmp9 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp10 = _tmp0*(_tmp8 + _tmp9)
-        _tmp11 = -_tmp10*omega
-        _tmp12 = d3*omega
-        _tmp13 = _tmp8*vy
-        _tmp14 = m22*vx*vy
-        _tmp15 = lam*(psi - psis) + omega
-        _tmp16 = nh_satf((_tmp12 - _tmp13 + _tmp14 - m33*(beta1*nh_spowf(_tmp15, gamma1) + lam*omega))/T_lim)
+        _tmp7 = _tmp0*d2
+        _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
+        _tmp9 = m11*vx
+        _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp11 = _tmp10 + _tmp9
+        _tmp12 = -_tmp1*_tmp11
+        _tmp13 = _h("0x1.0000000000000p+1") - gamma2
+        _tmp14 = (_h("0x1.0000000000000p+0")/_tmp13)
+        _tmp15 = d3*omega
+        _tmp16 = _tmp9*vy
+        _tmp17 = m22*vx*vy
+        _tmp18 = lam*(psi - psis) + omega
+        _tmp19 = nh_satf((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*nh_spowf(_tmp18, gamma1) + lam*omega))/T_lim)
         _g0, _m = nh_guardf(omega, eps_z5)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(-d1*vx + m22*omega*vy - m22*(-_tmp1*omega*vx - _tmp10*(T_lim*_tmp16 - _tmp12 + _tmp13 - _tmp14)/m33 - _tmp7*(omega*omega) + beta2*nh_spowf(_tmp7 + vy, gamma2/(_h("0x1.0000000000000p+1") - gamma2)) + beta3*nh_spowf(_tmp11, gamma2))/_g0)/f_lim))
-        _o0[..., 1] = T_lim*nh_satf(_tmp16)
+        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*nh_spowf(_tmp14*nh_spowf(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*nh_spowf(_tmp12, gamma2))/_g0)/f_lim))
+        _o0[..., 1] = T_lim*nh_satf(_tmp19)
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
-        _o1[..., 0] = _tmp15
-        _o1[..., 1] = _tmp9/m11 + vx
-        _o1[..., 2] = -_tmp1*(_tmp2*_tmp3 - _tmp6) + vy
-        _o1[..., 3] = _tmp11
+        _o1[..., 0] = _tmp18
+        _o1[..., 1] = _tmp10/m11 + vx
+        _o1[..., 2] = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy
+        _o1[..., 3] = _tmp12
+        _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
+        _o2[..., 0] = omega
+        ok = numpy.ones(lead, dtype=bool)
+        ok &= nh_isfinitef(_a0).all(axis=-1)
+        ok &= nh_isfinitef(_a1).all(axis=-1)
+        ok &= nh_isfinitef(_a2).all(axis=-1)
+        ok &= nh_isfinitef(_o0).all(axis=-1)
+        ok &= nh_isfinitef(_o1).all(axis=-1)
+        ok &= nh_isfinitef(_o2).all(axis=-1)
+        bad = ~ok
+        status[bad] = STATUS_NONFINITE
+        _o0[bad] = [0.0, 0.0]
+        _o1[bad] = [0.0, 0.0, 0.0, 0.0]
+        _o2[bad] = [0.0]
+    return _o0, _o1, _o2, status
+
+
+def surge_law(state, setpoint, params):
+    """USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)  (float32 mirror of nh_usv_surge_law)"""
+    _a0 = _as_arg(state, 6, "state")
+    _a1 = _as_arg(setpoint, 3, "setpoint")
+    _a2 = _as_arg(params, 12, "params")
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    status = numpy.zeros(lead, dtype=numpy.int64)
+    with numpy.errstate(all="ignore"):
+        x = _a0[..., 0]
+        y = _a0[..., 1]
+        psi = _a0[..., 2]
+        vx = _a0[..., 3]
+        vy = _a0[..., 4]
+        omega = _a0[..., 5]
+        xs = _a1[..., 0]
+        ys = _a1[..., 1]
+        psis = _a1[..., 2]
+        m11 = _a2[..., 0]
+        m22 = _a2[..., 1]
+        m33 = _a2[..., 2]
+        d1 = _a2[..., 3]
+        d2 = _a2[..., 4]
+        d3 = _a2[..., 5]
+        lam = _a2[..., 6]
+        beta1 = _a2[..., 7]
+        gamma1 = _a2[..., 8]
+        beta_s2 = _a2[..., 9]
+        f_lim = _a2[..., 10]
+        T_lim = _a2[..., 11]
+        _tmp0 = m22*vy
+        _tmp1 = (_h("0x1.0000000000000p+0")/m11)
+        _tmp2 = _tmp1*d2
+        _tmp3 = nh_sinf(psi)
+        _tmp4 = x - xs
+        _tmp5 = nh_cosf(psi)
+        _tmp6 = y - ys
+        _tmp7 = _tmp5*_tmp6
+        _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5)
+        _tmp9 = _tmp1*_tmp8 + vx
+        _tmp10 = m11*vx
+        _tmp11 = lam*(psi - psis) + omega
+        _tmp12 = (_h("0x1.0000000000000p+0")/m22)
+        _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
+        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim))
+        _o0[..., 1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*nh_spowf(_tmp11, gamma1) + lam*omega))/T_lim))
+        _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
+        _o1[..., 0] = _tmp11
+        _o1[..., 1] = _tmp9
+        _o1[..., 2] = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy
+        _o1[..., 3] = -_tmp12*omega*(_tmp10 + _tmp8)
         _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)

@@ -4,8 +4,11 @@
 # USV setpoint sliding-mode control, Section 3.3
 #
 # setpoint_law: USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and
-#     the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by
-#     guard(z5, eps_z5)
+#     the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5,
+#     eps_z5)
+#
+# surge_law: USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot =
+#     -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
 """usv/setpoint_smc: ``casadi.Function`` objects with named inputs and outputs.
 
 Each function ``F = build_<name>()`` (also available prebuilt as module
@@ -21,7 +24,7 @@ STATUS_OK = 0
 STATUS_SINGULAR = 1
 STATUS_NONFINITE = 2
 
-FUNCTIONS = ("setpoint_law", )
+FUNCTIONS = ("setpoint_law", "surge_law", )
 
 
 def _sign(z):
@@ -54,7 +57,7 @@ def _all(vectors):
 
 
 def build_setpoint_law():
-    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
+    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
 
     input state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     input setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
@@ -63,7 +66,7 @@ def build_setpoint_law():
     output surfaces: (s1, s2, s3, s4)
     output pivot: (z5)
     output status
-    Total ops: 78
+    Total ops: 83
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("setpoint", 3)
@@ -94,28 +97,31 @@ def build_setpoint_law():
     T_lim = _a2[14]
     _singular = 0
     _tmp0 = (1.0/m22)
-    _tmp1 = _tmp0*d2
+    _tmp1 = _tmp0*omega
     _tmp2 = ca.sin(psi)
     _tmp3 = x - xs
     _tmp4 = ca.cos(psi)
     _tmp5 = y - ys
     _tmp6 = _tmp4*_tmp5
-    _tmp7 = _tmp1*(-_tmp2*_tmp3 + _tmp6)
-    _tmp8 = m11*vx
-    _tmp9 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-    _tmp10 = _tmp0*(_tmp8 + _tmp9)
-    _tmp11 = -_tmp10*omega
-    _tmp12 = d3*omega
-    _tmp13 = _tmp8*vy
-    _tmp14 = m22*vx*vy
-    _tmp15 = lam*(psi - psis) + omega
-    _tmp16 = _sat((_tmp12 - _tmp13 + _tmp14 - m33*(beta1*_spow(_tmp15, gamma1) + lam*omega))/T_lim)
+    _tmp7 = _tmp0*d2
+    _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
+    _tmp9 = m11*vx
+    _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+    _tmp11 = _tmp10 + _tmp9
+    _tmp12 = -_tmp1*_tmp11
+    _tmp13 = 2.0 - gamma2
+    _tmp14 = (1.0/_tmp13)
+    _tmp15 = d3*omega
+    _tmp16 = _tmp9*vy
+    _tmp17 = m22*vx*vy
+    _tmp18 = lam*(psi - psis) + omega
+    _tmp19 = _sat((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*_spow(_tmp18, gamma1) + lam*omega))/T_lim)
     _g0 = omega
     _c = ca.fabs(_g0) >= eps_z5  # guard: |d| >= eps
     _g0 = ca.if_else(_c, _g0, ca.if_else(_g0 >= 0.0, eps_z5, -eps_z5))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _o0 = ca.vertcat(f_lim*_sat(_sat(-(-d1*vx + m22*omega*vy - m22*(-_tmp1*omega*vx - _tmp10*(T_lim*_tmp16 - _tmp12 + _tmp13 - _tmp14)/m33 - _tmp7*(omega*omega) + beta2*_spow(_tmp7 + vy, gamma2/(2.0 - gamma2)) + beta3*_spow(_tmp11, gamma2))/_g0)/f_lim)), T_lim*_sat(_tmp16))
-    _o1 = ca.vertcat(_tmp15, _tmp9/m11 + vx, -_tmp1*(_tmp2*_tmp3 - _tmp6) + vy, _tmp11)
+    _o0 = ca.vertcat(f_lim*_sat(_sat(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*_spow(_tmp14*_spow(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*_spow(_tmp12, gamma2))/_g0)/f_lim)), T_lim*_sat(_tmp19))
+    _o1 = ca.vertcat(_tmp18, _tmp10/m11 + vx, -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy, _tmp12)
     _o2 = ca.vertcat(omega)
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
@@ -133,3 +139,74 @@ def build_setpoint_law():
 
 
 setpoint_law = build_setpoint_law()
+
+
+def build_surge_law():
+    """USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
+
+    input state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
+    input setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
+    input params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    output input: (f, T)
+    output surfaces: (s1, s2, s3, s4)
+    output pivot: (z5)
+    output status
+    Total ops: 62
+    """
+    _a0 = ca.SX.sym("state", 6)
+    _a1 = ca.SX.sym("setpoint", 3)
+    _a2 = ca.SX.sym("params", 12)
+    x = _a0[0]
+    y = _a0[1]
+    psi = _a0[2]
+    vx = _a0[3]
+    vy = _a0[4]
+    omega = _a0[5]
+    xs = _a1[0]
+    ys = _a1[1]
+    psis = _a1[2]
+    m11 = _a2[0]
+    m22 = _a2[1]
+    m33 = _a2[2]
+    d1 = _a2[3]
+    d2 = _a2[4]
+    d3 = _a2[5]
+    lam = _a2[6]
+    beta1 = _a2[7]
+    gamma1 = _a2[8]
+    beta_s2 = _a2[9]
+    f_lim = _a2[10]
+    T_lim = _a2[11]
+    _singular = 0
+    _tmp0 = m22*vy
+    _tmp1 = (1.0/m11)
+    _tmp2 = _tmp1*d2
+    _tmp3 = ca.sin(psi)
+    _tmp4 = x - xs
+    _tmp5 = ca.cos(psi)
+    _tmp6 = y - ys
+    _tmp7 = _tmp5*_tmp6
+    _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5)
+    _tmp9 = _tmp1*_tmp8 + vx
+    _tmp10 = m11*vx
+    _tmp11 = lam*(psi - psis) + omega
+    _tmp12 = (1.0/m22)
+    _o0 = ca.vertcat(f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*_spow(_tmp9, gamma1)))/f_lim)), T_lim*_sat(_sat((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*_spow(_tmp11, gamma1) + lam*omega))/T_lim)))
+    _o1 = ca.vertcat(_tmp11, _tmp9, -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy, -_tmp12*omega*(_tmp10 + _tmp8))
+    _o2 = ca.vertcat(omega)
+    _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, ])
+    _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
+    _o1 = ca.if_else(_ok, _o1, ca.DM([0.0, 0.0, 0.0, 0.0]))
+    _o2 = ca.if_else(_ok, _o2, ca.DM([0.0]))
+    _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)
+    return ca.Function(
+        "surge_law",
+        [_a0, _a1, _a2, ],
+        [_o0, _o1, _o2, _status],
+        ["state", "setpoint", "params", ],
+        ["input", "surfaces", "pivot", "status"],
+        {"allow_duplicate_io_names": True},
+    )
+
+
+surge_law = build_surge_law()

@@ -4,8 +4,11 @@
 # USV setpoint sliding-mode control, Section 3.3
 #
 # setpoint_law: USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and
-#     the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by
-#     guard(z5, eps_z5)
+#     the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5,
+#     eps_z5)
+#
+# surge_law: USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot =
+#     -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
 """usv/setpoint_smc: scalar evaluation on plain ``math`` (no numpy).
 
 Calling convention: ``outputs..., status = fn(arg1, arg2, ...)`` with the
@@ -20,7 +23,7 @@ STATUS_OK = 0
 STATUS_SINGULAR = 1
 STATUS_NONFINITE = 2
 
-FUNCTIONS = ("setpoint_law", )
+FUNCTIONS = ("setpoint_law", "surge_law", )
 
 
 def _sign(z):
@@ -44,14 +47,14 @@ def _max(a, b):
 
 
 def setpoint_law(state, setpoint, params):
-    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
+    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
 
     state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
     params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
     returns: input (f, T), surfaces (s1, s2, s3, s4), pivot (z5), status
     guard: |omega| >= eps_z5
-    Total ops: 78
+    Total ops: 83
     """
     x, y, psi, vx, vy, omega = state
     xs, ys, psis = setpoint
@@ -61,32 +64,78 @@ def setpoint_law(state, setpoint, params):
     status = 0
     try:
         _tmp0 = (1.0/m22)
-        _tmp1 = _tmp0*d2
+        _tmp1 = _tmp0*omega
         _tmp2 = math.sin(psi)
         _tmp3 = x - xs
         _tmp4 = math.cos(psi)
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
-        _tmp7 = _tmp1*(-_tmp2*_tmp3 + _tmp6)
-        _tmp8 = m11*vx
-        _tmp9 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp10 = _tmp0*(_tmp8 + _tmp9)
-        _tmp11 = -_tmp10*omega
-        _tmp12 = d3*omega
-        _tmp13 = _tmp8*vy
-        _tmp14 = m22*vx*vy
-        _tmp15 = lam*(psi - psis) + omega
-        _tmp16 = _sat((_tmp12 - _tmp13 + _tmp14 - m33*(beta1*_spow(_tmp15, gamma1) + lam*omega))/T_lim)
+        _tmp7 = _tmp0*d2
+        _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
+        _tmp9 = m11*vx
+        _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp11 = _tmp10 + _tmp9
+        _tmp12 = -_tmp1*_tmp11
+        _tmp13 = 2.0 - gamma2
+        _tmp14 = (1.0/_tmp13)
+        _tmp15 = d3*omega
+        _tmp16 = _tmp9*vy
+        _tmp17 = m22*vx*vy
+        _tmp18 = lam*(psi - psis) + omega
+        _tmp19 = _sat((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*_spow(_tmp18, gamma1) + lam*omega))/T_lim)
         _g0 = omega
         if not (abs(_g0) >= eps_z5):  # guard: |d| < eps
             _g0 = eps_z5 if _g0 >= 0.0 else -eps_z5
             status = 1
-        _o0_0 = f_lim*_sat(_sat(-(-d1*vx + m22*omega*vy - m22*(-_tmp1*omega*vx - _tmp10*(T_lim*_tmp16 - _tmp12 + _tmp13 - _tmp14)/m33 - _tmp7*(omega*omega) + beta2*_spow(_tmp7 + vy, gamma2/(2.0 - gamma2)) + beta3*_spow(_tmp11, gamma2))/_g0)/f_lim))
-        _o0_1 = T_lim*_sat(_tmp16)
-        _o1_0 = _tmp15
-        _o1_1 = _tmp9/m11 + vx
-        _o1_2 = -_tmp1*(_tmp2*_tmp3 - _tmp6) + vy
-        _o1_3 = _tmp11
+        _o0_0 = f_lim*_sat(_sat(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*_spow(_tmp14*_spow(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*_spow(_tmp12, gamma2))/_g0)/f_lim))
+        _o0_1 = T_lim*_sat(_tmp19)
+        _o1_0 = _tmp18
+        _o1_1 = _tmp10/m11 + vx
+        _o1_2 = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy
+        _o1_3 = _tmp12
+        _o2_0 = omega
+    except (ArithmeticError, ValueError):
+        return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
+    if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o1_0 + 0.0*_o1_1 + 0.0*_o1_2 + 0.0*_o1_3 + 0.0*_o2_0 != 0.0:
+        return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
+    return (_o0_0, _o0_1), (_o1_0, _o1_1, _o1_2, _o1_3), (_o2_0,), status
+
+
+def surge_law(state, setpoint, params):
+    """USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
+
+    state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
+    setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
+    params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    returns: input (f, T), surfaces (s1, s2, s3, s4), pivot (z5), status
+    Total ops: 62
+    """
+    x, y, psi, vx, vy, omega = state
+    xs, ys, psis = setpoint
+    m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim = params
+    if 0.0*x + 0.0*y + 0.0*psi + 0.0*vx + 0.0*vy + 0.0*omega + 0.0*xs + 0.0*ys + 0.0*psis + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*lam + 0.0*beta1 + 0.0*gamma1 + 0.0*beta_s2 + 0.0*f_lim + 0.0*T_lim != 0.0:
+        return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
+    status = 0
+    try:
+        _tmp0 = m22*vy
+        _tmp1 = (1.0/m11)
+        _tmp2 = _tmp1*d2
+        _tmp3 = math.sin(psi)
+        _tmp4 = x - xs
+        _tmp5 = math.cos(psi)
+        _tmp6 = y - ys
+        _tmp7 = _tmp5*_tmp6
+        _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5)
+        _tmp9 = _tmp1*_tmp8 + vx
+        _tmp10 = m11*vx
+        _tmp11 = lam*(psi - psis) + omega
+        _tmp12 = (1.0/m22)
+        _o0_0 = f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*_spow(_tmp9, gamma1)))/f_lim))
+        _o0_1 = T_lim*_sat(_sat((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*_spow(_tmp11, gamma1) + lam*omega))/T_lim))
+        _o1_0 = _tmp11
+        _o1_1 = _tmp9
+        _o1_2 = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy
+        _o1_3 = -_tmp12*omega*(_tmp10 + _tmp8)
         _o2_0 = omega
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)

@@ -4,8 +4,11 @@
 # USV setpoint sliding-mode control, Section 3.3
 #
 # setpoint_law: USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and
-#     the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by
-#     guard(z5, eps_z5)
+#     the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5,
+#     eps_z5)
+#
+# surge_law: USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot =
+#     -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
 """usv/setpoint_smc: batched evaluation on numpy arrays.
 
 Calling convention: ``outputs..., status = fn(arg1, arg2, ...)``; each argument
@@ -21,7 +24,7 @@ STATUS_OK = 0
 STATUS_SINGULAR = 1
 STATUS_NONFINITE = 2
 
-FUNCTIONS = ("setpoint_law", )
+FUNCTIONS = ("setpoint_law", "surge_law", )
 
 
 def _sat(z):
@@ -49,13 +52,13 @@ def _as_arg(value, k, name):
 
 
 def setpoint_law(state, setpoint, params):
-    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the homogeneous Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
+    """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
 
     state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
     params: (..., 15) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
     returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
-    Total ops: 78
+    Total ops: 83
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
@@ -88,34 +91,111 @@ def setpoint_law(state, setpoint, params):
         f_lim = _a2[..., 13]
         T_lim = _a2[..., 14]
         _tmp0 = (1.0/m22)
-        _tmp1 = _tmp0*d2
+        _tmp1 = _tmp0*omega
         _tmp2 = numpy.sin(psi)
         _tmp3 = x - xs
         _tmp4 = numpy.cos(psi)
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
-        _tmp7 = _tmp1*(-_tmp2*_tmp3 + _tmp6)
-        _tmp8 = m11*vx
-        _tmp9 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp10 = _tmp0*(_tmp8 + _tmp9)
-        _tmp11 = -_tmp10*omega
-        _tmp12 = d3*omega
-        _tmp13 = _tmp8*vy
-        _tmp14 = m22*vx*vy
-        _tmp15 = lam*(psi - psis) + omega
-        _tmp16 = numpy.clip((_tmp12 - _tmp13 + _tmp14 - m33*(beta1*(numpy.sign(_tmp15)*numpy.abs(_tmp15)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0)
+        _tmp7 = _tmp0*d2
+        _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
+        _tmp9 = m11*vx
+        _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp11 = _tmp10 + _tmp9
+        _tmp12 = -_tmp1*_tmp11
+        _tmp13 = 2.0 - gamma2
+        _tmp14 = (1.0/_tmp13)
+        _tmp15 = d3*omega
+        _tmp16 = _tmp9*vy
+        _tmp17 = m22*vx*vy
+        _tmp18 = lam*(psi - psis) + omega
+        _tmp19 = numpy.clip((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*(numpy.sign(_tmp18)*numpy.abs(_tmp18)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0)
         _g0 = omega
         _m = ~(numpy.abs(_g0) >= eps_z5)  # guard: |d| < eps
         _g0 = numpy.where(_m, numpy.where(_g0 >= 0.0, eps_z5, -eps_z5), _g0)
         status |= _m
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = f_lim*numpy.clip(numpy.clip(-(-d1*vx + m22*omega*vy - m22*(-_tmp1*omega*vx - _tmp10*(T_lim*_tmp16 - _tmp12 + _tmp13 - _tmp14)/m33 - _tmp7*(omega*omega) + beta2*(numpy.sign(_tmp7 + vy)*numpy.abs(_tmp7 + vy)**(gamma2/(2.0 - gamma2))) + beta3*(numpy.sign(_tmp11)*numpy.abs(_tmp11)**(gamma2)))/_g0)/f_lim, -1.0, 1.0), -1.0, 1.0)
-        _o0[..., 1] = T_lim*numpy.clip(_tmp16, -1.0, 1.0)
+        _o0[..., 0] = f_lim*numpy.clip(numpy.clip(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*(numpy.sign(_tmp14*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(_tmp13)) + _tmp8 + vy)*numpy.abs(_tmp14*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(_tmp13)) + _tmp8 + vy)**(_tmp14*gamma2)) + beta3*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(gamma2)))/_g0)/f_lim, -1.0, 1.0), -1.0, 1.0)
+        _o0[..., 1] = T_lim*numpy.clip(_tmp19, -1.0, 1.0)
         _o1 = numpy.empty(lead + (4,))
-        _o1[..., 0] = _tmp15
-        _o1[..., 1] = _tmp9/m11 + vx
-        _o1[..., 2] = -_tmp1*(_tmp2*_tmp3 - _tmp6) + vy
-        _o1[..., 3] = _tmp11
+        _o1[..., 0] = _tmp18
+        _o1[..., 1] = _tmp10/m11 + vx
+        _o1[..., 2] = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy
+        _o1[..., 3] = _tmp12
+        _o2 = numpy.empty(lead + (1,))
+        _o2[..., 0] = omega
+        ok = numpy.ones(lead, dtype=bool)
+        ok &= numpy.isfinite(_a0).all(axis=-1)
+        ok &= numpy.isfinite(_a1).all(axis=-1)
+        ok &= numpy.isfinite(_a2).all(axis=-1)
+        ok &= numpy.isfinite(_o0).all(axis=-1)
+        ok &= numpy.isfinite(_o1).all(axis=-1)
+        ok &= numpy.isfinite(_o2).all(axis=-1)
+        bad = ~ok
+        status[bad] = STATUS_NONFINITE
+        _o0[bad] = [0.0, 0.0]
+        _o1[bad] = [0.0, 0.0, 0.0, 0.0]
+        _o2[bad] = [0.0]
+    return _o0, _o1, _o2, status
+
+
+def surge_law(state, setpoint, params):
+    """USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
+
+    state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
+    setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
+    params: (..., 12) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
+    Total ops: 62
+    """
+    _a0 = _as_arg(state, 6, "state")
+    _a1 = _as_arg(setpoint, 3, "setpoint")
+    _a2 = _as_arg(params, 12, "params")
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    status = numpy.zeros(lead, dtype=numpy.int64)
+    with numpy.errstate(all="ignore"):
+        x = _a0[..., 0]
+        y = _a0[..., 1]
+        psi = _a0[..., 2]
+        vx = _a0[..., 3]
+        vy = _a0[..., 4]
+        omega = _a0[..., 5]
+        xs = _a1[..., 0]
+        ys = _a1[..., 1]
+        psis = _a1[..., 2]
+        m11 = _a2[..., 0]
+        m22 = _a2[..., 1]
+        m33 = _a2[..., 2]
+        d1 = _a2[..., 3]
+        d2 = _a2[..., 4]
+        d3 = _a2[..., 5]
+        lam = _a2[..., 6]
+        beta1 = _a2[..., 7]
+        gamma1 = _a2[..., 8]
+        beta_s2 = _a2[..., 9]
+        f_lim = _a2[..., 10]
+        T_lim = _a2[..., 11]
+        _tmp0 = m22*vy
+        _tmp1 = (1.0/m11)
+        _tmp2 = _tmp1*d2
+        _tmp3 = numpy.sin(psi)
+        _tmp4 = x - xs
+        _tmp5 = numpy.cos(psi)
+        _tmp6 = y - ys
+        _tmp7 = _tmp5*_tmp6
+        _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5)
+        _tmp9 = _tmp1*_tmp8 + vx
+        _tmp10 = m11*vx
+        _tmp11 = lam*(psi - psis) + omega
+        _tmp12 = (1.0/m22)
+        _o0 = numpy.empty(lead + (2,))
+        _o0[..., 0] = f_lim*numpy.clip(numpy.clip(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*(numpy.sign(_tmp9)*numpy.abs(_tmp9)**(gamma1))))/f_lim, -1.0, 1.0), -1.0, 1.0)
+        _o0[..., 1] = T_lim*numpy.clip(numpy.clip((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*(numpy.sign(_tmp11)*numpy.abs(_tmp11)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0), -1.0, 1.0)
+        _o1 = numpy.empty(lead + (4,))
+        _o1[..., 0] = _tmp11
+        _o1[..., 1] = _tmp9
+        _o1[..., 2] = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy
+        _o1[..., 3] = -_tmp12*omega*(_tmp10 + _tmp8)
         _o2 = numpy.empty(lead + (1,))
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)

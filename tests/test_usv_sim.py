@@ -1,0 +1,114 @@
+"""Closed-loop USV simulations on the generated laws (Chapter 3)."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from nhgen.sim.common import reach_time
+from nhgen.sim.usv_scenarios import run_setpoint, run_track
+
+
+@pytest.fixture(scope="module")
+def case1_linear():
+    return run_setpoint(1, drag="linear", duration=12.0, progress=False)
+
+
+def test_case1_reaches_setpoint_and_tau1(case1_linear):
+    setup, ctl, plant, res, rep = case1_linear
+    assert rep["final_position_error"] < 0.03
+    assert rep["final_heading_error_deg"] < 0.5
+    # tau1 from (3.21): |s1(0)|^(1-g)/(beta1 (1-g)) = 2 sqrt(pi/2); to the band 1e-3: minus 2 sqrt(1e-3)
+    assert rep["tau1_analytic"] == pytest.approx(2 * math.sqrt(math.pi / 2), rel=1e-9)
+    assert rep["tau1"] == pytest.approx(2 * (math.sqrt(math.pi / 2) - math.sqrt(1e-3)), abs=0.03)
+
+
+@pytest.mark.parametrize("rate,tol", [(100.0, 0.05), (1000.0, 0.006)])
+def test_s1_obeys_its_reaching_law(rate, tol):
+    """s1dot = -beta1 sgn(s1)|s1|^gamma1 (3.22), by finite differences of the simulated s1.
+
+    The residual is the zero-order hold of the physical yaw moment (the PFL
+    input u1 drifts within a sample as vx vy and omega change): it shrinks
+    with the sample period."""
+    _, _, _, res, _ = run_setpoint(1, drag="linear", duration=2.2, rate=rate, progress=False)
+    t, s1 = res.t, res.info["s1"]
+    k = (t > 0.1) & (t < 2.0)
+    ds = np.gradient(s1, t)[k]
+    law = -1.0 * np.sign(s1[k]) * np.abs(s1[k]) ** 0.5
+    assert np.max(np.abs(ds - law)) < tol * np.max(np.abs(law))
+
+
+def test_s3_s4_pair_obeys_its_reaching_law(case1_linear):
+    """s4 = ds3/dt and ds4/dt = w(s3, s4) (3.26) while the main surge law is active."""
+    _, _, _, res, _ = case1_linear
+    t, s3, s4, mode = res.t, res.info["s3"], res.info["s4"], res.info["mode"]
+    ds3 = np.gradient(s3, t)
+    k = (t > 1.0) & (t < 3.0) & (mode > 0.5)
+    assert k.sum() > 50
+    assert np.max(np.abs(ds3[k] - s4[k])) < 0.05 * np.max(np.abs(s4[k])) + 1e-3
+    g = 0.5
+    phi = s3 + np.sign(s4) * np.abs(s4) ** (2 - g) / (2 - g)
+    w = -2.0 * np.sign(phi) * np.abs(phi) ** (g / (2 - g)) - 1.1 * np.sign(s4) * np.abs(s4) ** g
+    ds4 = np.gradient(s4, t)
+    kk = k & (np.abs(s4) > 0.05)
+    assert np.median(np.abs(ds4[kk] - w[kk])) < 0.1 * np.median(np.abs(w[kk]))
+
+
+def test_equal_headings_hybrid_start():
+    """z1 = z5 = 0 at rest: the supervisor perturbs the heading first, then reaches the setpoint."""
+    _, ctl, _, res, rep = run_setpoint(start=(0.5, 0.5, math.pi / 2), setpoint=(0.5, 1.5, math.pi / 2),
+                                       drag="linear", duration=15.0, progress=False)
+    assert ctl.switch_time is not None and ctl.switch_time > 0
+    assert rep["final_position_error"] < 0.03
+    assert rep["final_heading_error_deg"] < 1.0
+    assert np.all(np.isfinite(res.u))
+
+
+@pytest.mark.xfail(strict=True, reason="open: the closed loop enters the singular set b = m22 vrx - m11 vx "
+                   "(|b| < eps_b) at t = 3.55 s; see docs/usv.md, Open problems")
+def test_track_line_converges():
+    _, _, res, rep = run_track("line", duration=25.0, progress=False)
+    assert rep["converged"]
+    assert rep["convergence_time"] < 15.0
+    assert rep["rms_position_error"] < 0.01
+    assert rep["peak_force"] < 5.0
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "nhgen.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["usv-setpoint", "--case", "3"], "unknown case"),
+    (["usv-setpoint", "--case", "1", "--gain", "gamma1=1.5"], "gamma1"),
+    (["usv-setpoint", "--case", "1", "--gain", "lam=-1"], "lam"),
+    (["usv-setpoint", "--start", "0,0,0", "--setpoint", "9,9,0"], "unreachable"),
+    (["usv-setpoint", "--start", "0,0,0", "--setpoint", "nan,1,0"], "finite"),
+    (["usv-track", "--target", "square"], "unknown target"),
+    (["usv-track", "--gain", "Phi1=0"], "Phi1"),
+    (["usv-setpoint", "--case", "1", "--plot", "out.bmp"], "plot format"),
+])
+def test_bad_input_one_line_exit_2(args, needle):
+    r = _cli("simulate", *args)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_json(tmp_path):
+    out = tmp_path / "c2.json"
+    r = _cli("simulate", "usv-setpoint", "--case", "2", "--drag", "linear", "--duration", "10", "--quiet",
+             "--json", str(out), "--plot", str(tmp_path / "c2.png"))
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(out.read_text())
+    for key in ("tau1", "tau2", "final_position_error", "final_heading_error_deg", "peak_force", "peak_moment"):
+        assert key in rep
+    assert rep["final_position_error"] < 0.05
+    assert (tmp_path / "c2.png").stat().st_size > 1000
+
+
+def test_reach_time_helper():
+    t = np.linspace(0, 1, 11)
+    assert reach_time(t, np.r_[np.ones(5), np.zeros(6)], 0.5) == pytest.approx(0.5)
