@@ -96,32 +96,24 @@ def strong_accessibility_fields(system: ControlAffineSystem, depth: int) -> list
     level = [Bracket(f"g{i + 1}", 1, g) for i, g in enumerate(system.fields)]
     out = list(level)
     seen = {tuple(b.field) for b in out}
+
+    def add(label, d, X, Y, into):
+        v = lie_bracket(X, Y, x)
+        if _is_zero(v) or tuple(v) in seen or tuple(-v) in seen:
+            return
+        seen.add(tuple(v))
+        into.append(Bracket(label, d, v))
+
     for d in range(2, depth + 1):
-        nxt = []
+        nxt: list[Bracket] = []
         for b in level:
             for name, X in letters:
-                v = lie_bracket(X, b.field, x)
-                if _is_zero(v):
-                    continue
-                key = tuple(v)
-                if key in seen or tuple(-v) in seen:
-                    continue
-                seen.add(key)
-                nxt.append(Bracket(f"[{name},{b.label}]", d, v))
-        # brackets of two fields of lower depth, e.g. [[F,g2],[F,g1]] (depth 4)
+                add(f"[{name},{b.label}]", d, X, b.field, nxt)
+        # brackets of two fields that are themselves brackets, e.g. [[F,g2],[F,g1]] (depth 4);
+        # a bracket with a single letter is already among the left brackets above
         for b1, b2 in itertools.combinations(out, 2):
-            if b1.depth + b2.depth != d or b1.depth == 1 and b2.depth == 1 and d == 2 and False:
-                continue
-            if b1.depth == 1 or b2.depth == 1:
-                continue  # already covered by the left brackets above
-            v = lie_bracket(b2.field, b1.field, x)
-            if _is_zero(v):
-                continue
-            key = tuple(v)
-            if key in seen or tuple(-v) in seen:
-                continue
-            seen.add(key)
-            nxt.append(Bracket(f"[{b2.label},{b1.label}]", d, v))
+            if b1.depth + b2.depth == d and b1.depth > 1 and b2.depth > 1:
+                add(f"[{b2.label},{b1.label}]", d, b2.field, b1.field, nxt)
         out.extend(nxt)
         level = nxt
     return out
