@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from nhgen.errors import SimulationError
 from nhgen.sim.common import reach_time
 from nhgen.sim.usv_scenarios import run_setpoint, run_track
 
@@ -66,14 +67,52 @@ def test_equal_headings_hybrid_start():
     assert np.all(np.isfinite(res.u))
 
 
-@pytest.mark.xfail(strict=True, reason="open: the closed loop enters the singular set b = m22 vrx - m11 vx "
-                   "(|b| < eps_b) at t = 3.55 s; see docs/usv.md, Open problems")
-def test_track_line_converges():
-    _, _, res, rep = run_track("line", duration=25.0, progress=False)
+@pytest.fixture(scope="module", params=["line", "circle"])
+def track_run(request):
+    return request.param, run_track(request.param, duration=25.0, progress=False)
+
+
+def test_track_converges(track_run):
+    """Line and circle (Figs. 3.11, 3.12) on the full power-law plant, unsaturated."""
+    target, (ctl, _, res, rep) = track_run
     assert rep["converged"]
-    assert rep["convergence_time"] < 15.0
-    assert rep["rms_position_error"] < 0.01
-    assert rep["peak_force"] < 5.0
+    assert rep["convergence_time"] < 8.0
+    assert rep["rms_position_error"] < 0.005                 # after entering the 2 cm band
+    assert rep["rms_position_error_last_half"] < 1e-4       # the reference (2.12) at the vessel: no offset
+    assert rep["final_position_error"] < 1e-4
+    # integrals started on the surfaces: no surge overshoot, b = m22 vrx - m11 vx stays away from 0 (3.50)
+    assert rep["guard_samples"] == 0 and rep["min_abs_b"] > 0.05
+    assert rep["peak_force"] < 1.18                          # inside the experiment's f_max
+    assert np.all(np.isfinite(res.u))
+
+
+def test_track_zero_integrals_guarded_not_stopped():
+    """With I1(0) = I2(0) = 0 the surge speed overshoots and b crosses its singular set:
+    the guarded law keeps running and the report counts the guarded samples; with
+    stop_on_singular it stops with a clear report."""
+    _, _, res, rep = run_track("line", duration=12.0, start_on_surface=False, progress=False)
+    assert rep["guard_samples"] > 0 and rep["b_near_zero"]
+    assert rep["first_guard"]["t"] == pytest.approx(3.55, abs=0.05)
+    assert np.all(np.isfinite(res.x))
+    with pytest.raises(SimulationError, match="singular set b"):
+        run_track("line", duration=5.0, start_on_surface=False, stop_on_singular=True, progress=False)
+
+
+def test_track_pose_measurement_saturated():
+    """--measure pose: velocities by filtered differences of noisy poses, propeller limits on."""
+    _, plant, _, rep = run_track("line", duration=20.0, measure="pose", velocity_filter=0.2, saturate=True,
+                                 progress=False)
+    assert rep["converged"]
+    assert rep["rms_position_error_last_half"] < 0.005
+    assert rep["peak_force"] <= plant.f_max + 1e-12 and rep["peak_moment"] <= plant.T_max + 1e-12
+
+
+def test_track_model_mismatch():
+    """--mismatch: plant parameters drawn within the Table 3.2 bounds, law on the nominal ones."""
+    _, plant, _, rep = run_track("circle", duration=20.0, mismatch=3, progress=False)
+    assert rep["converged"]
+    assert rep["rms_position_error_last_half"] < 1e-3
+    assert rep["guard_samples"] == 0
 
 
 def _cli(*args):

@@ -137,6 +137,11 @@ def register_scenarios(subparsers) -> None:
     q.add_argument("--speed", type=positive_float, default=0.2, metavar="M/S", help="target speed (default 0.2)")
     q.add_argument("--radius", type=positive_float, default=0.5, metavar="M", help="circle radius (default 0.5)")
     q.add_argument("--start", default=None, metavar="X,Y,PSI_DEG", help="vessel start pose (at rest)")
+    q.add_argument("--integrals", choices=("surface", "zero"), default="surface",
+                   help="initial integrals I1, I2: 'surface' puts s1 = s2 = 0 at t = 0 (default), 'zero' starts "
+                        "them at 0")
+    q.add_argument("--stop-on-singular", action="store_true",
+                   help="stop at the first sample with |b| < eps_b instead of running on the guarded law")
     _common_arguments(q)
     q.set_defaults(func=cmd_track)
 
@@ -350,12 +355,30 @@ class TargetJet:
 class TrackingController:
     """The generated tracking law with its integral states (3.35), (3.44).
 
-    The integrals are advanced at the sample rate; while an input is saturated
-    and the surface pushes further into the limit the corresponding integral is
-    frozen (conditional integration, anti-windup).
+    * **Start on the surfaces.**  At the first sample the integrals are set so
+      that ``s1 = e_vx + lambda1 I1`` and ``s2 = e_vy_d + 2 lambda2 e_vy +
+      lambda2^2 I2`` are zero.  The integral terms of (3.35) and (3.44) exist
+      only to remove a steady error, so their initial value is free.  On
+      ``s1 = 0``, ``e_vx`` then decays as ``e^(-lambda1 t)`` from its
+      initial value without changing sign: the surge speed approaches the
+      reference from below and never overshoots it.  That keeps the vessel
+      out of the singular set ``b = m22 vrx - m11 vx = 0`` (3.50), which
+      an overshoot ``vx > (m22/m11) vrx = 1.22 vrx`` would cross.  A start
+      from ``I = 0`` lets the integral wind up during the reaching phase and
+      drives exactly that overshoot.
+    * **Guard, do not stop.**  The generated law divides by
+      ``guard(b, eps_b)``, so it stays bounded near ``b = 0`` (status 1).
+      The run goes on; how often and how closely ``b`` came near zero is
+      reported.  ``stop_on_singular=True`` stops at the first guarded sample
+      instead.  Real divergence (non-finite or runaway state) always stops
+      the run (:func:`nhgen.sim.common.run_zoh`).
+    * **Anti-windup.**  While an input is saturated and the surface pushes
+      further into the limit, the corresponding integral is frozen
+      (conditional integration).
     """
 
-    def __init__(self, jet: TargetJet, dt, f_lim=1000.0, T_lim=1000.0, gains=None, stop_on_singular=True):
+    def __init__(self, jet: TargetJet, dt, f_lim=1000.0, T_lim=1000.0, gains=None, stop_on_singular=False,
+                 start_on_surface=True):
         from ..symbolic.smc import load_controller
         from ..symbolic.smc_laws import tracking_function
         self.ctl = load_controller("usv_tracking", gains)
@@ -366,15 +389,29 @@ class TrackingController:
         self.jet, self.dt, self.f_lim, self.T_lim = jet, dt, f_lim, T_lim
         self.I = np.zeros(2)
         self.stop_on_singular = stop_on_singular
+        self.start_on_surface = start_on_surface
+        self._started = False
+        self.singular_samples = 0
+        self.first_singular = None
 
     def __call__(self, t, y, k):
         tj = self.jet(t)
+        if not self._started:
+            self._started = True
+            if self.start_on_surface:
+                _, s, _, _, _ = self.mod.tracking_law(y, np.zeros(2), tj, self.params)
+                g = self.ctl.gains
+                self.I = np.array([-s[0] / g["lambda1"].value, -s[1] / g["lambda2"].value ** 2])
         u, s, e, d, status = self.mod.tracking_law(y, self.I, tj, self.params)
         b = d[0]
-        if abs(b) < self.eps_b and self.stop_on_singular:
-            raise SimulationError(f"usv-track: singular set b = m22 vrx - m11 vx = {b:.3g} (|b| < eps_b = "
-                                  f"{self.eps_b:g}) at t = {t:.3f} s: the lateral surface s2 cannot be "
-                                  f"controlled; state {format_state(y, STATE_NAMES)}")
+        if abs(b) < self.eps_b:
+            self.singular_samples += 1
+            if self.first_singular is None:
+                self.first_singular = (t, format_state(y, STATE_NAMES))
+            if self.stop_on_singular:
+                raise SimulationError(f"usv-track: singular set b = m22 vrx - m11 vx = {b:.3g} (|b| < eps_b = "
+                                      f"{self.eps_b:g}) at t = {t:.3f} s: the lateral surface s2 cannot be "
+                                      f"controlled; state {format_state(y, STATE_NAMES)}")
         for i, (lim, ui) in enumerate(((self.f_lim, u[0]), (self.T_lim, u[1]))):
             if abs(ui) >= lim * (1 - 1e-9) and np.sign(s[i]) == np.sign(e[i]):
                 continue                                   # anti-windup: hold the integral
@@ -385,7 +422,7 @@ class TrackingController:
 
 def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, rate=100.0, duration=None,
               drag="power", mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0,
-              velocity_filter=0.05, gains=None, progress=True):
+              velocity_filter=0.05, gains=None, progress=True, stop_on_singular=False, start_on_surface=True):
     xt, yt = target_expressions(target, speed, radius)
     jet = TargetJet(xt, yt)
     if start is None:
@@ -399,7 +436,7 @@ def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, 
     dt = 1.0 / rate
     plant, meas = _plant_and_measure(args, dt)
     lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (1000.0, 1000.0)
-    ctl = TrackingController(jet, dt, lim_f, lim_T, gains)
+    ctl = TrackingController(jet, dt, lim_f, lim_T, gains, stop_on_singular, start_on_surface)
     x0 = np.array([*start, 0.0, 0.0, 0.0])
     label = f"usv-track {target}"
     res = run_zoh(plant.rhs, ctl, x0, duration, dt, measure=meas, actuator=plant.actuator,
@@ -408,19 +445,30 @@ def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, 
 
 
 def track_report(label, target, plant, ctl, res) -> dict:
+    """RMS and maximum position error after convergence (the time after which the
+    error stays inside the 2 cm band), over the last half of the run, peak inputs,
+    and how close ``b`` (3.50) came to its singular set."""
     t = res.t
     err = np.hypot(res.x[:, 0] - res.info["xt"], res.x[:, 1] - res.info["yt"])
     t_conv = reach_time(t, err, 0.02)
     after = t >= (t_conv if math.isfinite(t_conv) else t[-1] / 2)
+    late = t >= t[-1] / 2
     bmin = float(np.min(np.abs(res.info["b"])))
     return {
         "scenario": label, "target": target, "saturate": plant.saturate, "drag": plant.drag,
         "rate_hz": 1.0 / (t[1] - t[0]), "duration": float(t[-1]),
         "convergence_time": t_conv, "convergence_band": 0.02,
         "rms_position_error": rms(err[after]), "max_position_error": float(np.max(err[after])),
+        "rms_position_error_last_half": rms(err[late]), "max_position_error_last_half": float(np.max(err[late])),
         "final_position_error": float(err[-1]),
         "peak_force": float(np.max(np.abs(res.u[:, 0]))), "peak_moment": float(np.max(np.abs(res.u[:, 1]))),
+        "peak_force_commanded": float(np.max(np.abs(res.u_cmd[:, 0]))),
+        "peak_moment_commanded": float(np.max(np.abs(res.u_cmd[:, 1]))),
         "min_abs_b": bmin, "b_near_zero": bool(bmin < 10 * ctl.eps_b), "eps_b": ctl.eps_b,
+        "guard_samples": int(ctl.singular_samples),
+        "first_guard": None if ctl.first_singular is None else
+        {"t": ctl.first_singular[0], "state": ctl.first_singular[1]},
+        "start_on_surface": ctl.start_on_surface,
         "converged": bool(math.isfinite(t_conv)),
     }
 
@@ -452,7 +500,8 @@ def cmd_track(args) -> int:
     _, _, res, report = run_track(args.target, args.speed, args.radius, args.start, args.saturate, args.rate,
                                   args.duration, args.drag, args.mismatch, args.measure, args.pose_noise,
                                   args.noise_seed, args.velocity_filter, _parse_gains(args.gain),
-                                  progress=not args.quiet)
+                                  progress=not args.quiet, stop_on_singular=args.stop_on_singular,
+                                  start_on_surface=args.integrals == "surface")
     if args.json:
         write_json_result(args.json, report)
     if args.plot:
@@ -460,7 +509,7 @@ def cmd_track(args) -> int:
     print(f"{report['scenario']}: converged at {report['convergence_time']:.2f} s, RMS error "
           f"{1000 * report['rms_position_error']:.2f} mm, max {1000 * report['max_position_error']:.2f} mm, "
           f"peak |f| = {report['peak_force']:.3f} N, |T| = {report['peak_moment']:.4f} N m, "
-          f"min |b| = {report['min_abs_b']:.3f}")
+          f"min |b| = {report['min_abs_b']:.3f} ({report['guard_samples']} guarded samples)")
     return 0
 
 
