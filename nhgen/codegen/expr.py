@@ -156,6 +156,111 @@ def _repeats_base(exp) -> bool:
     return False
 
 
+
+def _product_factors(term: sp.Expr) -> dict:
+    """Non-numeric factors of a product: {base: positive integer exponent} (others count once)."""
+    out: dict = {}
+    for f in sp.Mul.make_args(term):
+        if f.is_Number:
+            continue
+        if isinstance(f, sp.Pow) and f.exp.is_Integer and f.exp > 0:
+            out[f.base] = out.get(f.base, 0) + int(f.exp)
+        else:
+            out[f] = out.get(f, 0) + 1
+    return out
+
+
+def _divide_out(term: sp.Expr, base: sp.Expr) -> sp.Expr:
+    """``term / base`` for a term that has ``base`` as a factor (one power of it)."""
+    fs, done = [], False
+    for f in sp.Mul.make_args(term):
+        if not done and f == base:
+            done = True
+            continue
+        if not done and isinstance(f, sp.Pow) and f.base == base and f.exp.is_Integer and f.exp > 0:
+            done = True
+            if f.exp > 1:
+                fs.append(sp.Pow(base, f.exp - 1))
+            continue
+        fs.append(f)
+    return sp.Mul(*fs)
+
+
+def _factor_sum(terms: list) -> sp.Expr:
+    """Greedy multivariate Horner: pull out the factor shared by most terms, recursively.
+
+    ``a*x + b*x + c`` becomes ``x*(a + b) + c``; one multiplication saved per extra term.
+    Ties are broken by SymPy's canonical sort key, so the result is deterministic."""
+    if len(terms) < 2:
+        return sp.Add(*terms)
+    count: dict = {}
+    for t in terms:
+        for b in _product_factors(t):
+            count[b] = count.get(b, 0) + 1
+    best = None
+    for b, c in count.items():
+        if c < 2:
+            continue
+        if best is None or c > count[best] or (c == count[best] and sp.default_sort_key(b) < sp.default_sort_key(best)):
+            best = b
+    if best is None:
+        return sp.Add(*terms)
+    inner = [t for t in terms if best in _product_factors(t)]
+    rest = [t for t in terms if best not in _product_factors(t)]
+    q = _factor_sum([_divide_out(t, best) for t in inner])
+    return sp.Add(sp.Mul(best, q), _factor_sum(rest) if rest else sp.S.Zero)
+
+
+def factor_sums(expr: sp.Expr, cache: dict) -> sp.Expr:
+    """:func:`_factor_sum` on every sum of ``expr`` (bottom-up, memoised in ``cache``)."""
+    if expr in cache:
+        return cache[expr]
+    if not expr.args:
+        return expr
+    args = [factor_sums(a, cache) for a in expr.args]
+    e = expr.func(*args) if any(n is not o for n, o in zip(args, expr.args)) else expr
+    if isinstance(e, sp.Add):
+        e = _factor_sum(list(sp.Add.make_args(e)))
+    cache[expr] = e
+    return e
+
+
+def _cse_factored(exprs: list, tmp_gen) -> tuple[list, list]:
+    """CSE, then :func:`factor_sums` on every statement, then CSE again over the statements.
+
+    The second pass finds products exposed by the factoring; its new temporaries are merged
+    into the statement list in dependency order (depth first, deterministic).  On the USV
+    tracking law this removes about a third of the operations of a single CSE pass."""
+    rep, red = sp.cse(exprs, symbols=tmp_gen, optimizations="basic", order="canonical")
+    cache: dict = {}
+    rep = [(s, factor_sums(e, cache)) for s, e in rep]
+    red = [factor_sums(e, cache) for e in red]
+    rep2, red2 = sp.cse([e for _, e in rep] + red, symbols=tmp_gen, optimizations="basic", order="canonical")
+    stmts = [(s, e) for (s, _), e in zip(rep, red2[:len(rep)])]
+    defs = dict(rep2)
+    emitted: set = set()
+    order: list = []
+
+    def emit(sym, expr):
+        for dep in sorted(expr.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+        if sym not in emitted:
+            emitted.add(sym)
+            order.append((sym, expr))
+
+    for s, e in stmts:
+        emit(s, e)
+    outs = red2[len(rep):]
+    for e in outs:
+        for dep in sorted(e.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+    # renumber the temporaries in statement order (readable, still deterministic)
+    ren = {s: sp.Symbol(f"_tmp{i}") for i, (s, _) in enumerate(order)}
+    order = [(ren[s], e.xreplace(ren)) for s, e in order]
+    return order, [e.xreplace(ren) for e in outs]
+
 def flatten(spec: FunctionSpec) -> FlatFunction:
     """CSE and guard extraction for one function; the only place expressions are optimised."""
     names = input_names(spec)
@@ -168,8 +273,9 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
                     + ", ".join(str(s) for s in free)
                 )
     exprs = [_prepare(e) for o in spec.outputs for e in o.exprs]
-    tmp_gen = sp.numbered_symbols("_tmp", start=0)
-    replacements, reduced = sp.cse(exprs, symbols=tmp_gen, optimizations="basic", order="canonical")
+    tmp_gen = sp.numbered_symbols("_tmpc", start=0)
+    replacements, reduced = _cse_factored(exprs, tmp_gen)
+    tmp_gen = sp.numbered_symbols("_tmp", start=len(replacements))
 
     statements: list[Statement] = []
     guard_syms: dict = {}

@@ -117,8 +117,9 @@ int nh_diffdrive_kanayama_wheels(
     const float _tmp6 = y - y_r;
     const float _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6);
     const float _tmp8 = (0.5F)*l*(omega_r - v_r*(ktheta*nh_sinf(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)));
-    wheels[0] = _tmp0*(_tmp2*v_r - _tmp7 + _tmp8);
-    wheels[1] = _tmp0*(_tmp2*v_r - _tmp7 - _tmp8);
+    const float _tmp9 = _tmp2*v_r;
+    wheels[0] = _tmp0*(-_tmp7 + _tmp8 + _tmp9);
+    wheels[1] = -_tmp0*(_tmp7 + _tmp8 - _tmp9);
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(x_r) & nh_isfinitef(y_r)
             & nh_isfinitef(theta_r) & nh_isfinitef(v_r) & nh_isfinitef(omega_r) &
             nh_isfinitef(kx) & nh_isfinitef(ky) & nh_isfinitef(ktheta) & nh_isfinitef(r) &

@@ -9,7 +9,7 @@
 #include "odometry.h"
 
 /* encoder odometry (2.4) with the midpoint heading; v_k, omega_k from (2.3)
- * Total ops: 15
+ * Total ops: 18
  */
 int nh_diffdrive_odometry_update(
     const float pose[3],
@@ -26,11 +26,12 @@ int nh_diffdrive_odometry_update(
     const float r = params->r;
     const float l = params->l;
     const float _tmp0 = r*(dphiL - dphiR)/l;
-    const float _tmp1 = -0.5F*_tmp0 + theta;
-    const float _tmp2 = (0.5F)*r*(dphiL + dphiR);
-    pose_next[0] = _tmp2*nh_cosf(_tmp1) + x;
-    pose_next[1] = _tmp2*nh_sinf(_tmp1) + y;
-    pose_next[2] = -_tmp0 + theta;
+    const float _tmp1 = -theta;
+    const float _tmp2 = -0.5F*_tmp0 - _tmp1;
+    const float _tmp3 = (0.5F)*r*(dphiL + dphiR);
+    pose_next[0] = _tmp3*nh_cosf(_tmp2) + x;
+    pose_next[1] = _tmp3*nh_sinf(_tmp2) + y;
+    pose_next[2] = -_tmp0 - _tmp1;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(dphiR) &
             nh_isfinitef(dphiL) & nh_isfinitef(r) & nh_isfinitef(l) & nh_isfinitef(pose_next[0])
             & nh_isfinitef(pose_next[1]) & nh_isfinitef(pose_next[2]))) {

@@ -178,7 +178,8 @@ def build_kanayama_wheels():
     _tmp6 = y - y_r
     _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6)
     _tmp8 = (0.5)*l*(omega_r - v_r*(ktheta*ca.sin(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
-    _o0 = ca.vertcat(_tmp0*(_tmp2*v_r - _tmp7 + _tmp8), _tmp0*(_tmp2*v_r - _tmp7 - _tmp8))
+    _tmp9 = _tmp2*v_r
+    _o0 = ca.vertcat(_tmp0*(-_tmp7 + _tmp8 + _tmp9), -_tmp0*(_tmp7 + _tmp8 - _tmp9))
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

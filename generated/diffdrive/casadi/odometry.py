@@ -59,7 +59,7 @@ def build_odometry_update():
     input params: (r, l) -- wheel radius r, track width l (m)
     output pose_next: (x, y, theta)
     output status
-    Total ops: 15
+    Total ops: 18
     """
     _a0 = ca.SX.sym("pose", 3)
     _a1 = ca.SX.sym("increments", 2)
@@ -73,9 +73,10 @@ def build_odometry_update():
     l = _a2[1]
     _singular = 0
     _tmp0 = r*(dphiL - dphiR)/l
-    _tmp1 = -0.5*_tmp0 + theta
-    _tmp2 = (0.5)*r*(dphiL + dphiR)
-    _o0 = ca.vertcat(_tmp2*ca.cos(_tmp1) + x, _tmp2*ca.sin(_tmp1) + y, -_tmp0 + theta)
+    _tmp1 = -theta
+    _tmp2 = -0.5*_tmp0 - _tmp1
+    _tmp3 = (0.5)*r*(dphiL + dphiR)
+    _o0 = ca.vertcat(_tmp3*ca.cos(_tmp2) + x, _tmp3*ca.sin(_tmp2) + y, -_tmp0 - _tmp1)
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

@@ -129,8 +129,9 @@ def kanayama_wheels(pose, reference, params):
         _tmp6 = y - y_r
         _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6)
         _tmp8 = (0.5)*l*(omega_r - v_r*(ktheta*math.sin(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
-        _o0_0 = _tmp0*(_tmp2*v_r - _tmp7 + _tmp8)
-        _o0_1 = _tmp0*(_tmp2*v_r - _tmp7 - _tmp8)
+        _tmp9 = _tmp2*v_r
+        _o0_0 = _tmp0*(-_tmp7 + _tmp8 + _tmp9)
+        _o0_1 = -_tmp0*(_tmp7 + _tmp8 - _tmp9)
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 != 0.0:

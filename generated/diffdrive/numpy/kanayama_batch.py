@@ -170,9 +170,10 @@ def kanayama_wheels(pose, reference, params):
         _tmp6 = y - y_r
         _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6)
         _tmp8 = (0.5)*l*(omega_r - v_r*(ktheta*numpy.sin(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
+        _tmp9 = _tmp2*v_r
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = _tmp0*(_tmp2*v_r - _tmp7 + _tmp8)
-        _o0[..., 1] = _tmp0*(_tmp2*v_r - _tmp7 - _tmp8)
+        _o0[..., 0] = _tmp0*(-_tmp7 + _tmp8 + _tmp9)
+        _o0[..., 1] = -_tmp0*(_tmp7 + _tmp8 - _tmp9)
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

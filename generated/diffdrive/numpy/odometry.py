@@ -48,7 +48,7 @@ def odometry_update(pose, increments, params):
     increments: (dphiR, dphiL) -- encoder angle increments over one sample, rad
     params: (r, l) -- wheel radius r, track width l (m)
     returns: pose_next (x, y, theta), status
-    Total ops: 15
+    Total ops: 18
     """
     x, y, theta = pose
     dphiR, dphiL = increments
@@ -58,11 +58,12 @@ def odometry_update(pose, increments, params):
     status = 0
     try:
         _tmp0 = r*(dphiL - dphiR)/l
-        _tmp1 = -0.5*_tmp0 + theta
-        _tmp2 = (0.5)*r*(dphiL + dphiR)
-        _o0_0 = _tmp2*math.cos(_tmp1) + x
-        _o0_1 = _tmp2*math.sin(_tmp1) + y
-        _o0_2 = -_tmp0 + theta
+        _tmp1 = -theta
+        _tmp2 = -0.5*_tmp0 - _tmp1
+        _tmp3 = (0.5)*r*(dphiL + dphiR)
+        _o0_0 = _tmp3*math.cos(_tmp2) + x
+        _o0_1 = _tmp3*math.sin(_tmp2) + y
+        _o0_2 = -_tmp0 - _tmp1
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o0_2 != 0.0:

@@ -53,7 +53,7 @@ def odometry_update(pose, increments, params):
     increments: (..., 2) = (dphiR, dphiL) -- encoder angle increments over one sample, rad
     params: (..., 2) = (r, l) -- wheel radius r, track width l (m)
     returns: pose_next (..., 3), status (...)
-    Total ops: 15
+    Total ops: 18
     """
     _a0 = _as_arg(pose, 3, "pose")
     _a1 = _as_arg(increments, 2, "increments")
@@ -69,12 +69,13 @@ def odometry_update(pose, increments, params):
         r = _a2[..., 0]
         l = _a2[..., 1]
         _tmp0 = r*(dphiL - dphiR)/l
-        _tmp1 = -0.5*_tmp0 + theta
-        _tmp2 = (0.5)*r*(dphiL + dphiR)
+        _tmp1 = -theta
+        _tmp2 = -0.5*_tmp0 - _tmp1
+        _tmp3 = (0.5)*r*(dphiL + dphiR)
         _o0 = numpy.empty(lead + (3,))
-        _o0[..., 0] = _tmp2*numpy.cos(_tmp1) + x
-        _o0[..., 1] = _tmp2*numpy.sin(_tmp1) + y
-        _o0[..., 2] = -_tmp0 + theta
+        _o0[..., 0] = _tmp3*numpy.cos(_tmp2) + x
+        _o0[..., 1] = _tmp3*numpy.sin(_tmp2) + y
+        _o0[..., 2] = -_tmp0 - _tmp1
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

@@ -9,7 +9,7 @@
 #include "ramp.h"
 
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
- * Total ops: 59
+ * Total ops: 53
  */
 int nh_reference_gain_ramp(
     const float time[1],
@@ -31,14 +31,18 @@ int nh_reference_gain_ramp(
     const float _tmp6 = (1.0F/(period*period));
     const float _tmp7 = (1.0F/period);
     const float _tmp8 = _tmp0*_tmp7;
-    const float _tmp9 = _tmp5*_tmp6;
-    const float _tmp10 = _tmp9*floor;
-    const float _tmp11 = floor - 1.0F;
-    const float _tmp12 = _tmp3*final;
-    const float _tmp13 = 3.0F*_tmp8;
-    gain[0] = final*(-_tmp1*floor + _tmp1 + _tmp2*floor - _tmp2 - _tmp4*floor + _tmp4 + floor);
-    gain[1] = 30.0F*_tmp12*_tmp5*(2.0F*_tmp0*_tmp7*floor - _tmp10 - _tmp11 + _tmp5*_tmp6 - 2.0F*_tmp8);
-    gain[2] = -60.0F*_tmp0*_tmp12*(2.0F*_tmp10 + _tmp11 - _tmp13*floor + _tmp13 - 2.0F*_tmp9);
+    const float _tmp9 = _tmp8;
+    const float _tmp10 = _tmp5*_tmp6;
+    const float _tmp11 = _tmp10;
+    const float _tmp12 = _tmp11*floor;
+    const float _tmp13 = floor - 1.0F;
+    const float _tmp14 = _tmp13;
+    const float _tmp15 = _tmp3*final;
+    const float _tmp16 = 3.0F*_tmp9;
+    const float _tmp17 = _tmp1 - _tmp2 + _tmp4;
+    gain[0] = final*(_tmp17 - floor*(_tmp17 - 1.0F));
+    gain[1] = -30.0F*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0F*_tmp8*floor + 2.0F*_tmp9);
+    gain[2] = -60.0F*_tmp0*_tmp15*(-2.0F*_tmp11 + 2.0F*_tmp12 - _tmp13*_tmp16 + _tmp14);
     if (!(nh_isfinitef(t) & nh_isfinitef(t0) & nh_isfinitef(period) & nh_isfinitef(final) &
             nh_isfinitef(floor) & nh_isfinitef(gain[0]) & nh_isfinitef(gain[1]) &
             nh_isfinitef(gain[2]))) {

@@ -293,15 +293,19 @@ def gain_ramp(time, params):
         _tmp6 = (_h("0x1.0000000000000p+0")/(period*period))
         _tmp7 = (_h("0x1.0000000000000p+0")/period)
         _tmp8 = _tmp0*_tmp7
-        _tmp9 = _tmp5*_tmp6
-        _tmp10 = _tmp9*floor
-        _tmp11 = floor + _h("-0x1.0000000000000p+0")
-        _tmp12 = _tmp3*final
-        _tmp13 = _h("0x1.8000000000000p+1")*_tmp8
+        _tmp9 = _tmp8
+        _tmp10 = _tmp5*_tmp6
+        _tmp11 = _tmp10
+        _tmp12 = _tmp11*floor
+        _tmp13 = floor + _h("-0x1.0000000000000p+0")
+        _tmp14 = _tmp13
+        _tmp15 = _tmp3*final
+        _tmp16 = _h("0x1.8000000000000p+1")*_tmp9
+        _tmp17 = _tmp1 - _tmp2 + _tmp4
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
-        _o0[..., 0] = final*(-_tmp1*floor + _tmp1 + _tmp2*floor - _tmp2 - _tmp4*floor + _tmp4 + floor)
-        _o0[..., 1] = _h("0x1.e000000000000p+4")*_tmp12*_tmp5*(_h("0x1.0000000000000p+1")*_tmp0*_tmp7*floor - _tmp10 - _tmp11 + _tmp5*_tmp6 - _h("0x1.0000000000000p+1")*_tmp8)
-        _o0[..., 2] = -_h("0x1.e000000000000p+5")*_tmp0*_tmp12*(_h("0x1.0000000000000p+1")*_tmp10 + _tmp11 - _tmp13*floor + _tmp13 - _h("0x1.0000000000000p+1")*_tmp9)
+        _o0[..., 0] = final*(_tmp17 - floor*(_tmp17 + _h("-0x1.0000000000000p+0")))
+        _o0[..., 1] = -_h("0x1.e000000000000p+4")*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - _h("0x1.0000000000000p+1")*_tmp8*floor + _h("0x1.0000000000000p+1")*_tmp9)
+        _o0[..., 2] = -_h("0x1.e000000000000p+5")*_tmp0*_tmp15*(-_h("0x1.0000000000000p+1")*_tmp11 + _h("0x1.0000000000000p+1")*_tmp12 - _tmp13*_tmp16 + _tmp14)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

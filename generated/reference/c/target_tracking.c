@@ -46,7 +46,7 @@ int nh_reference_target_tracking_rhs(
 }
 
 /* target tracking (2.12), (2.13); moving target as error dynamics: 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)
- * Total ops: 32
+ * Total ops: 30
  */
 int nh_reference_target_tracking_posture(
     const float state[2],
@@ -75,8 +75,8 @@ int nh_reference_target_tracking_posture(
     const float _tmp3 = y_r - yt;
     const float _tmp4 = _tmp3*k2 - yt_d1;
     const float _tmp5 = -_tmp4;
-    const float _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2;
-    const float _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2;
+    const float _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2;
+    const float _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2;
     const float _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4);
     const float _g0 = nh_guardf(_tmp8, 1.0e-08F, &status);
     d1[0] = _tmp2;
@@ -105,7 +105,7 @@ int nh_reference_target_tracking_posture(
 }
 
 /* target tracking (2.12), (2.13); moving target as error dynamics: derivatives to 3rd order along the ODE (Lie derivatives), (2.10), (2.11)
- * Total ops: 71
+ * Total ops: 63
  */
 int nh_reference_target_tracking_reference(
     const float state[2],
@@ -140,30 +140,33 @@ int nh_reference_target_tracking_reference(
     const float _tmp3 = y_r - yt;
     const float _tmp4 = _tmp3*k2 - yt_d1;
     const float _tmp5 = -_tmp4;
-    const float _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2;
-    const float _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2;
-    const float _tmp8 = (k1*k1) - k1_d1;
-    const float _tmp9 = 2.0F*_tmp0*k1*k1_d1 - _tmp0*k1_d2 - _tmp1*_tmp8 - _tmp8*xt_d1 + xt_d3;
-    const float _tmp10 = (k2*k2) - k2_d1;
-    const float _tmp11 = -_tmp10*_tmp4 - _tmp10*yt_d1 + 2.0F*_tmp3*k2*k2_d1 - _tmp3*k2_d2 + yt_d3;
-    const float _tmp12 = (_tmp1*_tmp1) + (_tmp4*_tmp4);
-    const float _tmp13 = nh_sqrtf(_tmp12);
-    const float _g0 = nh_guardf(_tmp12, 1.0e-08F, &status);
-    const float _tmp14 = (1.0F/_g0);
-    const float _tmp15 = _tmp1*_tmp7 - _tmp4*_tmp6;
-    const float _tmp16 = _tmp1*_tmp6 + _tmp4*_tmp7;
-    const float _g1 = nh_guardf(_tmp13, 1.0e-04F, &status);
+    const float _tmp6 = _tmp1 + xt_d1;
+    const float _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2;
+    const float _tmp8 = _tmp4 + yt_d1;
+    const float _tmp9 = -_tmp3*k2_d1 + _tmp8*k2 + yt_d2;
+    const float _tmp10 = (k1*k1) - k1_d1;
+    const float _tmp11 = _tmp0*(2.0F*k1*k1_d1 - k1_d2) - _tmp10*_tmp6 + xt_d3;
+    const float _tmp12 = (k2*k2) - k2_d1;
+    const float _tmp13 = -_tmp12*_tmp8 + _tmp3*(2.0F*k2*k2_d1 - k2_d2) + yt_d3;
+    const float _tmp14 = (_tmp1*_tmp1) + (_tmp4*_tmp4);
+    const float _tmp15 = nh_sqrtf(_tmp14);
+    const float _g0 = nh_guardf(_tmp14, 1.0e-08F, &status);
+    const float _tmp16 = (1.0F/_g0);
+    const float _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7;
+    const float _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9;
+    const float _tmp19 = _tmp16*_tmp17;
+    const float _g1 = nh_guardf(_tmp15, 1.0e-04F, &status);
     d1[0] = _tmp2;
     d1[1] = _tmp5;
-    d2[0] = _tmp6;
-    d2[1] = _tmp7;
-    d3[0] = _tmp9;
-    d3[1] = _tmp11;
+    d2[0] = _tmp7;
+    d2[1] = _tmp9;
+    d3[0] = _tmp11;
+    d3[1] = _tmp13;
     posture[0] = nh_atan2f(_tmp5, _tmp2);
-    posture[1] = _tmp13;
-    posture[2] = -_tmp14*_tmp15;
-    posture_rates[0] = -_tmp16/_g1;
-    posture_rates[1] = _tmp14*(-_tmp1*_tmp11 - 2.0F*_tmp14*_tmp15*_tmp16 + _tmp4*_tmp9);
+    posture[1] = _tmp15;
+    posture[2] = -_tmp19;
+    posture_rates[0] = -_tmp18/_g1;
+    posture_rates[1] = -_tmp16*(_tmp1*_tmp13 - _tmp11*_tmp4 + 2.0F*_tmp18*_tmp19);
     if (!(nh_isfinitef(x_r) & nh_isfinitef(y_r) & nh_isfinitef(xt) & nh_isfinitef(yt) &
             nh_isfinitef(xt_d1) & nh_isfinitef(yt_d1) & nh_isfinitef(xt_d2) &
             nh_isfinitef(yt_d2) & nh_isfinitef(xt_d3) & nh_isfinitef(yt_d3) & nh_isfinitef(k1) &

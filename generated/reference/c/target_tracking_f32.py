@@ -335,8 +335,8 @@ def target_tracking_posture(state, target, gains):
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
         _tmp5 = -_tmp4
-        _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-        _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
+        _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
+        _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
         _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
         _g0, _m = nh_guardf(_tmp8, _h("0x1.5798ee0000000p-27"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
@@ -395,37 +395,40 @@ def target_tracking_reference(state, target, gains):
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
         _tmp5 = -_tmp4
-        _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-        _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
-        _tmp8 = (k1*k1) - k1_d1
-        _tmp9 = _h("0x1.0000000000000p+1")*_tmp0*k1*k1_d1 - _tmp0*k1_d2 - _tmp1*_tmp8 - _tmp8*xt_d1 + xt_d3
-        _tmp10 = (k2*k2) - k2_d1
-        _tmp11 = -_tmp10*_tmp4 - _tmp10*yt_d1 + _h("0x1.0000000000000p+1")*_tmp3*k2*k2_d1 - _tmp3*k2_d2 + yt_d3
-        _tmp12 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
-        _tmp13 = nh_sqrtf(_tmp12)
-        _g0, _m = nh_guardf(_tmp12, _h("0x1.5798ee0000000p-27"))
+        _tmp6 = _tmp1 + xt_d1
+        _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
+        _tmp8 = _tmp4 + yt_d1
+        _tmp9 = -_tmp3*k2_d1 + _tmp8*k2 + yt_d2
+        _tmp10 = (k1*k1) - k1_d1
+        _tmp11 = _tmp0*(_h("0x1.0000000000000p+1")*k1*k1_d1 - k1_d2) - _tmp10*_tmp6 + xt_d3
+        _tmp12 = (k2*k2) - k2_d1
+        _tmp13 = -_tmp12*_tmp8 + _tmp3*(_h("0x1.0000000000000p+1")*k2*k2_d1 - k2_d2) + yt_d3
+        _tmp14 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+        _tmp15 = nh_sqrtf(_tmp14)
+        _g0, _m = nh_guardf(_tmp14, _h("0x1.5798ee0000000p-27"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
-        _tmp14 = (_h("0x1.0000000000000p+0")/_g0)
-        _tmp15 = _tmp1*_tmp7 - _tmp4*_tmp6
-        _tmp16 = _tmp1*_tmp6 + _tmp4*_tmp7
-        _g1, _m = nh_guardf(_tmp13, _h("0x1.a36e2e0000000p-14"))
+        _tmp16 = (_h("0x1.0000000000000p+0")/_g0)
+        _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
+        _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
+        _tmp19 = _tmp16*_tmp17
+        _g1, _m = nh_guardf(_tmp15, _h("0x1.a36e2e0000000p-14"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o0[..., 0] = _tmp2
         _o0[..., 1] = _tmp5
         _o1 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o1[..., 0] = _tmp6
-        _o1[..., 1] = _tmp7
+        _o1[..., 0] = _tmp7
+        _o1[..., 1] = _tmp9
         _o2 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o2[..., 0] = _tmp9
-        _o2[..., 1] = _tmp11
+        _o2[..., 0] = _tmp11
+        _o2[..., 1] = _tmp13
         _o3 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o3[..., 0] = nh_atan2f(_tmp5, _tmp2)
-        _o3[..., 1] = _tmp13
-        _o3[..., 2] = -_tmp14*_tmp15
+        _o3[..., 1] = _tmp15
+        _o3[..., 2] = -_tmp19
         _o4 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o4[..., 0] = -_tmp16/_g1
-        _o4[..., 1] = _tmp14*(-_tmp1*_tmp11 - _h("0x1.0000000000000p+1")*_tmp14*_tmp15*_tmp16 + _tmp4*_tmp9)
+        _o4[..., 0] = -_tmp18/_g1
+        _o4[..., 1] = -_tmp16*(_tmp1*_tmp13 - _tmp11*_tmp4 + _h("0x1.0000000000000p+1")*_tmp18*_tmp19)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

@@ -58,7 +58,7 @@ def build_gain_ramp():
     input params: (t0, period, final, floor) -- ramp start t0 (s), period t1 - t0 (s), final value, floor
     output gain: (k, k_d1, k_d2)
     output status
-    Total ops: 59
+    Total ops: 53
     """
     _a0 = ca.SX.sym("time", 1)
     _a1 = ca.SX.sym("params", 4)
@@ -77,12 +77,16 @@ def build_gain_ramp():
     _tmp6 = (1.0/(period*period))
     _tmp7 = (1.0/period)
     _tmp8 = _tmp0*_tmp7
-    _tmp9 = _tmp5*_tmp6
-    _tmp10 = _tmp9*floor
-    _tmp11 = floor - 1.0
-    _tmp12 = _tmp3*final
-    _tmp13 = 3.0*_tmp8
-    _o0 = ca.vertcat(final*(-_tmp1*floor + _tmp1 + _tmp2*floor - _tmp2 - _tmp4*floor + _tmp4 + floor), 30.0*_tmp12*_tmp5*(2.0*_tmp0*_tmp7*floor - _tmp10 - _tmp11 + _tmp5*_tmp6 - 2.0*_tmp8), -60.0*_tmp0*_tmp12*(2.0*_tmp10 + _tmp11 - _tmp13*floor + _tmp13 - 2.0*_tmp9))
+    _tmp9 = _tmp8
+    _tmp10 = _tmp5*_tmp6
+    _tmp11 = _tmp10
+    _tmp12 = _tmp11*floor
+    _tmp13 = floor - 1.0
+    _tmp14 = _tmp13
+    _tmp15 = _tmp3*final
+    _tmp16 = 3.0*_tmp9
+    _tmp17 = _tmp1 - _tmp2 + _tmp4
+    _o0 = ca.vertcat(final*(_tmp17 - floor*(_tmp17 - 1.0)), -30.0*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0*_tmp8*floor + 2.0*_tmp9), -60.0*_tmp0*_tmp15*(-2.0*_tmp11 + 2.0*_tmp12 - _tmp13*_tmp16 + _tmp14))
     _ok = _all([_a0, _a1, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

@@ -107,7 +107,7 @@ def build_target_tracking_posture():
     output d2: (xr_d2, yr_d2)
     output posture: (theta_r, v_r, omega_r)
     output status
-    Total ops: 32
+    Total ops: 30
     """
     _a0 = ca.SX.sym("state", 2)
     _a1 = ca.SX.sym("target", 6)
@@ -131,8 +131,8 @@ def build_target_tracking_posture():
     _tmp3 = y_r - yt
     _tmp4 = _tmp3*k2 - yt_d1
     _tmp5 = -_tmp4
-    _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-    _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
+    _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
+    _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
     _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
     _g0 = _tmp8
     _c = ca.fabs(_g0) >= 1e-08  # guard: |d| >= eps
@@ -171,7 +171,7 @@ def build_target_tracking_reference():
     output posture: (theta_r, v_r, omega_r)
     output posture_rates: (v_r_d1, omega_r_d1)
     output status
-    Total ops: 71
+    Total ops: 63
     """
     _a0 = ca.SX.sym("state", 2)
     _a1 = ca.SX.sym("target", 8)
@@ -199,30 +199,33 @@ def build_target_tracking_reference():
     _tmp3 = y_r - yt
     _tmp4 = _tmp3*k2 - yt_d1
     _tmp5 = -_tmp4
-    _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-    _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
-    _tmp8 = (k1*k1) - k1_d1
-    _tmp9 = 2.0*_tmp0*k1*k1_d1 - _tmp0*k1_d2 - _tmp1*_tmp8 - _tmp8*xt_d1 + xt_d3
-    _tmp10 = (k2*k2) - k2_d1
-    _tmp11 = -_tmp10*_tmp4 - _tmp10*yt_d1 + 2.0*_tmp3*k2*k2_d1 - _tmp3*k2_d2 + yt_d3
-    _tmp12 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
-    _tmp13 = ca.sqrt(_tmp12)
-    _g0 = _tmp12
+    _tmp6 = _tmp1 + xt_d1
+    _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
+    _tmp8 = _tmp4 + yt_d1
+    _tmp9 = -_tmp3*k2_d1 + _tmp8*k2 + yt_d2
+    _tmp10 = (k1*k1) - k1_d1
+    _tmp11 = _tmp0*(2.0*k1*k1_d1 - k1_d2) - _tmp10*_tmp6 + xt_d3
+    _tmp12 = (k2*k2) - k2_d1
+    _tmp13 = -_tmp12*_tmp8 + _tmp3*(2.0*k2*k2_d1 - k2_d2) + yt_d3
+    _tmp14 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+    _tmp15 = ca.sqrt(_tmp14)
+    _g0 = _tmp14
     _c = ca.fabs(_g0) >= 1e-08  # guard: |d| >= eps
     _g0 = ca.if_else(_c, _g0, ca.if_else(_g0 >= 0.0, 1e-08, -1e-08))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _tmp14 = (1.0/_g0)
-    _tmp15 = _tmp1*_tmp7 - _tmp4*_tmp6
-    _tmp16 = _tmp1*_tmp6 + _tmp4*_tmp7
-    _g1 = _tmp13
+    _tmp16 = (1.0/_g0)
+    _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
+    _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
+    _tmp19 = _tmp16*_tmp17
+    _g1 = _tmp15
     _c = ca.fabs(_g1) >= 0.0001  # guard: |d| >= eps
     _g1 = ca.if_else(_c, _g1, ca.if_else(_g1 >= 0.0, 0.0001, -0.0001))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
     _o0 = ca.vertcat(_tmp2, _tmp5)
-    _o1 = ca.vertcat(_tmp6, _tmp7)
-    _o2 = ca.vertcat(_tmp9, _tmp11)
-    _o3 = ca.vertcat(ca.atan2(_tmp5, _tmp2), _tmp13, -_tmp14*_tmp15)
-    _o4 = ca.vertcat(-_tmp16/_g1, _tmp14*(-_tmp1*_tmp11 - 2.0*_tmp14*_tmp15*_tmp16 + _tmp4*_tmp9))
+    _o1 = ca.vertcat(_tmp7, _tmp9)
+    _o2 = ca.vertcat(_tmp11, _tmp13)
+    _o3 = ca.vertcat(ca.atan2(_tmp5, _tmp2), _tmp15, -_tmp19)
+    _o4 = ca.vertcat(-_tmp18/_g1, -_tmp16*(_tmp1*_tmp13 - _tmp11*_tmp4 + 2.0*_tmp18*_tmp19))
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, _o3, _o4, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
     _o1 = ca.if_else(_ok, _o1, ca.DM([0.0, 0.0]))

@@ -47,7 +47,7 @@ def gain_ramp(time, params):
     time: (t) -- time (s)
     params: (t0, period, final, floor) -- ramp start t0 (s), period t1 - t0 (s), final value, floor
     returns: gain (k, k_d1, k_d2), status
-    Total ops: 59
+    Total ops: 53
     """
     t, = time
     t0, period, final, floor = params
@@ -64,14 +64,18 @@ def gain_ramp(time, params):
         _tmp6 = (1.0/(period*period))
         _tmp7 = (1.0/period)
         _tmp8 = _tmp0*_tmp7
-        _tmp9 = _tmp5*_tmp6
-        _tmp10 = _tmp9*floor
-        _tmp11 = floor - 1.0
-        _tmp12 = _tmp3*final
-        _tmp13 = 3.0*_tmp8
-        _o0_0 = final*(-_tmp1*floor + _tmp1 + _tmp2*floor - _tmp2 - _tmp4*floor + _tmp4 + floor)
-        _o0_1 = 30.0*_tmp12*_tmp5*(2.0*_tmp0*_tmp7*floor - _tmp10 - _tmp11 + _tmp5*_tmp6 - 2.0*_tmp8)
-        _o0_2 = -60.0*_tmp0*_tmp12*(2.0*_tmp10 + _tmp11 - _tmp13*floor + _tmp13 - 2.0*_tmp9)
+        _tmp9 = _tmp8
+        _tmp10 = _tmp5*_tmp6
+        _tmp11 = _tmp10
+        _tmp12 = _tmp11*floor
+        _tmp13 = floor - 1.0
+        _tmp14 = _tmp13
+        _tmp15 = _tmp3*final
+        _tmp16 = 3.0*_tmp9
+        _tmp17 = _tmp1 - _tmp2 + _tmp4
+        _o0_0 = final*(_tmp17 - floor*(_tmp17 - 1.0))
+        _o0_1 = -30.0*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0*_tmp8*floor + 2.0*_tmp9)
+        _o0_2 = -60.0*_tmp0*_tmp15*(-2.0*_tmp11 + 2.0*_tmp12 - _tmp13*_tmp16 + _tmp14)
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o0_2 != 0.0:

@@ -81,7 +81,7 @@ def target_tracking_posture(state, target, gains):
     gains: (k1, k2, k1_d1, k2_d1) -- k1, k2 and time derivatives to order 1
     returns: d1 (xr_d1, yr_d1), d2 (xr_d2, yr_d2), posture (theta_r, v_r, omega_r), status
     guard: |(-k1*(x_r - xt) + xt_d1)**2 + (-k2*(y_r - yt) + yt_d1)**2| >= 1.0e-8
-    Total ops: 32
+    Total ops: 30
     """
     x_r, y_r = state
     xt, yt, xt_d1, yt_d1, xt_d2, yt_d2 = target
@@ -96,8 +96,8 @@ def target_tracking_posture(state, target, gains):
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
         _tmp5 = -_tmp4
-        _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-        _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
+        _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
+        _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
         _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
         _g0 = _tmp8
         if not (abs(_g0) >= 1e-08):  # guard: |d| < eps
@@ -126,7 +126,7 @@ def target_tracking_reference(state, target, gains):
     returns: d1 (xr_d1, yr_d1), d2 (xr_d2, yr_d2), d3 (xr_d3, yr_d3), posture (theta_r, v_r, omega_r), posture_rates (v_r_d1, omega_r_d1), status
     guard: |(-k1*(x_r - xt) + xt_d1)**2 + (-k2*(y_r - yt) + yt_d1)**2| >= 1.0e-8
     guard: |sqrt((-k1*(x_r - xt) + xt_d1)**2 + (-k2*(y_r - yt) + yt_d1)**2)| >= 0.0001
-    Total ops: 71
+    Total ops: 63
     """
     x_r, y_r = state
     xt, yt, xt_d1, yt_d1, xt_d2, yt_d2, xt_d3, yt_d3 = target
@@ -141,36 +141,39 @@ def target_tracking_reference(state, target, gains):
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
         _tmp5 = -_tmp4
-        _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-        _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
-        _tmp8 = (k1*k1) - k1_d1
-        _tmp9 = 2.0*_tmp0*k1*k1_d1 - _tmp0*k1_d2 - _tmp1*_tmp8 - _tmp8*xt_d1 + xt_d3
-        _tmp10 = (k2*k2) - k2_d1
-        _tmp11 = -_tmp10*_tmp4 - _tmp10*yt_d1 + 2.0*_tmp3*k2*k2_d1 - _tmp3*k2_d2 + yt_d3
-        _tmp12 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
-        _tmp13 = math.sqrt(_tmp12)
-        _g0 = _tmp12
+        _tmp6 = _tmp1 + xt_d1
+        _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
+        _tmp8 = _tmp4 + yt_d1
+        _tmp9 = -_tmp3*k2_d1 + _tmp8*k2 + yt_d2
+        _tmp10 = (k1*k1) - k1_d1
+        _tmp11 = _tmp0*(2.0*k1*k1_d1 - k1_d2) - _tmp10*_tmp6 + xt_d3
+        _tmp12 = (k2*k2) - k2_d1
+        _tmp13 = -_tmp12*_tmp8 + _tmp3*(2.0*k2*k2_d1 - k2_d2) + yt_d3
+        _tmp14 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+        _tmp15 = math.sqrt(_tmp14)
+        _g0 = _tmp14
         if not (abs(_g0) >= 1e-08):  # guard: |d| < eps
             _g0 = 1e-08 if _g0 >= 0.0 else -1e-08
             status = 1
-        _tmp14 = (1.0/_g0)
-        _tmp15 = _tmp1*_tmp7 - _tmp4*_tmp6
-        _tmp16 = _tmp1*_tmp6 + _tmp4*_tmp7
-        _g1 = _tmp13
+        _tmp16 = (1.0/_g0)
+        _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
+        _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
+        _tmp19 = _tmp16*_tmp17
+        _g1 = _tmp15
         if not (abs(_g1) >= 0.0001):  # guard: |d| < eps
             _g1 = 0.0001 if _g1 >= 0.0 else -0.0001
             status = 1
         _o0_0 = _tmp2
         _o0_1 = _tmp5
-        _o1_0 = _tmp6
-        _o1_1 = _tmp7
-        _o2_0 = _tmp9
-        _o2_1 = _tmp11
+        _o1_0 = _tmp7
+        _o1_1 = _tmp9
+        _o2_0 = _tmp11
+        _o2_1 = _tmp13
         _o3_0 = math.atan2(_tmp5, _tmp2)
-        _o3_1 = _tmp13
-        _o3_2 = -_tmp14*_tmp15
-        _o4_0 = -_tmp16/_g1
-        _o4_1 = _tmp14*(-_tmp1*_tmp11 - 2.0*_tmp14*_tmp15*_tmp16 + _tmp4*_tmp9)
+        _o3_1 = _tmp15
+        _o3_2 = -_tmp19
+        _o4_0 = -_tmp18/_g1
+        _o4_1 = -_tmp16*(_tmp1*_tmp13 - _tmp11*_tmp4 + 2.0*_tmp18*_tmp19)
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o1_0 + 0.0*_o1_1 + 0.0*_o2_0 + 0.0*_o2_1 + 0.0*_o3_0 + 0.0*_o3_1 + 0.0*_o3_2 + 0.0*_o4_0 + 0.0*_o4_1 != 0.0:

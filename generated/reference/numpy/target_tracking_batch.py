@@ -97,7 +97,7 @@ def target_tracking_posture(state, target, gains):
     target: (..., 6) = (xt, yt, xt_d1, yt_d1, xt_d2, yt_d2) -- xt, yt and time derivatives to order 2
     gains: (..., 4) = (k1, k2, k1_d1, k2_d1) -- k1, k2 and time derivatives to order 1
     returns: d1 (..., 2), d2 (..., 2), posture (..., 3), status (...)
-    Total ops: 32
+    Total ops: 30
     """
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(target, 6, "target")
@@ -123,8 +123,8 @@ def target_tracking_posture(state, target, gains):
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
         _tmp5 = -_tmp4
-        _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-        _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
+        _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
+        _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
         _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
         _g0 = _tmp8
         _m = ~(numpy.abs(_g0) >= 1e-08)  # guard: |d| < eps
@@ -162,7 +162,7 @@ def target_tracking_reference(state, target, gains):
     target: (..., 8) = (xt, yt, xt_d1, yt_d1, xt_d2, yt_d2, xt_d3, yt_d3) -- xt, yt and time derivatives to order 3
     gains: (..., 6) = (k1, k2, k1_d1, k2_d1, k1_d2, k2_d2) -- k1, k2 and time derivatives to order 2
     returns: d1 (..., 2), d2 (..., 2), d3 (..., 2), posture (..., 3), posture_rates (..., 2), status (...)
-    Total ops: 71
+    Total ops: 63
     """
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(target, 8, "target")
@@ -192,22 +192,25 @@ def target_tracking_reference(state, target, gains):
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
         _tmp5 = -_tmp4
-        _tmp6 = -_tmp0*k1_d1 + _tmp1*k1 + k1*xt_d1 + xt_d2
-        _tmp7 = -_tmp3*k2_d1 + _tmp4*k2 + k2*yt_d1 + yt_d2
-        _tmp8 = (k1*k1) - k1_d1
-        _tmp9 = 2.0*_tmp0*k1*k1_d1 - _tmp0*k1_d2 - _tmp1*_tmp8 - _tmp8*xt_d1 + xt_d3
-        _tmp10 = (k2*k2) - k2_d1
-        _tmp11 = -_tmp10*_tmp4 - _tmp10*yt_d1 + 2.0*_tmp3*k2*k2_d1 - _tmp3*k2_d2 + yt_d3
-        _tmp12 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
-        _tmp13 = numpy.sqrt(_tmp12)
-        _g0 = _tmp12
+        _tmp6 = _tmp1 + xt_d1
+        _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
+        _tmp8 = _tmp4 + yt_d1
+        _tmp9 = -_tmp3*k2_d1 + _tmp8*k2 + yt_d2
+        _tmp10 = (k1*k1) - k1_d1
+        _tmp11 = _tmp0*(2.0*k1*k1_d1 - k1_d2) - _tmp10*_tmp6 + xt_d3
+        _tmp12 = (k2*k2) - k2_d1
+        _tmp13 = -_tmp12*_tmp8 + _tmp3*(2.0*k2*k2_d1 - k2_d2) + yt_d3
+        _tmp14 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+        _tmp15 = numpy.sqrt(_tmp14)
+        _g0 = _tmp14
         _m = ~(numpy.abs(_g0) >= 1e-08)  # guard: |d| < eps
         _g0 = numpy.where(_m, numpy.where(_g0 >= 0.0, 1e-08, -1e-08), _g0)
         status |= _m
-        _tmp14 = (1.0/_g0)
-        _tmp15 = _tmp1*_tmp7 - _tmp4*_tmp6
-        _tmp16 = _tmp1*_tmp6 + _tmp4*_tmp7
-        _g1 = _tmp13
+        _tmp16 = (1.0/_g0)
+        _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
+        _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
+        _tmp19 = _tmp16*_tmp17
+        _g1 = _tmp15
         _m = ~(numpy.abs(_g1) >= 0.0001)  # guard: |d| < eps
         _g1 = numpy.where(_m, numpy.where(_g1 >= 0.0, 0.0001, -0.0001), _g1)
         status |= _m
@@ -215,18 +218,18 @@ def target_tracking_reference(state, target, gains):
         _o0[..., 0] = _tmp2
         _o0[..., 1] = _tmp5
         _o1 = numpy.empty(lead + (2,))
-        _o1[..., 0] = _tmp6
-        _o1[..., 1] = _tmp7
+        _o1[..., 0] = _tmp7
+        _o1[..., 1] = _tmp9
         _o2 = numpy.empty(lead + (2,))
-        _o2[..., 0] = _tmp9
-        _o2[..., 1] = _tmp11
+        _o2[..., 0] = _tmp11
+        _o2[..., 1] = _tmp13
         _o3 = numpy.empty(lead + (3,))
         _o3[..., 0] = numpy.arctan2(_tmp5, _tmp2)
-        _o3[..., 1] = _tmp13
-        _o3[..., 2] = -_tmp14*_tmp15
+        _o3[..., 1] = _tmp15
+        _o3[..., 2] = -_tmp19
         _o4 = numpy.empty(lead + (2,))
-        _o4[..., 0] = -_tmp16/_g1
-        _o4[..., 1] = _tmp14*(-_tmp1*_tmp11 - 2.0*_tmp14*_tmp15*_tmp16 + _tmp4*_tmp9)
+        _o4[..., 0] = -_tmp18/_g1
+        _o4[..., 1] = -_tmp16*(_tmp1*_tmp13 - _tmp11*_tmp4 + 2.0*_tmp18*_tmp19)
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

@@ -13,7 +13,7 @@
 #include "dynamics.h"
 
 /* USV equations of motion (3.1)-(3.6), power-law drag (3.8)
- * Total ops: 31
+ * Total ops: 30
  */
 int nh_usv_rhs(
     const float state[6],
@@ -46,7 +46,7 @@ int nh_usv_rhs(
     xdot[2] = omega;
     xdot[3] = (-d1*nh_spowf(vx, a1) + f + m22*omega*vy)/m11;
     xdot[4] = -(d2*nh_spowf(vy, a2) + m11*omega*vx)/m22;
-    xdot[5] = -(-T + d3*nh_spowf(omega, a3) - vx*vy*(m11 - m22))/m33;
+    xdot[5] = (T - d3*nh_spowf(omega, a3) + vx*vy*(m11 - m22))/m33;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
             nh_isfinitef(omega) & nh_isfinitef(f) & nh_isfinitef(T) & nh_isfinitef(m11) &
             nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) & nh_isfinitef(d2) &

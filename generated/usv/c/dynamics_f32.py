@@ -309,7 +309,7 @@ def rhs(state, input, params):
         _o0[..., 2] = omega
         _o0[..., 3] = (-d1*nh_spowf(vx, a1) + f + m22*omega*vy)/m11
         _o0[..., 4] = -(d2*nh_spowf(vy, a2) + m11*omega*vx)/m22
-        _o0[..., 5] = -(-T + d3*nh_spowf(omega, a3) - vx*vy*(m11 - m22))/m33
+        _o0[..., 5] = (T - d3*nh_spowf(omega, a3) + vx*vy*(m11 - m22))/m33
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

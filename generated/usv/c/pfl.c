@@ -98,7 +98,7 @@ int nh_usv_coordinates(
 }
 
 /* physical inputs from the new inputs (3.27)-(3.28), linear drag
- * Total ops: 14
+ * Total ops: 13
  */
 int nh_usv_input_transform(
     const float state[6],
@@ -122,7 +122,7 @@ int nh_usv_input_transform(
     const float d3 = params->d3;
     const float _tmp0 = m22*vy;
     input[0] = -_tmp0*omega + d1*vx + m11*u2;
-    input[1] = _tmp0*vx + d3*omega - m11*vx*vy + m33*u1;
+    input[1] = d3*omega + m33*u1 + vx*(_tmp0 - m11*vy);
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
             nh_isfinitef(omega) & nh_isfinitef(u1) & nh_isfinitef(u2) & nh_isfinitef(m11) &
             nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) & nh_isfinitef(d3) &

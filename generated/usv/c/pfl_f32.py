@@ -373,7 +373,7 @@ def input_transform(state, v, params):
         _tmp0 = m22*vy
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o0[..., 0] = -_tmp0*omega + d1*vx + m11*u2
-        _o0[..., 1] = _tmp0*vx + d3*omega - m11*vx*vy + m33*u1
+        _o0[..., 1] = d3*omega + m33*u1 + vx*(_tmp0 - m11*vy)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

@@ -14,7 +14,7 @@
 #include "setpoint_smc.h"
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
- * Total ops: 83
+ * Total ops: 79
  */
 int nh_usv_setpoint_law(
     const float state[6],
@@ -57,25 +57,26 @@ int nh_usv_setpoint_law(
     const float _tmp5 = y - ys;
     const float _tmp6 = _tmp4*_tmp5;
     const float _tmp7 = _tmp0*d2;
-    const float _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6);
-    const float _tmp9 = m11*vx;
-    const float _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4);
-    const float _tmp11 = _tmp10 + _tmp9;
-    const float _tmp12 = -_tmp1*_tmp11;
-    const float _tmp13 = 2.0F - gamma2;
-    const float _tmp14 = (1.0F/_tmp13);
-    const float _tmp15 = d3*omega;
-    const float _tmp16 = _tmp9*vy;
-    const float _tmp17 = m22*vx*vy;
-    const float _tmp18 = lam*(psi - psis) + omega;
-    const float _tmp19 = nh_satf((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*nh_spowf(_tmp18, gamma1) + lam*omega))/T_lim);
+    const float _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6);
+    const float _tmp9 = -_tmp8;
+    const float _tmp10 = m11*vx;
+    const float _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4);
+    const float _tmp12 = _tmp10 + _tmp11;
+    const float _tmp13 = -_tmp1*_tmp12;
+    const float _tmp14 = 2.0F - gamma2;
+    const float _tmp15 = (1.0F/_tmp14);
+    const float _tmp16 = d3*omega;
+    const float _tmp17 = _tmp10*vy;
+    const float _tmp18 = m22*vx*vy;
+    const float _tmp19 = lam*(psi - psis) + omega;
+    const float _tmp20 = nh_satf((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*nh_spowf(_tmp19, gamma1) + lam*omega))/T_lim);
     const float _g0 = nh_guardf(omega, eps_z5, &status);
-    input[0] = f_lim*nh_satf(nh_satf(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*nh_spowf(_tmp14*nh_spowf(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*nh_spowf(_tmp12, gamma2))/_g0)/f_lim));
-    input[1] = T_lim*nh_satf(_tmp19);
-    surfaces[0] = _tmp18;
-    surfaces[1] = _tmp10/m11 + vx;
-    surfaces[2] = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy;
-    surfaces[3] = _tmp12;
+    input[0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*nh_spowf(_tmp15*nh_spowf(_tmp13, _tmp14) + _tmp9 + vy, _tmp15*gamma2) - beta3*nh_spowf(_tmp13, gamma2))/_g0))/f_lim));
+    input[1] = T_lim*nh_satf(_tmp20);
+    surfaces[0] = _tmp19;
+    surfaces[1] = _tmp11/m11 + vx;
+    surfaces[2] = -_tmp8 + vy;
+    surfaces[3] = _tmp13;
     pivot[0] = omega;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
             nh_isfinitef(omega) & nh_isfinitef(xs) & nh_isfinitef(ys) & nh_isfinitef(psis) &
@@ -99,7 +100,7 @@ int nh_usv_setpoint_law(
 }
 
 /* USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
- * Total ops: 62
+ * Total ops: 59
  */
 int nh_usv_surge_law(
     const float state[6],
@@ -144,11 +145,12 @@ int nh_usv_surge_law(
     const float _tmp10 = m11*vx;
     const float _tmp11 = lam*(psi - psis) + omega;
     const float _tmp12 = (1.0F/m22);
-    input[0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim));
+    const float _tmp13 = _tmp3*_tmp4 - _tmp7;
+    input[0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim));
     input[1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*nh_spowf(_tmp11, gamma1) + lam*omega))/T_lim));
     surfaces[0] = _tmp11;
     surfaces[1] = _tmp9;
-    surfaces[2] = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy;
+    surfaces[2] = -_tmp12*_tmp13*d2 + vy;
     surfaces[3] = -_tmp12*omega*(_tmp10 + _tmp8);
     pivot[0] = omega;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &

@@ -317,28 +317,29 @@ def setpoint_law(state, setpoint, params):
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
         _tmp7 = _tmp0*d2
-        _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
-        _tmp9 = m11*vx
-        _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp11 = _tmp10 + _tmp9
-        _tmp12 = -_tmp1*_tmp11
-        _tmp13 = _h("0x1.0000000000000p+1") - gamma2
-        _tmp14 = (_h("0x1.0000000000000p+0")/_tmp13)
-        _tmp15 = d3*omega
-        _tmp16 = _tmp9*vy
-        _tmp17 = m22*vx*vy
-        _tmp18 = lam*(psi - psis) + omega
-        _tmp19 = nh_satf((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*nh_spowf(_tmp18, gamma1) + lam*omega))/T_lim)
+        _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6)
+        _tmp9 = -_tmp8
+        _tmp10 = m11*vx
+        _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp12 = _tmp10 + _tmp11
+        _tmp13 = -_tmp1*_tmp12
+        _tmp14 = _h("0x1.0000000000000p+1") - gamma2
+        _tmp15 = (_h("0x1.0000000000000p+0")/_tmp14)
+        _tmp16 = d3*omega
+        _tmp17 = _tmp10*vy
+        _tmp18 = m22*vx*vy
+        _tmp19 = lam*(psi - psis) + omega
+        _tmp20 = nh_satf((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*nh_spowf(_tmp19, gamma1) + lam*omega))/T_lim)
         _g0, _m = nh_guardf(omega, eps_z5)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*nh_spowf(_tmp14*nh_spowf(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*nh_spowf(_tmp12, gamma2))/_g0)/f_lim))
-        _o0[..., 1] = T_lim*nh_satf(_tmp19)
+        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*nh_spowf(_tmp15*nh_spowf(_tmp13, _tmp14) + _tmp9 + vy, _tmp15*gamma2) - beta3*nh_spowf(_tmp13, gamma2))/_g0))/f_lim))
+        _o0[..., 1] = T_lim*nh_satf(_tmp20)
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
-        _o1[..., 0] = _tmp18
-        _o1[..., 1] = _tmp10/m11 + vx
-        _o1[..., 2] = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy
-        _o1[..., 3] = _tmp12
+        _o1[..., 0] = _tmp19
+        _o1[..., 1] = _tmp11/m11 + vx
+        _o1[..., 2] = -_tmp8 + vy
+        _o1[..., 3] = _tmp13
         _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)
@@ -398,13 +399,14 @@ def surge_law(state, setpoint, params):
         _tmp10 = m11*vx
         _tmp11 = lam*(psi - psis) + omega
         _tmp12 = (_h("0x1.0000000000000p+0")/m22)
+        _tmp13 = _tmp3*_tmp4 - _tmp7
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim))
+        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim))
         _o0[..., 1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*nh_spowf(_tmp11, gamma1) + lam*omega))/T_lim))
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
         _o1[..., 0] = _tmp11
         _o1[..., 1] = _tmp9
-        _o1[..., 2] = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy
+        _o1[..., 2] = -_tmp12*_tmp13*d2 + vy
         _o1[..., 3] = -_tmp12*omega*(_tmp10 + _tmp8)
         _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
         _o2[..., 0] = omega

@@ -63,7 +63,7 @@ def build_rhs():
     input params: (m11, m22, m33, d1, d2, d3, a1, a2, a3) -- model parameters (nominal values)
     output xdot: (dx, dy, dpsi, dvx, dvy, domega)
     output status
-    Total ops: 31
+    Total ops: 30
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("input", 2)
@@ -88,7 +88,7 @@ def build_rhs():
     _singular = 0
     _tmp0 = ca.cos(psi)
     _tmp1 = ca.sin(psi)
-    _o0 = ca.vertcat(_tmp0*vx - _tmp1*vy, _tmp0*vy + _tmp1*vx, omega, (-d1*_spow(vx, a1) + f + m22*omega*vy)/m11, -(d2*_spow(vy, a2) + m11*omega*vx)/m22, -(-T + d3*_spow(omega, a3) - vx*vy*(m11 - m22))/m33)
+    _o0 = ca.vertcat(_tmp0*vx - _tmp1*vy, _tmp0*vy + _tmp1*vx, omega, (-d1*_spow(vx, a1) + f + m22*omega*vy)/m11, -(d2*_spow(vy, a2) + m11*omega*vx)/m22, (T - d3*_spow(omega, a3) + vx*vy*(m11 - m22))/m33)
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

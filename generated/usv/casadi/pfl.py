@@ -146,7 +146,7 @@ def build_input_transform():
     input params: (m11, m22, m33, d1, d3) -- model parameters (nominal values)
     output input: (f, T)
     output status
-    Total ops: 14
+    Total ops: 13
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("v", 2)
@@ -166,7 +166,7 @@ def build_input_transform():
     d3 = _a2[4]
     _singular = 0
     _tmp0 = m22*vy
-    _o0 = ca.vertcat(-_tmp0*omega + d1*vx + m11*u2, _tmp0*vx + d3*omega - m11*vx*vy + m33*u1)
+    _o0 = ca.vertcat(-_tmp0*omega + d1*vx + m11*u2, d3*omega + m33*u1 + vx*(_tmp0 - m11*vy))
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

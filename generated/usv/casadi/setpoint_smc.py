@@ -66,7 +66,7 @@ def build_setpoint_law():
     output surfaces: (s1, s2, s3, s4)
     output pivot: (z5)
     output status
-    Total ops: 83
+    Total ops: 79
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("setpoint", 3)
@@ -104,24 +104,25 @@ def build_setpoint_law():
     _tmp5 = y - ys
     _tmp6 = _tmp4*_tmp5
     _tmp7 = _tmp0*d2
-    _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
-    _tmp9 = m11*vx
-    _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-    _tmp11 = _tmp10 + _tmp9
-    _tmp12 = -_tmp1*_tmp11
-    _tmp13 = 2.0 - gamma2
-    _tmp14 = (1.0/_tmp13)
-    _tmp15 = d3*omega
-    _tmp16 = _tmp9*vy
-    _tmp17 = m22*vx*vy
-    _tmp18 = lam*(psi - psis) + omega
-    _tmp19 = _sat((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*_spow(_tmp18, gamma1) + lam*omega))/T_lim)
+    _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6)
+    _tmp9 = -_tmp8
+    _tmp10 = m11*vx
+    _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+    _tmp12 = _tmp10 + _tmp11
+    _tmp13 = -_tmp1*_tmp12
+    _tmp14 = 2.0 - gamma2
+    _tmp15 = (1.0/_tmp14)
+    _tmp16 = d3*omega
+    _tmp17 = _tmp10*vy
+    _tmp18 = m22*vx*vy
+    _tmp19 = lam*(psi - psis) + omega
+    _tmp20 = _sat((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*_spow(_tmp19, gamma1) + lam*omega))/T_lim)
     _g0 = omega
     _c = ca.fabs(_g0) >= eps_z5  # guard: |d| >= eps
     _g0 = ca.if_else(_c, _g0, ca.if_else(_g0 >= 0.0, eps_z5, -eps_z5))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _o0 = ca.vertcat(f_lim*_sat(_sat(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*_spow(_tmp14*_spow(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*_spow(_tmp12, gamma2))/_g0)/f_lim)), T_lim*_sat(_tmp19))
-    _o1 = ca.vertcat(_tmp18, _tmp10/m11 + vx, -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy, _tmp12)
+    _o0 = ca.vertcat(f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*_spow(_tmp15*_spow(_tmp13, _tmp14) + _tmp9 + vy, _tmp15*gamma2) - beta3*_spow(_tmp13, gamma2))/_g0))/f_lim)), T_lim*_sat(_tmp20))
+    _o1 = ca.vertcat(_tmp19, _tmp11/m11 + vx, -_tmp8 + vy, _tmp13)
     _o2 = ca.vertcat(omega)
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
@@ -151,7 +152,7 @@ def build_surge_law():
     output surfaces: (s1, s2, s3, s4)
     output pivot: (z5)
     output status
-    Total ops: 62
+    Total ops: 59
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("setpoint", 3)
@@ -191,8 +192,9 @@ def build_surge_law():
     _tmp10 = m11*vx
     _tmp11 = lam*(psi - psis) + omega
     _tmp12 = (1.0/m22)
-    _o0 = ca.vertcat(f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*_spow(_tmp9, gamma1)))/f_lim)), T_lim*_sat(_sat((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*_spow(_tmp11, gamma1) + lam*omega))/T_lim)))
-    _o1 = ca.vertcat(_tmp11, _tmp9, -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy, -_tmp12*omega*(_tmp10 + _tmp8))
+    _tmp13 = _tmp3*_tmp4 - _tmp7
+    _o0 = ca.vertcat(f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*_spow(_tmp9, gamma1)))/f_lim)), T_lim*_sat(_sat((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*_spow(_tmp11, gamma1) + lam*omega))/T_lim)))
+    _o1 = ca.vertcat(_tmp11, _tmp9, -_tmp12*_tmp13*d2 + vy, -_tmp12*omega*(_tmp10 + _tmp8))
     _o2 = ca.vertcat(omega)
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))

@@ -52,7 +52,7 @@ def rhs(state, input, params):
     input: (f, T) -- surge force f, yaw moment T
     params: (m11, m22, m33, d1, d2, d3, a1, a2, a3) -- model parameters (nominal values)
     returns: xdot (dx, dy, dpsi, dvx, dvy, domega), status
-    Total ops: 31
+    Total ops: 30
     """
     x, y, psi, vx, vy, omega = state
     f, T = input
@@ -68,7 +68,7 @@ def rhs(state, input, params):
         _o0_2 = omega
         _o0_3 = (-d1*_spow(vx, a1) + f + m22*omega*vy)/m11
         _o0_4 = -(d2*_spow(vy, a2) + m11*omega*vx)/m22
-        _o0_5 = -(-T + d3*_spow(omega, a3) - vx*vy*(m11 - m22))/m33
+        _o0_5 = (T - d3*_spow(omega, a3) + vx*vy*(m11 - m22))/m33
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o0_2 + 0.0*_o0_3 + 0.0*_o0_4 + 0.0*_o0_5 != 0.0:

@@ -57,7 +57,7 @@ def rhs(state, input, params):
     input: (..., 2) = (f, T) -- surge force f, yaw moment T
     params: (..., 9) = (m11, m22, m33, d1, d2, d3, a1, a2, a3) -- model parameters (nominal values)
     returns: xdot (..., 6), status (...)
-    Total ops: 31
+    Total ops: 30
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(input, 2, "input")
@@ -90,7 +90,7 @@ def rhs(state, input, params):
         _o0[..., 2] = omega
         _o0[..., 3] = (-d1*(numpy.sign(vx)*numpy.abs(vx)**(a1)) + f + m22*omega*vy)/m11
         _o0[..., 4] = -(d2*(numpy.sign(vy)*numpy.abs(vy)**(a2)) + m11*omega*vx)/m22
-        _o0[..., 5] = -(-T + d3*(numpy.sign(omega)*numpy.abs(omega)**(a3)) - vx*vy*(m11 - m22))/m33
+        _o0[..., 5] = (T - d3*(numpy.sign(omega)*numpy.abs(omega)**(a3)) + vx*vy*(m11 - m22))/m33
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

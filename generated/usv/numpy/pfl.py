@@ -112,7 +112,7 @@ def input_transform(state, v, params):
     v: (u1, u2) -- new inputs u1 = omegadot, u2 = vxdot (3.9)-(3.10)
     params: (m11, m22, m33, d1, d3) -- model parameters (nominal values)
     returns: input (f, T), status
-    Total ops: 14
+    Total ops: 13
     """
     x, y, psi, vx, vy, omega = state
     u1, u2 = v
@@ -123,7 +123,7 @@ def input_transform(state, v, params):
     try:
         _tmp0 = m22*vy
         _o0_0 = -_tmp0*omega + d1*vx + m11*u2
-        _o0_1 = _tmp0*vx + d3*omega - m11*vx*vy + m33*u1
+        _o0_1 = d3*omega + m33*u1 + vx*(_tmp0 - m11*vy)
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 != 0.0:

@@ -143,7 +143,7 @@ def input_transform(state, v, params):
     v: (..., 2) = (u1, u2) -- new inputs u1 = omegadot, u2 = vxdot (3.9)-(3.10)
     params: (..., 5) = (m11, m22, m33, d1, d3) -- model parameters (nominal values)
     returns: input (..., 2), status (...)
-    Total ops: 14
+    Total ops: 13
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(v, 2, "v")
@@ -167,7 +167,7 @@ def input_transform(state, v, params):
         _tmp0 = m22*vy
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = -_tmp0*omega + d1*vx + m11*u2
-        _o0[..., 1] = _tmp0*vx + d3*omega - m11*vx*vy + m33*u1
+        _o0[..., 1] = d3*omega + m33*u1 + vx*(_tmp0 - m11*vy)
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

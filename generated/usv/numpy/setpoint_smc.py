@@ -54,7 +54,7 @@ def setpoint_law(state, setpoint, params):
     params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
     returns: input (f, T), surfaces (s1, s2, s3, s4), pivot (z5), status
     guard: |omega| >= eps_z5
-    Total ops: 83
+    Total ops: 79
     """
     x, y, psi, vx, vy, omega = state
     xs, ys, psis = setpoint
@@ -71,28 +71,29 @@ def setpoint_law(state, setpoint, params):
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
         _tmp7 = _tmp0*d2
-        _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
-        _tmp9 = m11*vx
-        _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp11 = _tmp10 + _tmp9
-        _tmp12 = -_tmp1*_tmp11
-        _tmp13 = 2.0 - gamma2
-        _tmp14 = (1.0/_tmp13)
-        _tmp15 = d3*omega
-        _tmp16 = _tmp9*vy
-        _tmp17 = m22*vx*vy
-        _tmp18 = lam*(psi - psis) + omega
-        _tmp19 = _sat((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*_spow(_tmp18, gamma1) + lam*omega))/T_lim)
+        _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6)
+        _tmp9 = -_tmp8
+        _tmp10 = m11*vx
+        _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp12 = _tmp10 + _tmp11
+        _tmp13 = -_tmp1*_tmp12
+        _tmp14 = 2.0 - gamma2
+        _tmp15 = (1.0/_tmp14)
+        _tmp16 = d3*omega
+        _tmp17 = _tmp10*vy
+        _tmp18 = m22*vx*vy
+        _tmp19 = lam*(psi - psis) + omega
+        _tmp20 = _sat((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*_spow(_tmp19, gamma1) + lam*omega))/T_lim)
         _g0 = omega
         if not (abs(_g0) >= eps_z5):  # guard: |d| < eps
             _g0 = eps_z5 if _g0 >= 0.0 else -eps_z5
             status = 1
-        _o0_0 = f_lim*_sat(_sat(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*_spow(_tmp14*_spow(_tmp12, _tmp13) + _tmp8 + vy, _tmp14*gamma2) + beta3*_spow(_tmp12, gamma2))/_g0)/f_lim))
-        _o0_1 = T_lim*_sat(_tmp19)
-        _o1_0 = _tmp18
-        _o1_1 = _tmp10/m11 + vx
-        _o1_2 = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy
-        _o1_3 = _tmp12
+        _o0_0 = f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*_spow(_tmp15*_spow(_tmp13, _tmp14) + _tmp9 + vy, _tmp15*gamma2) - beta3*_spow(_tmp13, gamma2))/_g0))/f_lim))
+        _o0_1 = T_lim*_sat(_tmp20)
+        _o1_0 = _tmp19
+        _o1_1 = _tmp11/m11 + vx
+        _o1_2 = -_tmp8 + vy
+        _o1_3 = _tmp13
         _o2_0 = omega
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
@@ -108,7 +109,7 @@ def surge_law(state, setpoint, params):
     setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
     params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim) -- model parameters (nominal) and controller gains
     returns: input (f, T), surfaces (s1, s2, s3, s4), pivot (z5), status
-    Total ops: 62
+    Total ops: 59
     """
     x, y, psi, vx, vy, omega = state
     xs, ys, psis = setpoint
@@ -130,11 +131,12 @@ def surge_law(state, setpoint, params):
         _tmp10 = m11*vx
         _tmp11 = lam*(psi - psis) + omega
         _tmp12 = (1.0/m22)
-        _o0_0 = f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*_spow(_tmp9, gamma1)))/f_lim))
+        _tmp13 = _tmp3*_tmp4 - _tmp7
+        _o0_0 = f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*_spow(_tmp9, gamma1)))/f_lim))
         _o0_1 = T_lim*_sat(_sat((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*_spow(_tmp11, gamma1) + lam*omega))/T_lim))
         _o1_0 = _tmp11
         _o1_1 = _tmp9
-        _o1_2 = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy
+        _o1_2 = -_tmp12*_tmp13*d2 + vy
         _o1_3 = -_tmp12*omega*(_tmp10 + _tmp8)
         _o2_0 = omega
     except (ArithmeticError, ValueError):

@@ -58,7 +58,7 @@ def setpoint_law(state, setpoint, params):
     setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
     params: (..., 15) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
     returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
-    Total ops: 83
+    Total ops: 79
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
@@ -98,30 +98,31 @@ def setpoint_law(state, setpoint, params):
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
         _tmp7 = _tmp0*d2
-        _tmp8 = _tmp7*(-_tmp2*_tmp3 + _tmp6)
-        _tmp9 = m11*vx
-        _tmp10 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp11 = _tmp10 + _tmp9
-        _tmp12 = -_tmp1*_tmp11
-        _tmp13 = 2.0 - gamma2
-        _tmp14 = (1.0/_tmp13)
-        _tmp15 = d3*omega
-        _tmp16 = _tmp9*vy
-        _tmp17 = m22*vx*vy
-        _tmp18 = lam*(psi - psis) + omega
-        _tmp19 = numpy.clip((_tmp15 - _tmp16 + _tmp17 - m33*(beta1*(numpy.sign(_tmp18)*numpy.abs(_tmp18)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0)
+        _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6)
+        _tmp9 = -_tmp8
+        _tmp10 = m11*vx
+        _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp12 = _tmp10 + _tmp11
+        _tmp13 = -_tmp1*_tmp12
+        _tmp14 = 2.0 - gamma2
+        _tmp15 = (1.0/_tmp14)
+        _tmp16 = d3*omega
+        _tmp17 = _tmp10*vy
+        _tmp18 = m22*vx*vy
+        _tmp19 = lam*(psi - psis) + omega
+        _tmp20 = numpy.clip((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*(numpy.sign(_tmp19)*numpy.abs(_tmp19)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0)
         _g0 = omega
         _m = ~(numpy.abs(_g0) >= eps_z5)  # guard: |d| < eps
         _g0 = numpy.where(_m, numpy.where(_g0 >= 0.0, eps_z5, -eps_z5), _g0)
         status |= _m
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = f_lim*numpy.clip(numpy.clip(-(-d1*vx + m22*omega*vy - m22*(-_tmp0*_tmp11*(T_lim*_tmp19 - _tmp15 + _tmp16 - _tmp17)/m33 - _tmp1*d2*vx - _tmp8*(omega*omega) + beta2*(numpy.sign(_tmp14*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(_tmp13)) + _tmp8 + vy)*numpy.abs(_tmp14*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(_tmp13)) + _tmp8 + vy)**(_tmp14*gamma2)) + beta3*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(gamma2)))/_g0)/f_lim, -1.0, 1.0), -1.0, 1.0)
-        _o0[..., 1] = T_lim*numpy.clip(_tmp19, -1.0, 1.0)
+        _o0[..., 0] = f_lim*numpy.clip(numpy.clip((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*(numpy.sign(_tmp15*(numpy.sign(_tmp13)*numpy.abs(_tmp13)**(_tmp14)) + _tmp9 + vy)*numpy.abs(_tmp15*(numpy.sign(_tmp13)*numpy.abs(_tmp13)**(_tmp14)) + _tmp9 + vy)**(_tmp15*gamma2)) - beta3*(numpy.sign(_tmp13)*numpy.abs(_tmp13)**(gamma2)))/_g0))/f_lim, -1.0, 1.0), -1.0, 1.0)
+        _o0[..., 1] = T_lim*numpy.clip(_tmp20, -1.0, 1.0)
         _o1 = numpy.empty(lead + (4,))
-        _o1[..., 0] = _tmp18
-        _o1[..., 1] = _tmp10/m11 + vx
-        _o1[..., 2] = -_tmp7*(_tmp2*_tmp3 - _tmp6) + vy
-        _o1[..., 3] = _tmp12
+        _o1[..., 0] = _tmp19
+        _o1[..., 1] = _tmp11/m11 + vx
+        _o1[..., 2] = -_tmp8 + vy
+        _o1[..., 3] = _tmp13
         _o2 = numpy.empty(lead + (1,))
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)
@@ -146,7 +147,7 @@ def surge_law(state, setpoint, params):
     setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
     params: (..., 12) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim) -- model parameters (nominal) and controller gains
     returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
-    Total ops: 62
+    Total ops: 59
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
@@ -188,13 +189,14 @@ def surge_law(state, setpoint, params):
         _tmp10 = m11*vx
         _tmp11 = lam*(psi - psis) + omega
         _tmp12 = (1.0/m22)
+        _tmp13 = _tmp3*_tmp4 - _tmp7
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = f_lim*numpy.clip(numpy.clip(-(_tmp0*omega - d1*vx + m11*(_tmp2*omega*(-_tmp3*_tmp4 + _tmp7) + _tmp2*vx + beta_s2*(numpy.sign(_tmp9)*numpy.abs(_tmp9)**(gamma1))))/f_lim, -1.0, 1.0), -1.0, 1.0)
+        _o0[..., 0] = f_lim*numpy.clip(numpy.clip(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*(numpy.sign(_tmp9)*numpy.abs(_tmp9)**(gamma1))))/f_lim, -1.0, 1.0), -1.0, 1.0)
         _o0[..., 1] = T_lim*numpy.clip(numpy.clip((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*(numpy.sign(_tmp11)*numpy.abs(_tmp11)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0), -1.0, 1.0)
         _o1 = numpy.empty(lead + (4,))
         _o1[..., 0] = _tmp11
         _o1[..., 1] = _tmp9
-        _o1[..., 2] = -_tmp12*d2*(_tmp3*_tmp4 - _tmp7) + vy
+        _o1[..., 2] = -_tmp12*_tmp13*d2 + vy
         _o1[..., 3] = -_tmp12*omega*(_tmp10 + _tmp8)
         _o2 = numpy.empty(lead + (1,))
         _o2[..., 0] = omega
