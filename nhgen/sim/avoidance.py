@@ -73,6 +73,9 @@ class AvoidanceSupervisor:
     restart_ramp: bool = True
     active: int | None = None          # index of the obstacle being circled; None: target tracking
     switches: list = field(default_factory=list)
+    #: re-engaging the obstacle just left needs the path to cut this fraction of its radius deep
+    hysteresis: float = 0.1
+    last: int | None = None
 
     def __post_init__(self):
         if not (self.speed > 0 and self.k > 0):
@@ -119,7 +122,8 @@ class AvoidanceSupervisor:
         tgt = self.target.at(t)
         best, best_s = None, math.inf
         for i, o in enumerate(self.obstacles):
-            s = segment_entry(p, tgt, o.at(t), self.cycle_radius(i))
+            R = self.cycle_radius(i) * ((1.0 - self.hysteresis) if i == self.last and self.active is None else 1.0)
+            s = segment_entry(p, tgt, o.at(t), R)
             if s is not None and s < best_s:
                 best, best_s = i, s
         return best
@@ -149,7 +153,11 @@ class AvoidanceSupervisor:
 
     def _switch(self, choice, ref, t):
         mode = self.target if choice is None else self.cycle(choice, ref.p, t)
-        ref.switch(mode, t, restart_ramp=self.restart_ramp or t == 0)
+        # back onto the obstacle just left (a moving obstacle drifting into the path): keep the ramp
+        again = choice is not None and choice == self.last and self.active is None
+        ref.switch(mode, t, restart_ramp=(self.restart_ramp and not again) or t == 0)
+        if self.active is not None and self.active != -1:
+            self.last = self.active
         if t > 0:
             self.switches.append({"t": round(t, 6), "from": _name(self.active), "to": _name(choice)})
         self.active = choice

@@ -1,0 +1,184 @@
+"""Robot laws (2.4)-(2.7), the simulated robot, and the Chapter 2 scenarios' outcomes."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from nhgen.cli import main
+from nhgen.errors import ArgumentError, ModelError
+from nhgen.sim import robot as R
+from nhgen.sim.avoidance import AvoidanceSupervisor, Obstacle, assign_slots, segment_entry
+from nhgen.sim.robot_scenarios import run_avoid, run_coordinate, run_track
+from nhgen.symbolic.robot_laws import load_kanayama
+from nhgen.symbolic.trajectory import load_trajectory
+
+r, l = 0.028, 0.12
+
+
+def test_odometry_2_4_midpoint_and_arc():
+    odo = R.law("diffdrive", "odometry", "odometry_update")
+    pose, st = odo({"x": 0.1, "y": -0.2, "theta": 0.3, "dphiR": 0.2, "dphiL": 0.1, "r": r, "l": l})
+    Tv, Tw = r * 0.3 / 2, r * 0.1 / l
+    assert st == 0
+    assert np.allclose(pose, [0.1 + Tv * math.cos(0.3 + Tw / 2), -0.2 + Tv * math.sin(0.3 + Tw / 2), 0.3 + Tw])
+    # constant wheel increments: the midpoint rule stays on the true arc to 2nd order in T omega
+    p = np.zeros(3)
+    for _ in range(100):
+        p = np.array(odo({"x": p[0], "y": p[1], "theta": p[2], "dphiR": 0.05, "dphiL": 0.03, "r": r, "l": l})[0])
+    v, w = r * 0.08 / 2, r * 0.02 / l        # per sample
+    rad = v / w
+    assert math.hypot(p[0], p[1] - rad) == pytest.approx(rad, rel=1e-5)
+
+
+def test_kanayama_zero_error_and_inversion():
+    g = load_kanayama()
+    kan = R.law("diffdrive", "kanayama", "kanayama_law")
+    wheels = R.law("diffdrive", "kanayama", "kanayama_wheels")
+    vals = {"x": 0.3, "y": 0.4, "theta": 1.0, "x_r": 0.3, "y_r": 0.4, "theta_r": 1.0, "v_r": 0.12,
+            "omega_r": 0.7, "kx": g.kx, "ky": g.ky, "ktheta": g.ktheta, "r": r, "l": l}
+    (v, w), st = kan(vals)
+    assert (v, w) == pytest.approx((0.12, 0.7))
+    (wR, wL), st = wheels(vals)
+    assert r * (wR + wL) / 2 == pytest.approx(0.12) and r * (wR - wL) / l == pytest.approx(0.7)   # (2.3)
+    # the error is wrapped: theta_r - theta = 2 pi + 0.1 acts like 0.1
+    e, _ = R.law("diffdrive", "kanayama", "tracking_error")({**vals, "theta_r": 1.0 + 2 * math.pi + 0.1})
+    assert e[2] == pytest.approx(0.1)
+    (v2, w2), _ = kan({**vals, "theta_r": 1.0 + 2 * math.pi + 0.1})
+    (v3, w3), _ = kan({**vals, "theta_r": 1.1})
+    assert (v2, w2) == pytest.approx((v3, w3))
+
+
+def test_kanayama_gain_file_errors(tmp_path):
+    src = load_kanayama().path.read_text()
+    for bad in ("kx     = { value = 0.0", "ky     = { value = -64.0"):
+        p = tmp_path / "k.toml"
+        p.write_text(src.replace(bad.split("=")[0] + "= { value = " + ("10.0" if "kx" in bad else "64.0"), bad))
+        with pytest.raises(ModelError, match="must be positive"):
+            load_kanayama(p)
+    p.write_text(src.replace("period = { value = 0.01", "period = { value = 0"))
+    with pytest.raises(ModelError, match="sampling.period"):
+        load_kanayama(p)
+
+
+def test_sensor_rates_and_quantisation():
+    cyc = R.Cycle(a=0.4, b=0.4, centre=(0.8, 0.0), Omega=0.4)
+    ref = R.ReferenceGenerator((0.0, 0.0), cyc, R.Ramp(3.0))
+    run = R.simulate_robot(ref, 3.0, R.RobotConfig(), progress=False)
+    # camera: a new frame every 5 samples (20 Hz) -> 60 distinct frames in 3 s (+ the first)
+    changes = np.count_nonzero(np.any(np.diff(run.camera, axis=0) != 0, axis=1))
+    assert changes == 60
+    assert np.all(np.diff(run.t) == pytest.approx(0.01))           # 100 Hz encoders and control
+    noise = run.camera[:, :2] - run.true[:, :2]
+    assert 0.001 < np.std(noise) < 0.01                              # camera noise present, small
+
+
+def test_slip_separates_encoder_from_truth():
+    cyc = R.Cycle(a=0.3, b=0.3, centre=(0.6, 0.0), Omega=0.5)
+    gaps = []
+    for cfg in (R.RobotConfig(slip0=0.0, slip_turn=0.0, slip_noise=0.0), R.RobotConfig.high_slip()):
+        ref = R.ReferenceGenerator((0.0, 0.0), cyc, R.Ramp(3.0))
+        run = R.simulate_robot(ref, 12.0, cfg, progress=False)
+        gaps.append(np.max(np.hypot(*(run.encoder[:, :2] - run.true[:, :2]).T)))
+    assert gaps[0] < 0.005          # no slip: odometry follows the truth (quantisation only)
+    assert gaps[1] > 5 * gaps[0] and gaps[1] > 0.03
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return load_kanayama()
+
+
+def test_robot_track_closed_loop_cuts_error(gains):
+    out, runs, obstacles = run_track(load_trajectory("tracking_demo"), gains, progress=False)
+    assert out["closed_loop"]["max_error_encoder"] < 0.02
+    assert out["error_ratio_encoder"] >= 5
+    assert out["error_ratio_true"] >= 2
+    assert min(out["closed_loop"]["min_clearance"]) > 0
+    assert out["high_slip"]["max_error_camera"] > 3 * out["closed_loop"]["max_error_camera"]
+    assert out["max_reference_speed"] < out["robot_speed_limit"]
+
+
+def test_robot_coordinate_phase_spacing_holds(gains):
+    out, runs, cyc, phases, slots = run_coordinate(load_trajectory("coordination"), gains, progress=False)
+    assert out["converged"] and out["convergence_time"] < 30
+    assert out["max_deviation_after_convergence"] < 0.02
+    assert out["max_phase_spacing_error_after_convergence"] <= 0.02
+    k = int(out["convergence_time"] / 0.01)
+    for i in range(1, 3):    # evenly spaced: 120 deg apart, held to the end of the run
+        sep = np.abs(R.wrap_angle(phases[i][k:] - phases[0][k:]))
+        assert np.all(np.abs(sep - 2 * math.pi / 3) < 0.03)
+    assert out["min_inter_robot_distance"] > 0.2
+    assert all(rb["min_level_reference"] > -1e-6 for rb in out["robots"])   # all start outside: no crossing
+
+
+def test_assign_slots_keeps_cyclic_order():
+    cyc = R.Cycle(a=0.5, b=0.3, phi=0.5)
+    starts = [(1, 0), (0, 1), (-1, 0), (0, -1)]
+    slots = assign_slots(starts, cyc)
+    diffs = sorted(R.wrap_angle(np.array(slots) - slots[0]) % (2 * math.pi))
+    assert np.allclose(diffs, [0, math.pi / 2, math.pi, 3 * math.pi / 2])
+
+
+def test_robot_avoid_positive_clearance_and_reaches_target(gains):
+    out, run, obstacles, target, sup = run_avoid(load_trajectory("avoidance"), gains, progress=False)
+    assert min(out["min_clearance_true"]) > 0.02
+    assert min(out["min_clearance_reference"]) >= sup.margin - 1e-6      # the reference stays outside the cycles
+    assert out["time_to_target"] is not None and out["time_to_target"] < 60
+    assert out["final_distance_true"] < 0.05
+
+
+def test_avoid_moving_obstacle(gains, tmp_path):
+    src = (load_trajectory("avoidance").path).read_text()
+    src = src.replace("velocities = [[0.0, 0.0], [0.0, 0.0]]", "velocities = [[0.0, 0.005], [0.0, -0.005]]")
+    p = tmp_path / "moving.toml"
+    p.write_text(src)
+    out, run, obstacles, target, sup = run_avoid(load_trajectory(p), gains, progress=False)
+    assert min(out["min_clearance_true"]) > 0.02
+    assert min(out["min_clearance_reference"]) > 0.02
+    assert out["time_to_target"] is not None
+
+
+def test_segment_entry():
+    assert segment_entry((0, 0), (2, 0), (1, 0), 0.5) == pytest.approx(0.5)
+    assert segment_entry((0, 0), (2, 0), (1, 1), 0.5) is None
+    assert segment_entry((0, 0), (2, 0), (1, 0.5), 0.5) is None       # tangent: clear
+
+
+@pytest.mark.parametrize("change,msg", [
+    (("position = [1.5, 0.0]", "position = [0.52, 0.0]"), "target"),
+    (("[[0.5, 0.0], [1.0, 0.1]]", "[[0.5, 0.0], [0.8, 0.1]]"), "overlap"),
+    (("start = [0.0, 0.0]", "start = [0.45, 0.05]"), "start"),
+    (("radii = [0.15, 0.15]", "radii = [0.15, 0.0]"), "must be positive"),
+])
+def test_avoid_bad_input_one_line(tmp_path, capsys, change, msg):
+    src = load_trajectory("avoidance").path.read_text().replace(*change)
+    p = tmp_path / "bad.toml"
+    p.write_text(src)
+    assert main(["simulate", "robot-avoid", "--trajectory", str(p), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and msg in err
+
+
+def test_coordinate_robot_at_centre_is_an_error(tmp_path, capsys):
+    src = load_trajectory("coordination").path.read_text().replace("[-1.0, 0.0], [0.5, 0.5]", "[0.0, 0.0], [0.5, 0.5]")
+    p = tmp_path / "c.toml"
+    p.write_text(src)
+    assert main(["simulate", "robot-coordinate", "--trajectory", str(p), "--quiet"]) == 2
+    assert "centre" in capsys.readouterr().err
+
+
+def test_cycle_rejects_nonpositive_axes():
+    with pytest.raises(ArgumentError):
+        R.Cycle(a=0.0, b=0.3)
+    with pytest.raises(ArgumentError):
+        R.Cycle(a=0.5, b=0.3, Omega=-1)
+
+
+def test_cli_avoid_json_and_plot(tmp_path):
+    j, pl = tmp_path / "a.json", tmp_path / "a.png"
+    assert main(["simulate", "robot-avoid", "--json", str(j), "--plot", str(pl), "--quiet"]) == 0
+    out = json.loads(j.read_text())
+    assert {"min_clearance_true", "time_to_target", "switches", "thesis"} <= set(out)
+    assert out["law_source"]["diffdrive/kanayama"] == "generated"
+    assert pl.stat().st_size > 10000
