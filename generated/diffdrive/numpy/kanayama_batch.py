@@ -25,6 +25,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("tracking_error", "kanayama_law", "kanayama_wheels", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -50,6 +54,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def tracking_error(pose, reference):
     """robot-frame tracking error (2.5); etheta wrapped to (-pi, pi]
 
@@ -61,14 +73,23 @@ def tracking_error(pose, reference):
     _a0 = _as_arg(pose, 3, "pose")
     _a1 = _as_arg(reference, 3, "reference")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_tracking_error_rows, 1, (_a0, _a1, ), lead[0])
+    return _tracking_error_rows(_a0, _a1, )
+
+
+def _tracking_error_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        theta = _a0[..., 2]
-        x_r = _a1[..., 0]
-        y_r = _a1[..., 1]
-        theta_r = _a1[..., 2]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        theta = _c0[2]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        x_r = _c1[0]
+        y_r = _c1[1]
+        theta_r = _c1[2]
         _tmp0 = numpy.cos(theta)
         _tmp1 = x - x_r
         _tmp2 = numpy.sin(theta)
@@ -101,19 +122,29 @@ def kanayama_law(pose, reference, gains):
     _a1 = _as_arg(reference, 5, "reference")
     _a2 = _as_arg(gains, 3, "gains")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_kanayama_law_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _kanayama_law_rows(_a0, _a1, _a2, )
+
+
+def _kanayama_law_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        theta = _a0[..., 2]
-        x_r = _a1[..., 0]
-        y_r = _a1[..., 1]
-        theta_r = _a1[..., 2]
-        v_r = _a1[..., 3]
-        omega_r = _a1[..., 4]
-        kx = _a2[..., 0]
-        ky = _a2[..., 1]
-        ktheta = _a2[..., 2]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        theta = _c0[2]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        x_r = _c1[0]
+        y_r = _c1[1]
+        theta_r = _c1[2]
+        v_r = _c1[3]
+        omega_r = _c1[4]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        kx = _c2[0]
+        ky = _c2[1]
+        ktheta = _c2[2]
         _tmp0 = theta - theta_r
         _tmp1 = numpy.cos(theta)
         _tmp2 = x - x_r
@@ -146,21 +177,31 @@ def kanayama_wheels(pose, reference, params):
     _a1 = _as_arg(reference, 5, "reference")
     _a2 = _as_arg(params, 5, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_kanayama_wheels_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _kanayama_wheels_rows(_a0, _a1, _a2, )
+
+
+def _kanayama_wheels_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        theta = _a0[..., 2]
-        x_r = _a1[..., 0]
-        y_r = _a1[..., 1]
-        theta_r = _a1[..., 2]
-        v_r = _a1[..., 3]
-        omega_r = _a1[..., 4]
-        kx = _a2[..., 0]
-        ky = _a2[..., 1]
-        ktheta = _a2[..., 2]
-        r = _a2[..., 3]
-        l = _a2[..., 4]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        theta = _c0[2]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        x_r = _c1[0]
+        y_r = _c1[1]
+        theta_r = _c1[2]
+        v_r = _c1[3]
+        omega_r = _c1[4]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        kx = _c2[0]
+        ky = _c2[1]
+        ktheta = _c2[2]
+        r = _c2[3]
+        l = _c2[4]
         _tmp0 = (1.0/r)
         _tmp1 = theta - theta_r
         _tmp2 = numpy.cos(_tmp1)

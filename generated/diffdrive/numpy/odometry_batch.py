@@ -21,6 +21,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("odometry_update", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -46,6 +50,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def odometry_update(pose, increments, params):
     """encoder odometry (2.4) with the midpoint heading; v_k, omega_k from (2.3)
 
@@ -59,15 +71,25 @@ def odometry_update(pose, increments, params):
     _a1 = _as_arg(increments, 2, "increments")
     _a2 = _as_arg(params, 2, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_odometry_update_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _odometry_update_rows(_a0, _a1, _a2, )
+
+
+def _odometry_update_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        theta = _a0[..., 2]
-        dphiR = _a1[..., 0]
-        dphiL = _a1[..., 1]
-        r = _a2[..., 0]
-        l = _a2[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        theta = _c0[2]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        dphiR = _c1[0]
+        dphiL = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        r = _c2[0]
+        l = _c2[1]
         _tmp0 = r*(dphiL - dphiR)/l
         _tmp1 = -theta
         _tmp2 = -0.5*_tmp0 - _tmp1

@@ -26,6 +26,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("coordinated_cycle_rhs", "coordinated_cycle_posture", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -51,6 +55,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params):
     """elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)
 
@@ -72,24 +84,38 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
     _a5 = _as_arg(phase, 1, "phase")
     _a6 = _as_arg(params, 4, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], _a6.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_coordinated_cycle_rhs_rows, 1, (_a0, _a1, _a2, _a3, _a4, _a5, _a6, ), lead[0])
+    return _coordinated_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, )
+
+
+def _coordinated_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], _a6.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xo = _a1[..., 0]
-        yo = _a1[..., 1]
-        xo_d1 = _a1[..., 2]
-        yo_d1 = _a1[..., 3]
-        phi = _a2[..., 0]
-        phi_d1 = _a2[..., 1]
-        k1 = _a3[..., 0]
-        k2 = _a3[..., 1]
-        Omega = _a4[..., 0]
-        theta_s = _a5[..., 0]
-        a = _a6[..., 0]
-        b = _a6[..., 1]
-        d = _a6[..., 2]
-        kappa = _a6[..., 3]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xo = _c1[0]
+        yo = _c1[1]
+        xo_d1 = _c1[2]
+        yo_d1 = _c1[3]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        phi = _c2[0]
+        phi_d1 = _c2[1]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        k1 = _c3[0]
+        k2 = _c3[1]
+        _c4 = numpy.ascontiguousarray(numpy.moveaxis(_a4, -1, 0))
+        Omega = _c4[0]
+        _c5 = numpy.ascontiguousarray(numpy.moveaxis(_a5, -1, 0))
+        theta_s = _c5[0]
+        _c6 = numpy.ascontiguousarray(numpy.moveaxis(_a6, -1, 0))
+        a = _c6[0]
+        b = _c6[1]
+        d = _c6[2]
+        kappa = _c6[3]
         _tmp0 = y_r - yo
         _tmp1 = numpy.cos(phi)
         _tmp2 = x_r - xo
@@ -157,30 +183,44 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
     _a5 = _as_arg(phase, 1, "phase")
     _a6 = _as_arg(params, 4, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], _a6.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_coordinated_cycle_posture_rows, 3, (_a0, _a1, _a2, _a3, _a4, _a5, _a6, ), lead[0])
+    return _coordinated_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, )
+
+
+def _coordinated_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], _a6.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xo = _a1[..., 0]
-        yo = _a1[..., 1]
-        xo_d1 = _a1[..., 2]
-        yo_d1 = _a1[..., 3]
-        xo_d2 = _a1[..., 4]
-        yo_d2 = _a1[..., 5]
-        phi = _a2[..., 0]
-        phi_d1 = _a2[..., 1]
-        phi_d2 = _a2[..., 2]
-        k1 = _a3[..., 0]
-        k2 = _a3[..., 1]
-        k1_d1 = _a3[..., 2]
-        k2_d1 = _a3[..., 3]
-        Omega = _a4[..., 0]
-        Omega_d1 = _a4[..., 1]
-        theta_s = _a5[..., 0]
-        a = _a6[..., 0]
-        b = _a6[..., 1]
-        d = _a6[..., 2]
-        kappa = _a6[..., 3]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xo = _c1[0]
+        yo = _c1[1]
+        xo_d1 = _c1[2]
+        yo_d1 = _c1[3]
+        xo_d2 = _c1[4]
+        yo_d2 = _c1[5]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        phi = _c2[0]
+        phi_d1 = _c2[1]
+        phi_d2 = _c2[2]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        k1 = _c3[0]
+        k2 = _c3[1]
+        k1_d1 = _c3[2]
+        k2_d1 = _c3[3]
+        _c4 = numpy.ascontiguousarray(numpy.moveaxis(_a4, -1, 0))
+        Omega = _c4[0]
+        Omega_d1 = _c4[1]
+        _c5 = numpy.ascontiguousarray(numpy.moveaxis(_a5, -1, 0))
+        theta_s = _c5[0]
+        _c6 = numpy.ascontiguousarray(numpy.moveaxis(_a6, -1, 0))
+        a = _c6[0]
+        b = _c6[1]
+        d = _c6[2]
+        kappa = _c6[3]
         _tmp0 = numpy.cos(phi)
         _tmp1 = (1.0/(a*a))
         _tmp2 = x_r - xo

@@ -29,6 +29,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("limit_cycle_rhs", "limit_cycle_posture", "limit_cycle_reference", "limit_cycle_level", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -54,6 +58,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def limit_cycle_rhs(state, centre, orientation, gains, rate, params):
     """elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)
 
@@ -73,22 +85,35 @@ def limit_cycle_rhs(state, centre, orientation, gains, rate, params):
     _a4 = _as_arg(rate, 1, "rate")
     _a5 = _as_arg(params, 3, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_limit_cycle_rhs_rows, 1, (_a0, _a1, _a2, _a3, _a4, _a5, ), lead[0])
+    return _limit_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, )
+
+
+def _limit_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xo = _a1[..., 0]
-        yo = _a1[..., 1]
-        xo_d1 = _a1[..., 2]
-        yo_d1 = _a1[..., 3]
-        phi = _a2[..., 0]
-        phi_d1 = _a2[..., 1]
-        k1 = _a3[..., 0]
-        k2 = _a3[..., 1]
-        Omega = _a4[..., 0]
-        a = _a5[..., 0]
-        b = _a5[..., 1]
-        d = _a5[..., 2]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xo = _c1[0]
+        yo = _c1[1]
+        xo_d1 = _c1[2]
+        yo_d1 = _c1[3]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        phi = _c2[0]
+        phi_d1 = _c2[1]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        k1 = _c3[0]
+        k2 = _c3[1]
+        _c4 = numpy.ascontiguousarray(numpy.moveaxis(_a4, -1, 0))
+        Omega = _c4[0]
+        _c5 = numpy.ascontiguousarray(numpy.moveaxis(_a5, -1, 0))
+        a = _c5[0]
+        b = _c5[1]
+        d = _c5[2]
         _tmp0 = y_r - yo
         _tmp1 = numpy.sin(phi)
         _tmp2 = numpy.cos(phi)
@@ -139,28 +164,41 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
     _a4 = _as_arg(rate, 2, "rate")
     _a5 = _as_arg(params, 3, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_limit_cycle_posture_rows, 3, (_a0, _a1, _a2, _a3, _a4, _a5, ), lead[0])
+    return _limit_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, )
+
+
+def _limit_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xo = _a1[..., 0]
-        yo = _a1[..., 1]
-        xo_d1 = _a1[..., 2]
-        yo_d1 = _a1[..., 3]
-        xo_d2 = _a1[..., 4]
-        yo_d2 = _a1[..., 5]
-        phi = _a2[..., 0]
-        phi_d1 = _a2[..., 1]
-        phi_d2 = _a2[..., 2]
-        k1 = _a3[..., 0]
-        k2 = _a3[..., 1]
-        k1_d1 = _a3[..., 2]
-        k2_d1 = _a3[..., 3]
-        Omega = _a4[..., 0]
-        Omega_d1 = _a4[..., 1]
-        a = _a5[..., 0]
-        b = _a5[..., 1]
-        d = _a5[..., 2]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xo = _c1[0]
+        yo = _c1[1]
+        xo_d1 = _c1[2]
+        yo_d1 = _c1[3]
+        xo_d2 = _c1[4]
+        yo_d2 = _c1[5]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        phi = _c2[0]
+        phi_d1 = _c2[1]
+        phi_d2 = _c2[2]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        k1 = _c3[0]
+        k2 = _c3[1]
+        k1_d1 = _c3[2]
+        k2_d1 = _c3[3]
+        _c4 = numpy.ascontiguousarray(numpy.moveaxis(_a4, -1, 0))
+        Omega = _c4[0]
+        Omega_d1 = _c4[1]
+        _c5 = numpy.ascontiguousarray(numpy.moveaxis(_a5, -1, 0))
+        a = _c5[0]
+        b = _c5[1]
+        d = _c5[2]
         _tmp0 = numpy.cos(phi)
         _tmp1 = numpy.sin(phi)
         _tmp2 = x_r - xo
@@ -298,34 +336,47 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
     _a4 = _as_arg(rate, 3, "rate")
     _a5 = _as_arg(params, 3, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_limit_cycle_reference_rows, 5, (_a0, _a1, _a2, _a3, _a4, _a5, ), lead[0])
+    return _limit_cycle_reference_rows(_a0, _a1, _a2, _a3, _a4, _a5, )
+
+
+def _limit_cycle_reference_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], _a4.shape[:-1], _a5.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xo = _a1[..., 0]
-        yo = _a1[..., 1]
-        xo_d1 = _a1[..., 2]
-        yo_d1 = _a1[..., 3]
-        xo_d2 = _a1[..., 4]
-        yo_d2 = _a1[..., 5]
-        xo_d3 = _a1[..., 6]
-        yo_d3 = _a1[..., 7]
-        phi = _a2[..., 0]
-        phi_d1 = _a2[..., 1]
-        phi_d2 = _a2[..., 2]
-        phi_d3 = _a2[..., 3]
-        k1 = _a3[..., 0]
-        k2 = _a3[..., 1]
-        k1_d1 = _a3[..., 2]
-        k2_d1 = _a3[..., 3]
-        k1_d2 = _a3[..., 4]
-        k2_d2 = _a3[..., 5]
-        Omega = _a4[..., 0]
-        Omega_d1 = _a4[..., 1]
-        Omega_d2 = _a4[..., 2]
-        a = _a5[..., 0]
-        b = _a5[..., 1]
-        d = _a5[..., 2]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xo = _c1[0]
+        yo = _c1[1]
+        xo_d1 = _c1[2]
+        yo_d1 = _c1[3]
+        xo_d2 = _c1[4]
+        yo_d2 = _c1[5]
+        xo_d3 = _c1[6]
+        yo_d3 = _c1[7]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        phi = _c2[0]
+        phi_d1 = _c2[1]
+        phi_d2 = _c2[2]
+        phi_d3 = _c2[3]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        k1 = _c3[0]
+        k2 = _c3[1]
+        k1_d1 = _c3[2]
+        k2_d1 = _c3[3]
+        k1_d2 = _c3[4]
+        k2_d2 = _c3[5]
+        _c4 = numpy.ascontiguousarray(numpy.moveaxis(_a4, -1, 0))
+        Omega = _c4[0]
+        Omega_d1 = _c4[1]
+        Omega_d2 = _c4[2]
+        _c5 = numpy.ascontiguousarray(numpy.moveaxis(_a5, -1, 0))
+        a = _c5[0]
+        b = _c5[1]
+        d = _c5[2]
         _tmp0 = numpy.cos(phi)
         _tmp1 = numpy.sin(phi)
         _tmp2 = x_r - xo
@@ -864,15 +915,26 @@ def limit_cycle_level(state, centre, orientation, params):
     _a2 = _as_arg(orientation, 1, "orientation")
     _a3 = _as_arg(params, 2, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_limit_cycle_level_rows, 1, (_a0, _a1, _a2, _a3, ), lead[0])
+    return _limit_cycle_level_rows(_a0, _a1, _a2, _a3, )
+
+
+def _limit_cycle_level_rows(_a0, _a1, _a2, _a3, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xo = _a1[..., 0]
-        yo = _a1[..., 1]
-        phi = _a2[..., 0]
-        a = _a3[..., 0]
-        b = _a3[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xo = _c1[0]
+        yo = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        phi = _c2[0]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        a = _c3[0]
+        b = _c3[1]
         _tmp0 = numpy.cos(phi)
         _tmp1 = x_r - xo
         _tmp2 = numpy.sin(phi)

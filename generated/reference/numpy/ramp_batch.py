@@ -21,6 +21,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("gain_ramp", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -46,6 +50,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def gain_ramp(time, params):
     """5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
 
@@ -57,13 +69,22 @@ def gain_ramp(time, params):
     _a0 = _as_arg(time, 1, "time")
     _a1 = _as_arg(params, 4, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_gain_ramp_rows, 1, (_a0, _a1, ), lead[0])
+    return _gain_ramp_rows(_a0, _a1, )
+
+
+def _gain_ramp_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        t = _a0[..., 0]
-        t0 = _a1[..., 0]
-        period = _a1[..., 1]
-        final = _a1[..., 2]
-        floor = _a1[..., 3]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        t = _c0[0]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        t0 = _c1[0]
+        period = _c1[1]
+        final = _c1[2]
+        floor = _c1[3]
         _tmp0 = _min(period, _max(0.0, t - t0))
         _tmp1 = 6.0*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period*period)
         _tmp2 = 15.0*(_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period)

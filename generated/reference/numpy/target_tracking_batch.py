@@ -28,6 +28,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("target_tracking_rhs", "target_tracking_posture", "target_tracking_reference", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -53,6 +57,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def target_tracking_rhs(state, target, gains):
     """target tracking (2.12), (2.13); moving target as error dynamics: right-hand side (2.8)
 
@@ -66,16 +78,26 @@ def target_tracking_rhs(state, target, gains):
     _a1 = _as_arg(target, 4, "target")
     _a2 = _as_arg(gains, 2, "gains")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_target_tracking_rhs_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _target_tracking_rhs_rows(_a0, _a1, _a2, )
+
+
+def _target_tracking_rhs_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xt = _a1[..., 0]
-        yt = _a1[..., 1]
-        xt_d1 = _a1[..., 2]
-        yt_d1 = _a1[..., 3]
-        k1 = _a2[..., 0]
-        k2 = _a2[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xt = _c1[0]
+        yt = _c1[1]
+        xt_d1 = _c1[2]
+        yt_d1 = _c1[3]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        k1 = _c2[0]
+        k2 = _c2[1]
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = -k1*(x_r - xt) + xt_d1
         _o0[..., 1] = -k2*(y_r - yt) + yt_d1
@@ -103,20 +125,30 @@ def target_tracking_posture(state, target, gains):
     _a1 = _as_arg(target, 6, "target")
     _a2 = _as_arg(gains, 4, "gains")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_target_tracking_posture_rows, 3, (_a0, _a1, _a2, ), lead[0])
+    return _target_tracking_posture_rows(_a0, _a1, _a2, )
+
+
+def _target_tracking_posture_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xt = _a1[..., 0]
-        yt = _a1[..., 1]
-        xt_d1 = _a1[..., 2]
-        yt_d1 = _a1[..., 3]
-        xt_d2 = _a1[..., 4]
-        yt_d2 = _a1[..., 5]
-        k1 = _a2[..., 0]
-        k2 = _a2[..., 1]
-        k1_d1 = _a2[..., 2]
-        k2_d1 = _a2[..., 3]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xt = _c1[0]
+        yt = _c1[1]
+        xt_d1 = _c1[2]
+        yt_d1 = _c1[3]
+        xt_d2 = _c1[4]
+        yt_d2 = _c1[5]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        k1 = _c2[0]
+        k2 = _c2[1]
+        k1_d1 = _c2[2]
+        k2_d1 = _c2[3]
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
         _tmp2 = -_tmp1
@@ -168,24 +200,34 @@ def target_tracking_reference(state, target, gains):
     _a1 = _as_arg(target, 8, "target")
     _a2 = _as_arg(gains, 6, "gains")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_target_tracking_reference_rows, 5, (_a0, _a1, _a2, ), lead[0])
+    return _target_tracking_reference_rows(_a0, _a1, _a2, )
+
+
+def _target_tracking_reference_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x_r = _a0[..., 0]
-        y_r = _a0[..., 1]
-        xt = _a1[..., 0]
-        yt = _a1[..., 1]
-        xt_d1 = _a1[..., 2]
-        yt_d1 = _a1[..., 3]
-        xt_d2 = _a1[..., 4]
-        yt_d2 = _a1[..., 5]
-        xt_d3 = _a1[..., 6]
-        yt_d3 = _a1[..., 7]
-        k1 = _a2[..., 0]
-        k2 = _a2[..., 1]
-        k1_d1 = _a2[..., 2]
-        k2_d1 = _a2[..., 3]
-        k1_d2 = _a2[..., 4]
-        k2_d2 = _a2[..., 5]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x_r = _c0[0]
+        y_r = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xt = _c1[0]
+        yt = _c1[1]
+        xt_d1 = _c1[2]
+        yt_d1 = _c1[3]
+        xt_d2 = _c1[4]
+        yt_d2 = _c1[5]
+        xt_d3 = _c1[6]
+        yt_d3 = _c1[7]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        k1 = _c2[0]
+        k2 = _c2[1]
+        k1_d1 = _c2[2]
+        k2_d1 = _c2[3]
+        k1_d2 = _c2[4]
+        k2_d2 = _c2[5]
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
         _tmp2 = -_tmp1
