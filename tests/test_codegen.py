@@ -118,6 +118,7 @@ def test_derive_cli(tmp_path, monkeypatch, capsys):
     from nhgen import cli, laws
     from nhgen.codegen import derive as derive_mod
 
+    laws.registry()  # import every law module first: a late import would register into the patch
     monkeypatch.setattr(laws, "_REGISTRY", {"demo": {"toy": sample_bundle}})
     monkeypatch.setattr(laws, "_loaded", True)
     monkeypatch.setattr(derive_mod, "GENERATED_DIR", tmp_path)

@@ -25,6 +25,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("rhs", "body_velocity", "wheel_rates", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -50,6 +54,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def rhs(pose, wheels, params):
     """differential-drive kinematics (2.2) with wheel rates (2.3)
 
@@ -63,15 +75,25 @@ def rhs(pose, wheels, params):
     _a1 = _as_arg(wheels, 2, "wheels")
     _a2 = _as_arg(params, 2, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_rhs_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _rhs_rows(_a0, _a1, _a2, )
+
+
+def _rhs_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        theta = _a0[..., 2]
-        wR = _a1[..., 0]
-        wL = _a1[..., 1]
-        r = _a2[..., 0]
-        l = _a2[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        theta = _c0[2]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        wR = _c1[0]
+        wL = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        r = _c2[0]
+        l = _c2[1]
         _tmp0 = (0.5)*r*(wL + wR)
         _o0 = numpy.empty(lead + (3,))
         _o0[..., 0] = _tmp0*numpy.cos(theta)
@@ -99,12 +121,21 @@ def body_velocity(wheels, params):
     _a0 = _as_arg(wheels, 2, "wheels")
     _a1 = _as_arg(params, 2, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_body_velocity_rows, 1, (_a0, _a1, ), lead[0])
+    return _body_velocity_rows(_a0, _a1, )
+
+
+def _body_velocity_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        wR = _a0[..., 0]
-        wL = _a0[..., 1]
-        r = _a1[..., 0]
-        l = _a1[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        wR = _c0[0]
+        wL = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        r = _c1[0]
+        l = _c1[1]
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = (0.5)*r*(wL + wR)
         _o0[..., 1] = -r*(wL - wR)/l
@@ -129,12 +160,21 @@ def wheel_rates(body, params):
     _a0 = _as_arg(body, 2, "body")
     _a1 = _as_arg(params, 2, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_wheel_rates_rows, 1, (_a0, _a1, ), lead[0])
+    return _wheel_rates_rows(_a0, _a1, )
+
+
+def _wheel_rates_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        v = _a0[..., 0]
-        omega = _a0[..., 1]
-        r = _a1[..., 0]
-        l = _a1[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        v = _c0[0]
+        omega = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        r = _c1[0]
+        l = _c1[1]
         _tmp0 = (1.0/r)
         _tmp1 = (0.5)*l*omega
         _o0 = numpy.empty(lead + (2,))

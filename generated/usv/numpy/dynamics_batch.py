@@ -25,6 +25,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("rhs", "propeller_forces", "body_inputs", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -50,6 +54,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def rhs(state, input, params):
     """USV equations of motion (3.1)-(3.6), power-law drag (3.8)
 
@@ -63,25 +75,35 @@ def rhs(state, input, params):
     _a1 = _as_arg(input, 2, "input")
     _a2 = _as_arg(params, 9, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_rhs_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _rhs_rows(_a0, _a1, _a2, )
+
+
+def _rhs_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        psi = _a0[..., 2]
-        vx = _a0[..., 3]
-        vy = _a0[..., 4]
-        omega = _a0[..., 5]
-        f = _a1[..., 0]
-        T = _a1[..., 1]
-        m11 = _a2[..., 0]
-        m22 = _a2[..., 1]
-        m33 = _a2[..., 2]
-        d1 = _a2[..., 3]
-        d2 = _a2[..., 4]
-        d3 = _a2[..., 5]
-        a1 = _a2[..., 6]
-        a2 = _a2[..., 7]
-        a3 = _a2[..., 8]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        psi = _c0[2]
+        vx = _c0[3]
+        vy = _c0[4]
+        omega = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        f = _c1[0]
+        T = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        m11 = _c2[0]
+        m22 = _c2[1]
+        m33 = _c2[2]
+        d1 = _c2[3]
+        d2 = _c2[4]
+        d3 = _c2[5]
+        a1 = _c2[6]
+        a2 = _c2[7]
+        a3 = _c2[8]
         _tmp0 = numpy.cos(psi)
         _tmp1 = numpy.sin(psi)
         _o0 = numpy.empty(lead + (6,))
@@ -113,11 +135,20 @@ def propeller_forces(input, params):
     _a0 = _as_arg(input, 2, "input")
     _a1 = _as_arg(params, 1, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_propeller_forces_rows, 1, (_a0, _a1, ), lead[0])
+    return _propeller_forces_rows(_a0, _a1, )
+
+
+def _propeller_forces_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        f = _a0[..., 0]
-        T = _a0[..., 1]
-        B = _a1[..., 0]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        f = _c0[0]
+        T = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        B = _c1[0]
         _tmp0 = (0.5)*f
         _tmp1 = T/B
         _o0 = numpy.empty(lead + (2,))
@@ -144,11 +175,20 @@ def body_inputs(forces, params):
     _a0 = _as_arg(forces, 2, "forces")
     _a1 = _as_arg(params, 1, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_body_inputs_rows, 1, (_a0, _a1, ), lead[0])
+    return _body_inputs_rows(_a0, _a1, )
+
+
+def _body_inputs_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        f1 = _a0[..., 0]
-        f2 = _a0[..., 1]
-        B = _a1[..., 0]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        f1 = _c0[0]
+        f2 = _c0[1]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        B = _c1[0]
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = f1 + f2
         _o0[..., 1] = -0.5*B*(f1 - f2)

@@ -25,6 +25,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("zdot", "coordinates", "input_transform", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -50,6 +54,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def zdot(z, v, params):
     """PFL state equations (3.17), derived from (3.1)-(3.6) with linear drag
 
@@ -63,18 +75,28 @@ def zdot(z, v, params):
     _a1 = _as_arg(v, 2, "v")
     _a2 = _as_arg(params, 2, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_zdot_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _zdot_rows(_a0, _a1, _a2, )
+
+
+def _zdot_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        z1 = _a0[..., 0]
-        z2 = _a0[..., 1]
-        z3 = _a0[..., 2]
-        z4 = _a0[..., 3]
-        z5 = _a0[..., 4]
-        z6 = _a0[..., 5]
-        u1 = _a1[..., 0]
-        u2 = _a1[..., 1]
-        dr = _a2[..., 0]
-        mr = _a2[..., 1]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        z1 = _c0[0]
+        z2 = _c0[1]
+        z3 = _c0[2]
+        z4 = _c0[3]
+        z5 = _c0[4]
+        z6 = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        u1 = _c1[0]
+        u2 = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        dr = _c2[0]
+        mr = _c2[1]
         _o0 = numpy.empty(lead + (6,))
         _o0[..., 0] = z5
         _o0[..., 1] = z3*z5 + z6
@@ -104,17 +126,26 @@ def coordinates(state, setpoint):
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_coordinates_rows, 1, (_a0, _a1, ), lead[0])
+    return _coordinates_rows(_a0, _a1, )
+
+
+def _coordinates_rows(_a0, _a1, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        psi = _a0[..., 2]
-        vx = _a0[..., 3]
-        vy = _a0[..., 4]
-        omega = _a0[..., 5]
-        xs = _a1[..., 0]
-        ys = _a1[..., 1]
-        psis = _a1[..., 2]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        psi = _c0[2]
+        vx = _c0[3]
+        vy = _c0[4]
+        omega = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xs = _c1[0]
+        ys = _c1[1]
+        psis = _c1[2]
         _tmp0 = numpy.cos(psi)
         _tmp1 = x - xs
         _tmp2 = numpy.sin(psi)
@@ -149,21 +180,31 @@ def input_transform(state, v, params):
     _a1 = _as_arg(v, 2, "v")
     _a2 = _as_arg(params, 5, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_input_transform_rows, 1, (_a0, _a1, _a2, ), lead[0])
+    return _input_transform_rows(_a0, _a1, _a2, )
+
+
+def _input_transform_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        psi = _a0[..., 2]
-        vx = _a0[..., 3]
-        vy = _a0[..., 4]
-        omega = _a0[..., 5]
-        u1 = _a1[..., 0]
-        u2 = _a1[..., 1]
-        m11 = _a2[..., 0]
-        m22 = _a2[..., 1]
-        m33 = _a2[..., 2]
-        d1 = _a2[..., 3]
-        d3 = _a2[..., 4]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        psi = _c0[2]
+        vx = _c0[3]
+        vy = _c0[4]
+        omega = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        u1 = _c1[0]
+        u2 = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        m11 = _c2[0]
+        m22 = _c2[1]
+        m33 = _c2[2]
+        d1 = _c2[3]
+        d3 = _c2[4]
         _tmp0 = m22*vy
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = -_tmp0*omega + d1*vx + m11*u2

@@ -26,6 +26,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -51,6 +55,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def setpoint_law(state, setpoint, params):
     """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
 
@@ -64,32 +76,42 @@ def setpoint_law(state, setpoint, params):
     _a1 = _as_arg(setpoint, 3, "setpoint")
     _a2 = _as_arg(params, 15, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_setpoint_law_rows, 3, (_a0, _a1, _a2, ), lead[0])
+    return _setpoint_law_rows(_a0, _a1, _a2, )
+
+
+def _setpoint_law_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        psi = _a0[..., 2]
-        vx = _a0[..., 3]
-        vy = _a0[..., 4]
-        omega = _a0[..., 5]
-        xs = _a1[..., 0]
-        ys = _a1[..., 1]
-        psis = _a1[..., 2]
-        m11 = _a2[..., 0]
-        m22 = _a2[..., 1]
-        m33 = _a2[..., 2]
-        d1 = _a2[..., 3]
-        d2 = _a2[..., 4]
-        d3 = _a2[..., 5]
-        lam = _a2[..., 6]
-        beta1 = _a2[..., 7]
-        gamma1 = _a2[..., 8]
-        beta2 = _a2[..., 9]
-        beta3 = _a2[..., 10]
-        gamma2 = _a2[..., 11]
-        eps_z5 = _a2[..., 12]
-        f_lim = _a2[..., 13]
-        T_lim = _a2[..., 14]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        psi = _c0[2]
+        vx = _c0[3]
+        vy = _c0[4]
+        omega = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xs = _c1[0]
+        ys = _c1[1]
+        psis = _c1[2]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        m11 = _c2[0]
+        m22 = _c2[1]
+        m33 = _c2[2]
+        d1 = _c2[3]
+        d2 = _c2[4]
+        d3 = _c2[5]
+        lam = _c2[6]
+        beta1 = _c2[7]
+        gamma1 = _c2[8]
+        beta2 = _c2[9]
+        beta3 = _c2[10]
+        gamma2 = _c2[11]
+        eps_z5 = _c2[12]
+        f_lim = _c2[13]
+        T_lim = _c2[14]
         _tmp0 = (1.0/m22)
         _tmp1 = _tmp0*omega
         _tmp2 = numpy.sin(psi)
@@ -153,29 +175,39 @@ def surge_law(state, setpoint, params):
     _a1 = _as_arg(setpoint, 3, "setpoint")
     _a2 = _as_arg(params, 12, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_surge_law_rows, 3, (_a0, _a1, _a2, ), lead[0])
+    return _surge_law_rows(_a0, _a1, _a2, )
+
+
+def _surge_law_rows(_a0, _a1, _a2, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        psi = _a0[..., 2]
-        vx = _a0[..., 3]
-        vy = _a0[..., 4]
-        omega = _a0[..., 5]
-        xs = _a1[..., 0]
-        ys = _a1[..., 1]
-        psis = _a1[..., 2]
-        m11 = _a2[..., 0]
-        m22 = _a2[..., 1]
-        m33 = _a2[..., 2]
-        d1 = _a2[..., 3]
-        d2 = _a2[..., 4]
-        d3 = _a2[..., 5]
-        lam = _a2[..., 6]
-        beta1 = _a2[..., 7]
-        gamma1 = _a2[..., 8]
-        beta_s2 = _a2[..., 9]
-        f_lim = _a2[..., 10]
-        T_lim = _a2[..., 11]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        psi = _c0[2]
+        vx = _c0[3]
+        vy = _c0[4]
+        omega = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        xs = _c1[0]
+        ys = _c1[1]
+        psis = _c1[2]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        m11 = _c2[0]
+        m22 = _c2[1]
+        m33 = _c2[2]
+        d1 = _c2[3]
+        d2 = _c2[4]
+        d3 = _c2[5]
+        lam = _c2[6]
+        beta1 = _c2[7]
+        gamma1 = _c2[8]
+        beta_s2 = _c2[9]
+        f_lim = _c2[10]
+        T_lim = _c2[11]
         _tmp0 = m22*vy
         _tmp1 = (1.0/m11)
         _tmp2 = _tmp1*d2

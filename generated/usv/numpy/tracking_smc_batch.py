@@ -23,6 +23,10 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("tracking_law", )
 
+#: rows per block: large batches are evaluated block by block so that every temporary
+#: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
+CHUNK = 4096
+
 
 def _sat(z):
     return numpy.clip(z, -1.0, 1.0)
@@ -48,6 +52,14 @@ def _as_arg(value, k, name):
     return a
 
 
+def _blocks(fn, n_out, args, n):
+    """``fn`` on row blocks of the (n, k) arguments ((k,) and (1, k) ones are broadcast)."""
+    parts = []
+    for i in range(0, n, CHUNK):
+        parts.append(fn(*[a if a.ndim == 1 or a.shape[0] == 1 else a[i:i + CHUNK] for a in args]))
+    return tuple(numpy.concatenate([p[j] for p in parts]) for j in range(n_out + 1))
+
+
 def tracking_law(state, integrals, target, params):
     """USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)
 
@@ -63,43 +75,54 @@ def tracking_law(state, integrals, target, params):
     _a2 = _as_arg(target, 8, "target")
     _a3 = _as_arg(params, 19, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], )
+    if len(lead) == 1 and lead[0] > CHUNK:
+        return _blocks(_tracking_law_rows, 4, (_a0, _a1, _a2, _a3, ), lead[0])
+    return _tracking_law_rows(_a0, _a1, _a2, _a3, )
+
+
+def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
+    lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
-        x = _a0[..., 0]
-        y = _a0[..., 1]
-        psi = _a0[..., 2]
-        vx = _a0[..., 3]
-        vy = _a0[..., 4]
-        omega = _a0[..., 5]
-        I1 = _a1[..., 0]
-        I2 = _a1[..., 1]
-        xt = _a2[..., 0]
-        xt_d1 = _a2[..., 1]
-        xt_d2 = _a2[..., 2]
-        xt_d3 = _a2[..., 3]
-        yt = _a2[..., 4]
-        yt_d1 = _a2[..., 5]
-        yt_d2 = _a2[..., 6]
-        yt_d3 = _a2[..., 7]
-        m11 = _a3[..., 0]
-        m22 = _a3[..., 1]
-        m33 = _a3[..., 2]
-        d1 = _a3[..., 3]
-        d2 = _a3[..., 4]
-        d3 = _a3[..., 5]
-        a1 = _a3[..., 6]
-        a2 = _a3[..., 7]
-        a3 = _a3[..., 8]
-        lambda1 = _a3[..., 9]
-        lambda2 = _a3[..., 10]
-        Phi1 = _a3[..., 11]
-        Phi2 = _a3[..., 12]
-        eta1 = _a3[..., 13]
-        eta2 = _a3[..., 14]
-        kr = _a3[..., 15]
-        eps_b = _a3[..., 16]
-        f_lim = _a3[..., 17]
-        T_lim = _a3[..., 18]
+        _c0 = numpy.ascontiguousarray(numpy.moveaxis(_a0, -1, 0))
+        x = _c0[0]
+        y = _c0[1]
+        psi = _c0[2]
+        vx = _c0[3]
+        vy = _c0[4]
+        omega = _c0[5]
+        _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
+        I1 = _c1[0]
+        I2 = _c1[1]
+        _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
+        xt = _c2[0]
+        xt_d1 = _c2[1]
+        xt_d2 = _c2[2]
+        xt_d3 = _c2[3]
+        yt = _c2[4]
+        yt_d1 = _c2[5]
+        yt_d2 = _c2[6]
+        yt_d3 = _c2[7]
+        _c3 = numpy.ascontiguousarray(numpy.moveaxis(_a3, -1, 0))
+        m11 = _c3[0]
+        m22 = _c3[1]
+        m33 = _c3[2]
+        d1 = _c3[3]
+        d2 = _c3[4]
+        d3 = _c3[5]
+        a1 = _c3[6]
+        a2 = _c3[7]
+        a3 = _c3[8]
+        lambda1 = _c3[9]
+        lambda2 = _c3[10]
+        Phi1 = _c3[11]
+        Phi2 = _c3[12]
+        eta1 = _c3[13]
+        eta2 = _c3[14]
+        kr = _c3[15]
+        eps_b = _c3[16]
+        f_lim = _c3[17]
+        T_lim = _c3[18]
         _tmp0 = (numpy.sign(vx)*numpy.abs(vx)**(a1))
         _tmp1 = _tmp0*d1
         _tmp2 = lambda1*vx

@@ -69,8 +69,10 @@ def _batch_body(f: FlatFunction, cfg: NumpyConfig) -> dict:
     conv, unpack = [], []
     for i, a in enumerate(f.inputs):
         conv.append((f"_a{i}", a.name, len(a.symbols)))
+        # components first and contiguous: every operation then runs on unit-stride arrays
+        unpack.append(f"_c{i} = numpy.ascontiguousarray(numpy.moveaxis(_a{i}, -1, 0))")
         for k, s in enumerate(a.symbols):
-            unpack.append(f"{f.names[s]} = _a{i}[..., {k}]")
+            unpack.append(f"{f.names[s]} = _c{i}[{k}]")
     body = []
     for s in f.statements:
         if s.is_guard:
