@@ -33,8 +33,10 @@ def test_toy_bundle_all_backends_1000_points(toy_root):
     rep = verify_bundle(b, root=toy_root, points=1000, arm=False)
     lines = format_report(b, rep, 1000)
     assert all(line.startswith("ok") for line in lines), "\n".join(lines)
-    assert set(rep["toy_law"]) == {"numpy", "numpy_batch", "casadi", "float32_mirror", "c_host"}
+    assert set(rep["toy_law"]) == {"numpy", "numpy_batch", "casadi", "float32_mirror", "c_host",
+                                   "c_host_ctypes"}
     assert rep["toy_law"]["c_host"].bit_mismatch == 0
+    assert rep["toy_law"]["c_host_ctypes"].bit_mismatch == 0
 
 
 SINGULAR_ROWS = [
@@ -122,7 +124,8 @@ def test_registered_laws_verify(model, bundle):
     for per in rep.values():
         for name in ("numpy", "numpy_batch", "casadi"):
             assert per[name].ok, "\n".join(lines)
-        assert per["c_host"].bit_mismatch == 0, "\n".join(lines)
-        assert per["c_host"].status_mismatch == 0, "\n".join(lines)
+        for name in ("c_host", "c_host_ctypes"):
+            assert per[name].bit_mismatch == 0, "\n".join(lines)
+            assert per[name].status_mismatch == 0, "\n".join(lines)
     if bad:
         pytest.xfail("float32 accuracy beyond 5e-5 (see docs/codegen.md):\n" + "\n".join(bad))

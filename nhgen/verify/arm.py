@@ -1,6 +1,7 @@
 """Build generated C for the host and for the NXT's ARMv4T, run it, count instructions.
 
-* host: ``gcc`` with the project's warning flags (``-Werror``), run natively;
+* host: ``gcc`` with the project's warning flags (``-Werror``), run natively, and as a
+  shared library loaded through ``ctypes`` (the C as a Python caller would use it);
 * ARM: ``arm-none-eabi-gcc -mcpu=arm7tdmi -mthumb -mthumb-interwork -mfloat-abi=soft -Os``
   linked with ``--specs=rdimon.specs`` and run under ``qemu-arm -cpu ti925t``
   (which rejects ARMv5 instructions), vectors streamed through stdin/stdout;
@@ -52,6 +53,13 @@ def compile_objects(sources, include_dirs, out_dir: Path, target: str) -> list[P
         _run([cc, *flags, *[f"-I{d}" for d in include_dirs], "-c", str(src), "-o", str(obj)])
         objs.append(obj)
     return objs
+
+
+def shared_library(sources, include_dirs, out: Path) -> Path:
+    """Host shared library (``-fPIC -shared``) of the generated C, warning flags as above."""
+    _run([need("gcc"), *WARN_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", *[f"-I{d}" for d in include_dirs],
+          *map(str, sources), "-o", str(out)])
+    return out
 
 
 def link(objs, exe: Path, target: str) -> Path:

@@ -15,7 +15,8 @@ Tolerances, per output component j with scale_j = max(1, max |ref_j|):
 
 * double backends (numpy scalar, numpy batched, CasADi):
   ``|x - ref| <= 1e-9 |ref| + 1e-10 scale_j``;
-* float backends (C on the host, C on ARMv4T, float32 mirror):
+* float backends (C on the host through a stdin/stdout harness and as a shared library
+  loaded with ``ctypes``, C on ARMv4T, float32 mirror):
   ``|x - ref| <= 5e-5 |ref| + 1e-5 scale_j``, and the C results must be
   bit-identical to the float32 mirror.
 
@@ -280,6 +281,44 @@ def run_c(exe: Path, bundle: Bundle, samples: dict, target: str) -> dict:
     return res
 
 
+def build_shared(bundle: Bundle, root: Path, work: Path) -> Path:
+    """The bundle's generated C as a host shared library (for :func:`run_ctypes`)."""
+    from . import arm
+
+    cdir = root / bundle.model / "c"
+    work.mkdir(parents=True, exist_ok=True)
+    return arm.shared_library([cdir / f"{bundle.name}.c"], [cdir, root / "c_common"],
+                              work / f"lib_{bundle.model}_{bundle.name}.so")
+
+
+def run_ctypes(lib_path: Path, bundle: Bundle, samples: dict) -> dict:
+    """Call every function of the shared library through ``ctypes``, row by row.
+
+    Each argument is a float32 (N, k) C-contiguous array; the pointer of row i is passed
+    (parameter structs are laid out as k consecutive floats); outputs likewise."""
+    import ctypes
+
+    from ..codegen.backends.c.render import c_names
+
+    lib = ctypes.CDLL(str(lib_path))
+    names = c_names(bundle)["functions"]
+    res = {}
+    for f in bundle.functions:
+        X = samples[f.name]
+        n = X.shape[0]
+        fn = getattr(lib, names[f.name])
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p] * (len(f.inputs) + len(f.outputs))
+        ins = [np.ascontiguousarray(a, dtype=np.float32) for a in split_args(f, X)]
+        outs = [np.zeros((n, len(o.exprs)), dtype=np.float32) for o in f.outputs]
+        status = np.empty(n, dtype=np.int64)
+        bases = [(a.ctypes.data, a.shape[1] * 4) for a in ins + outs]
+        for i in range(n):
+            status[i] = fn(*[b + i * w for b, w in bases])
+        res[f.name] = (outs, status)
+    return res
+
+
 # ------------------------------------------------------------- top level ---
 def special_points(spec: FunctionSpec, X: np.ndarray) -> np.ndarray:
     """Extra rows: a NaN and an inf in each argument (first row as the base point)."""
@@ -327,6 +366,13 @@ def verify_bundle(bundle: Bundle, root: Path | None = None, points: int = 1000, 
     targets = (["host"] if host_c else []) + (["arm"] if arm else [])
     with tempfile.TemporaryDirectory(prefix="nhgen-verify-") as tmp:
         w = Path(work) if work else Path(tmp)
+        if host_c:
+            got = run_ctypes(build_shared(bundle, root, w), bundle, samples)
+            for f in bundle.functions:
+                res = compare_values("c_host_ctypes", *got[f.name], refs[f.name], False)
+                res.bit_mismatch = bits_equal(got[f.name][0], mirror_out[f.name][0])
+                res.bit_mismatch += int((got[f.name][1] != mirror_out[f.name][1]).sum())
+                report[f.name]["c_host_ctypes"] = res
         for t in targets:
             exe = build_c(bundle, root, w, t)
             got = run_c(exe, bundle, samples, t)
