@@ -19,8 +19,13 @@ def case1_linear():
 
 def test_case1_reaches_setpoint_and_tau1(case1_linear):
     setup, ctl, plant, res, rep = case1_linear
-    assert rep["final_position_error"] < 0.03
-    assert rep["final_heading_error_deg"] < 0.5
+    assert rep["final_position_error"] < 1e-3
+    assert rep["final_heading_error_deg"] < 0.1
+    # (3.26) keeps its z5 down to z5_switch: s3, s4 settle (tau2), the surge mode only finishes s2
+    assert 4.0 < rep["tau2"] < 7.0
+    # the surge force is bounded inside the law (f_lim): the 1/z5 of (3.26) no longer spikes
+    assert rep["peak_force"] <= 5.0 + 1e-9
+    assert rep["retrigger_times"] == []
     # tau1 from (3.21): |s1(0)|^(1-g)/(beta1 (1-g)) = 2 sqrt(pi/2); to the band 1e-3: minus 2 sqrt(1e-3)
     assert rep["tau1_analytic"] == pytest.approx(2 * math.sqrt(math.pi / 2), rel=1e-9)
     assert rep["tau1"] == pytest.approx(2 * (math.sqrt(math.pi / 2) - math.sqrt(1e-3)), abs=0.03)
@@ -115,6 +120,34 @@ def test_track_model_mismatch():
     assert rep["guard_samples"] == 0
 
 
+def test_setpoint_saturated_converges():
+    """--saturate, case 2 (f_max 1.8 N, T_max 0.06 N m), linear plant: approach leg(s),
+    then (3.26) with the saturated gains, to the setpoint."""
+    _, ctl, plant, res, rep = run_setpoint(2, drag="linear", saturate=True, progress=False)
+    assert rep["final_position_error"] < 1e-3
+    assert rep["final_heading_error_deg"] < 0.1
+    assert math.isfinite(rep["tau2"])
+    assert rep["peak_force"] <= 1.8 + 1e-9 and rep["peak_moment"] <= 0.06 + 1e-9
+    assert ctl.approach_time is not None
+
+
+def test_setpoint_model_mismatch():
+    """--mismatch: plant parameters within the Table 3.2 bounds, law on the nominal ones."""
+    _, _, _, _, rep = run_setpoint(1, drag="linear", mismatch=2, duration=12.0, progress=False)
+    assert rep["final_position_error"] < 1e-3
+    assert rep["final_heading_error_deg"] < 0.1
+
+
+def test_setpoint_pose_measurement_bounded():
+    """--measure pose: velocities from filtered differences of noisy poses.  The outcome is
+    bounded, not exact: omega noise near z5_switch toggles the hybrid law (docs/usv.md)."""
+    _, _, _, res, rep = run_setpoint(1, drag="linear", measure="pose", velocity_filter=0.2, progress=False)
+    assert np.all(np.isfinite(res.x))
+    assert rep["final_position_error"] < 0.1
+    assert rep["final_heading_error_deg"] < 2.0
+    assert rep["peak_force"] <= 5.0 + 1e-9
+
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "nhgen.cli", *args], capture_output=True, text=True, timeout=120)
 
@@ -144,7 +177,7 @@ def test_cli_json(tmp_path):
     rep = json.loads(out.read_text())
     for key in ("tau1", "tau2", "final_position_error", "final_heading_error_deg", "peak_force", "peak_moment"):
         assert key in rep
-    assert rep["final_position_error"] < 0.05
+    assert rep["final_position_error"] < 0.005
     assert (tmp_path / "c2.png").stat().st_size > 1000
 
 

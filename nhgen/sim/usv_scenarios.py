@@ -175,44 +175,109 @@ def setpoint_setup(case=None, start=None, setpoint=None, duration=None, f_max=No
 
 
 class SetpointController:
-    """The generated setpoint law plus the supervisor for equal headings (Section 3.3.4).
+    """The generated setpoint law plus its supervisor (Section 3.3.4).
 
-    With ``|z1| < z1_min`` at rest the surge law cannot act (z1 = z5 = 0 for
-    all time); the supervisor then first turns in place to ``psis +- perturbation``
-    (towards the bearing of the setpoint) by running the same law with the
-    current position as setpoint, and switches to the true setpoint once the
-    heading is within ``switch_tolerance * perturbation`` of the perturbed one.
+    * **Equal headings.**  With ``|z1| < z1_min`` at rest the surge law cannot
+      act (z1 = z5 = 0 for all time).  The supervisor first turns in place to
+      ``psis +- perturbation`` (towards the bearing of the setpoint) by running
+      the same law with the current position as setpoint.  It switches to the
+      true setpoint once the heading is within ``switch_tolerance *
+      perturbation`` of the perturbed one.
+    * **Surge mode near z5 = 0.**  While ``|z5| < z5_switch`` the generated
+      ``surge_law`` reaches s2 directly; (3.26) divides by ``mr z5``.
+    * **Re-trigger (the return for s3).**  s3 = dr z3 + z4 moves only while
+      the vessel turns (s3dot = -mr z5 s2, (3.24)).  When the heading has
+      converged (``|z1| < z1_min``, surge mode) but the lateral error is still
+      ``|z3| > retrigger_z3`` and the vessel has settled
+      (``|vx|, |vy| < settle_speed``), the equal-headings manoeuvre is run again
+      from the current position, at most ``max_retriggers`` times.  The turn
+      back gives (3.26) the z5 it needs to remove the residual of s3.
+    * **Approach (hybrid start, on by default with saturation).**  Under the
+      propeller limits (3.26) cannot follow its finite-time trajectory for a
+      large lateral error: it asks for surge forces far above ``f_max`` while
+      z5 is small, and z5 decays before s3 is reached.  With ``approach`` the
+      law first runs towards ``(xs, ys, bearing)``, the setpoint with the
+      heading that faces it from the start, so that z3 = 0 and s3 = 0 there
+      and only the surge surface s2 has work to do.  Within
+      ``approach_radius`` of the setpoint it switches to the true setpoint,
+      and (3.26) only has a small position error left.
     """
 
-    def __init__(self, start, setpoint, f_lim=1000.0, T_lim=1000.0, gains=None):
+    def __init__(self, start, setpoint, f_lim=None, T_lim=None, gains=None, approach=False):
         from ..symbolic.smc import load_controller
         from ..symbolic.smc_laws import setpoint_function
         self.ctl = load_controller("usv_setpoint", gains)
+        g = self.ctl.gains
+        # unsaturated plant: the law still bounds its own surge force at the f_lim gain
+        f_lim = g["f_lim"].value if f_lim is None else f_lim
+        T_lim = g["T_lim"].value if T_lim is None else T_lim
         self.fn = setpoint_function()
         self.fn_surge = setpoint_function(mode="surge")
         self.mod = generated("setpoint_smc")
         self.params = _param_vector(self.fn, self.ctl, {"f_lim": f_lim, "T_lim": T_lim})
         self.params_surge = _param_vector(self.fn_surge, self.ctl, {"f_lim": f_lim, "T_lim": T_lim})
-        self.z5_switch = self.ctl.gains["z5_switch"].value
+        self.z5_switch = g["z5_switch"].value
         self.f_lim, self.T_lim = f_lim, T_lim
         self.setpoint = tuple(setpoint)
-        hy = self.ctl.hybrid
+        self.hy = hy = self.ctl.hybrid
         self.phase = "main"
         self.active = self.setpoint
-        dpos = math.hypot(setpoint[0] - start[0], setpoint[1] - start[1])
-        if abs(wrap_angle(start[2] - setpoint[2])) < hy.get("z1_min", 0.05) and dpos > 1e-3:
-            bearing = math.atan2(setpoint[1] - start[1], setpoint[0] - start[0])
-            side = 1.0 if wrap_angle(bearing - setpoint[2]) >= 0 else -1.0
-            self.delta = side * hy.get("perturbation", 0.5)
-            self.phase = "perturb"
-            self.active = (start[0], start[1], setpoint[2] + self.delta)
-            self.tol = hy.get("switch_tolerance", 0.1) * abs(self.delta)
         self.switch_time = None
+        self.retrigger_times = []
         self.singular_samples = 0
+        self.z1_min = hy.get("z1_min", 0.05)
+        self.approach_time = None
+        self.approach_legs = []
+        dist = math.hypot(setpoint[0] - start[0], setpoint[1] - start[1])
+        if approach and dist > hy.get("approach_radius", 0.03):
+            self.phase = "approach"
+            self.active = (setpoint[0], setpoint[1], math.atan2(setpoint[1] - start[1], setpoint[0] - start[0]))
+        elif abs(wrap_angle(start[2] - setpoint[2])) < self.z1_min and dist > 1e-3:
+            self._perturb(start)
+
+    def _perturb(self, pose):
+        sp_ = self.setpoint
+        bearing = math.atan2(sp_[1] - pose[1], sp_[0] - pose[0])
+        side = 1.0 if wrap_angle(bearing - sp_[2]) >= 0 else -1.0
+        self.delta = side * self.hy.get("perturbation", 0.5)
+        self.phase = "perturb"
+        self.active = (pose[0], pose[1], sp_[2] + self.delta)
+        self.tol = self.hy.get("switch_tolerance", 0.1) * abs(self.delta)
+
+    def _retrigger_due(self, y):
+        if self.phase != "main" or len(self.retrigger_times) >= self.hy.get("max_retriggers", 0):
+            return False
+        xs, ys, psis = self.setpoint
+        z1 = wrap_angle(y[2] - psis)
+        z3 = -(y[0] - xs) * math.sin(y[2]) + (y[1] - ys) * math.cos(y[2])     # (3.11)
+        v = self.hy.get("settle_speed", 0.005)
+        return (abs(z1) < self.z1_min and abs(y[5]) < self.z5_switch and abs(z3) > self.hy.get("retrigger_z3", 0.005)
+                and abs(y[3]) < v and abs(y[4]) < v)
 
     def __call__(self, t, y, k):
-        if self.phase == "perturb" and abs(wrap_angle(y[2] - self.active[2])) < self.tol:
-            self.phase, self.active, self.switch_time = "main", self.setpoint, t
+        if self.phase == "approach":
+            dist = math.hypot(y[0] - self.setpoint[0], y[1] - self.setpoint[1])
+            v = self.hy.get("settle_speed", 0.005)
+            if (dist >= self.hy.get("approach_radius", 0.03) and len(self.approach_legs) < self.hy.get("approach_legs", 0)
+                    and abs(y[3]) < v and abs(y[4]) < v and abs(y[5]) < self.z5_switch
+                    and abs(wrap_angle(y[2] - self.active[2])) < self.z1_min):
+                # stopped short (sway drift in the turn left a lateral offset): a new leg from here
+                self.approach_legs.append(t)
+                self.active = (self.setpoint[0], self.setpoint[1],
+                               math.atan2(self.setpoint[1] - y[1], self.setpoint[0] - y[0]))
+            elif dist < self.hy.get("approach_radius", 0.03) or (
+                    abs(y[3]) < v and abs(y[4]) < v and abs(y[5]) < self.z5_switch
+                    and abs(wrap_angle(y[2] - self.active[2])) < self.z1_min):
+                self.phase, self.active, self.approach_time = "main", self.setpoint, t
+                if abs(wrap_angle(y[2] - self.setpoint[2])) < self.z1_min:
+                    self._perturb(y)
+        elif self.phase == "perturb" and abs(wrap_angle(y[2] - self.active[2])) < self.tol:
+            self.phase, self.active = "main", self.setpoint
+            if self.switch_time is None:
+                self.switch_time = t
+        elif self._retrigger_due(y):
+            self.retrigger_times.append(t)
+            self._perturb(y)
         sp_ = self.active
         # heading error wrapped to (-pi, pi] before it enters z1 (3.11)
         psis = y[2] - wrap_angle(y[2] - sp_[2])
@@ -226,20 +291,28 @@ class SetpointController:
         if status == 1:
             self.singular_samples += 1
         return np.array(u), {"s1": s[0], "s2": s[1], "s3": s[2], "s4": s[3], "z5": piv[0], "mode": mode,
-                             "status": status, "phase": 0.0 if self.phase == "perturb" else 1.0}
+                             "status": status, "phase": 1.0 if self.phase == "main" else 0.0}
 
 
 def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.0, duration=None, drag="power",
                  mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0, velocity_filter=0.05,
-                 gains=None, f_max=None, progress=True):
+                 gains=None, f_max=None, progress=True, approach=None):
     setup = setpoint_setup(case, start, setpoint, duration, f_max)
+    if saturate:
+        # slower heading and (3.26) gains under the propeller limits ([hybrid.saturated_gains]);
+        # --gain still overrides them
+        from ..symbolic.smc import load_controller
+        gains = {**load_controller("usv_setpoint").hybrid.get("saturated_gains", {}), **(gains or {})}
+        if duration is None:
+            setup.duration = max(setup.duration, 40.0)
     args = argparse.Namespace(mismatch=mismatch, drag=drag, saturate=saturate, f_max=setup.f_max,
                               measure=measure, noise_seed=noise_seed, velocity_filter=velocity_filter,
                               pose_noise=pose_noise_)
     dt = 1.0 / rate
     plant, meas = _plant_and_measure(args, dt)
-    lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (1000.0, 1000.0)
-    ctl = SetpointController(setup.start, setup.setpoint, lim_f, lim_T, gains)
+    lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (None, None)
+    ctl = SetpointController(setup.start, setup.setpoint, lim_f, lim_T, gains,
+                             approach=saturate if approach is None else approach)
     x0 = np.array([*setup.start, 0.0, 0.0, 0.0])
     res = run_zoh(plant.rhs, ctl, x0, setup.duration, dt, measure=meas, actuator=plant.actuator,
                   state_names=STATE_NAMES, label=setup.label, progress=progress)
@@ -249,7 +322,7 @@ def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.
 def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
     t = res.t
     main = res.info["phase"] > 0.5
-    t0 = ctl.switch_time or 0.0
+    t0 = float(t[np.argmax(main)])        # first sample of the law on the true setpoint
     s1, s2, s3, s4 = (res.info[k] for k in ("s1", "s2", "s3", "s4"))
     tau1 = reach_time(t, np.where(main, s1, np.inf), REACH_BAND, t0)
     tau2 = reach_time(t, np.where(main, np.maximum(np.abs(s3), np.abs(s4)), np.inf), REACH_BAND, t0)
@@ -270,7 +343,9 @@ def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
         "peak_force_commanded": float(np.max(np.abs(res.u_cmd[:, 0]))),
         "peak_moment_commanded": float(np.max(np.abs(res.u_cmd[:, 1]))),
         "guard_samples": int(np.sum(res.info["status"] == 1)),
-        "hybrid_switch_time": ctl.switch_time,
+        "hybrid_switch_time": ctl.switch_time, "approach_end_time": ctl.approach_time,
+        "approach_legs": list(ctl.approach_legs), "retrigger_times": list(ctl.retrigger_times),
+        "law_f_lim": ctl.f_lim,
         "converged": bool(pos_err < 0.02 and head_err < math.radians(2.0)),
     }
 
