@@ -182,3 +182,48 @@ def test_cli_avoid_json_and_plot(tmp_path):
     assert {"min_clearance_true", "time_to_target", "switches", "thesis"} <= set(out)
     assert out["law_source"]["diffdrive/kanayama"] == "generated"
     assert pl.stat().st_size > 10000
+
+
+@pytest.mark.parametrize("speed", [0.01, 0.02])
+def test_avoid_obstacle_moving_across_path_reaches_target(gains, tmp_path, speed):
+    """Fig. 2.12 with obstacle 2 moving across the path (Section 2.4, "obstacles may move").
+
+    Before the way-is-clear test used the predicted motion, at 1 cm/s the reference
+    left cycle 2, was caught by the obstacle while its ramp restarted, and then stayed on
+    the cycle's inside for the whole run.
+    """
+    src = load_trajectory("avoidance").path.read_text()
+    src = src.replace("velocities = [[0.0, 0.0], [0.0, 0.0]]", f"velocities = [[0.0, 0.0], [0.0, {-speed}]]")
+    p = tmp_path / "moving.toml"
+    p.write_text(src)
+    out, run, obstacles, target, sup = run_avoid(load_trajectory(p), gains, duration=40.0, progress=False)
+    assert min(out["min_clearance_true"]) > 0.02
+    assert min(out["min_clearance_reference"]) >= sup.margin - 1e-3    # the reference stays outside the cycles
+    assert out["time_to_target"] is not None and out["time_to_target"] < 40
+    assert out["final_distance_true"] < 0.05
+    assert [s["to"] for s in out["switches"]] == ["obstacle 2", "target"]
+
+
+def test_predicted_path_and_direction_account_for_obstacle_motion():
+    """The way-is-clear test and the orbit side use the obstacle's predicted position (Section 2.4)."""
+    tgt = R.Target((2.0, 0.0), (0.0, 0.0), 0.3, 0.3)
+    ramp = R.Ramp(period=4.0, floor=0.01)
+
+    def sup(c, v=(0.0, 0.0)):
+        return AvoidanceSupervisor(tgt, [Obstacle(c, 0.15, v)])
+
+    assert sup((1.0, 0.5)).choose((0.0, 0.0), 0.0, ramp) is None               # off the path
+    assert sup((1.0, 0.5), (0.0, -0.1)).choose((0.0, 0.0), 0.0, ramp) == 0     # drives into it
+    assert sup((1.0, 0.0)).choose((0.0, 0.0), 0.0, ramp) == 0                  # on the path
+    assert sup((1.0, 0.0), (0.0, 0.2)).choose((0.0, 0.0), 0.0, ramp) is None   # gone before we pass
+    # centre left of the path: pass on the right (d = +1) ...
+    assert sup((1.0, 0.05)).cycle(0, (0.0, 0.0), 0.0, ramp).direction == 1.0
+    # ... unless it moves across to the right before we pass: then pass behind it, on the left
+    assert sup((1.0, 0.05), (0.0, -0.05)).cycle(0, (0.0, 0.0), 0.0, ramp).direction == -1.0
+
+
+def test_gain_integral_matches_ramp():
+    from nhgen.sim.avoidance import gain_integral
+    ramp = R.Ramp(period=4.0, floor=0.01, t0=2.0)
+    # symmetric ramp (2.14) from floor * k to k over the period, then k
+    assert gain_integral(ramp, 0.3, 2.0, np.array([4.0, 6.0])) == pytest.approx([0.606, 1.206], rel=1e-4)
