@@ -227,3 +227,10 @@ def test_gain_integral_matches_ramp():
     ramp = R.Ramp(period=4.0, floor=0.01, t0=2.0)
     # symmetric ramp (2.14) from floor * k to k over the period, then k
     assert gain_integral(ramp, 0.3, 2.0, np.array([4.0, 6.0])) == pytest.approx([0.606, 1.206], rel=1e-4)
+
+
+@pytest.mark.parametrize("arg,msg", [("2:0,x", "expected N:VX,VY"), ("3:0,0", "does not exist")])
+def test_cli_avoid_bad_obstacle_velocity_one_line(capsys, arg, msg):
+    assert main(["simulate", "robot-avoid", "--obstacle-velocity", arg, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and msg in err

@@ -1,9 +1,10 @@
 """Real-time obstacle avoidance with limit cycles (thesis Section 2.4) and coordination slots (2.3).
 
 :class:`AvoidanceSupervisor` runs at every sample before the reference posture
-is taken.  It looks along the straight segment from the reference point to
-the target and picks the nearest obstacle whose limit cycle (a circle of
-radius ``obstacle radius + margin``) the segment enters.  While one blocks the
+is taken.  It looks along the (predicted) straight path from the reference
+point to the target and picks the first obstacle whose limit cycle (a circle
+of radius ``obstacle radius + margin``, predicted at the obstacle's velocity)
+the path enters.  While one blocks the
 way the reference follows that obstacle's cycle (2.16)-(2.22); when the way
 is clear it switches to the next blocking obstacle or back to target tracking
 (2.12), (2.13).  Obstacles may move (the cycle centre then moves with them).

@@ -48,6 +48,9 @@ def register_scenarios(subparsers) -> None:
     p.set_defaults(func=cmd_coordinate)
     p = subparsers.add_parser("robot-avoid", help="target tracking around obstacles with limit cycles (Fig. 2.12)")
     _common(p, "avoidance")
+    p.add_argument("--obstacle-velocity", action="append", default=[], metavar="N:VX,VY",
+                   help="constant velocity (m/s) of obstacle N (1-based), e.g. 2:0,-0.01; repeatable "
+                        "(overrides obstacles.velocities)")
     p.set_defaults(func=cmd_avoid)
 
 
@@ -301,14 +304,34 @@ def cmd_coordinate(args):
 
 
 # --------------------------------------------------------------------------- robot-avoid
-def run_avoid(spec, gains, duration=None, seed=1, feedback="encoder", progress=True):
+def parse_obstacle_velocities(items, n):
+    """``["N:VX,VY", ...]`` -> ``{index: (vx, vy)}`` (0-based), for ``--obstacle-velocity``."""
+    out = {}
+    for item in items:
+        try:
+            idx, vel = item.split(":")
+            i = int(idx) - 1
+            vx, vy = (float(v) for v in vel.split(","))
+        except ValueError:
+            raise ArgumentError("--obstacle-velocity", f"expected N:VX,VY, got {item!r}") from None
+        if not 0 <= i < n:
+            raise ArgumentError("--obstacle-velocity", f"obstacle {i + 1} does not exist (there are {n})")
+        if not (math.isfinite(vx) and math.isfinite(vy)):
+            raise ArgumentError("--obstacle-velocity", f"velocity must be finite, got {item!r}")
+        out[i] = (vx, vy)
+    return out
+
+
+def run_avoid(spec, gains, duration=None, seed=1, feedback="encoder", progress=True, obstacle_velocities=None):
     dur = duration or spec["scenario.duration"]
     start = tuple(spec["scenario.start"])
     k = spec["gains.k"]
     target = Target(tuple(spec["target.position"]), tuple(spec.get("target.velocity", (0, 0))), k, k)
     cs = spec["obstacles.centres"]
     radii = spec.get("obstacles.radii", [0.15] * len(cs))
-    vels = spec.get("obstacles.velocities", [[0.0, 0.0]] * len(cs))
+    vels = [tuple(v) for v in spec.get("obstacles.velocities", [[0.0, 0.0]] * len(cs))]
+    for i, v in (obstacle_velocities or {}).items():
+        vels[i] = v
     obstacles = [Obstacle(tuple(c), r, tuple(v)) for c, r, v in zip(cs, radii, vels)]
     sup = AvoidanceSupervisor(target, obstacles, margin=spec.get("avoidance.margin", 0.05),
                               speed=spec.get("avoidance.speed", 0.1), k=k,
@@ -336,7 +359,8 @@ def run_avoid(spec, gains, duration=None, seed=1, feedback="encoder", progress=T
            "time_to_target_reference": reached.get("t"),
            "time_to_target": float(run.t[idx[0]]) if idx.size else None,
            "final_distance_true": float(math.dist(run.true[-1, :2], target.at(run.t[-1]))),
-           "switches": sup.switches, "tolerance": tol}
+           "switches": sup.switches, "tolerance": tol,
+           "obstacle_velocities": [list(o.velocity) for o in obstacles]}
     _speed_check([run], RobotConfig(), out)
     out["law_source"] = _law_source()
     return out, run, obstacles, target, sup
@@ -346,8 +370,9 @@ def cmd_avoid(args):
     check_output_paths(args)
     spec = load_trajectory(args.trajectory)
     gains = load_kanayama(args.controller)
+    vels = parse_obstacle_velocities(args.obstacle_velocity, len(spec["obstacles.centres"]))
     out, run, obstacles, target, sup = run_avoid(spec, gains, args.duration, args.seed, args.feedback,
-                                                 not args.quiet)
+                                                 not args.quiet, obstacle_velocities=vels)
     if args.json:
         write_json_result(args.json, out)
     if args.plot:
@@ -360,6 +385,10 @@ def cmd_avoid(args):
             _circle(a, o.centre, o.radius, color="gray")
             _circle(a, o.centre, o.radius + sup.margin, color="gray", ls=":")
             a.annotate(f"obstacle {i + 1}", o.centre, ha="center")
+            if any(o.velocity):           # a moving obstacle: its track and its boundary at the end
+                end = o.at(float(run.t[-1]))
+                a.plot([o.centre[0], end[0]], [o.centre[1], end[1]], color="gray", lw=0.8)
+                _circle(a, end, o.radius, color="gray", ls="--")
         for j, sw in enumerate(sup.switches):
             kk = int(round(sw["t"] / 0.01))
             if kk < len(run.t):
