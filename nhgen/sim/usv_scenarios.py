@@ -326,6 +326,9 @@ def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
     s1, s2, s3, s4 = (res.info[k] for k in ("s1", "s2", "s3", "s4"))
     tau1 = reach_time(t, np.where(main, s1, np.inf), REACH_BAND, t0)
     tau2 = reach_time(t, np.where(main, np.maximum(np.abs(s3), np.abs(s4)), np.inf), REACH_BAND, t0)
+    # the first pass of the law, before any re-trigger manoeuvre (tau1 above counts from the last one)
+    first = t < (ctl.retrigger_times[0] if ctl.retrigger_times else np.inf)
+    tau1_first = reach_time(t[first], np.where(main, s1, np.inf)[first], REACH_BAND, t0)
     xf = res.x[-1]
     pos_err = math.hypot(xf[0] - setup.setpoint[0], xf[1] - setup.setpoint[1])
     head_err = abs(float(wrap_angle(xf[2] - setup.setpoint[2])))
@@ -336,7 +339,7 @@ def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
         "saturate": plant.saturate, "f_max": plant.f_max if plant.saturate else None,
         "T_max": plant.T_max if plant.saturate else None, "drag": plant.drag,
         "rate_hz": 1.0 / (t[1] - t[0]), "duration": float(t[-1]),
-        "tau1": tau1, "tau2": tau2, "reach_band": REACH_BAND,
+        "tau1": tau1, "tau2": tau2, "reach_band": REACH_BAND, "tau1_first_pass": tau1_first, "main_start": t0,
         "tau1_analytic": t0 + s1_0 ** (1 - gam) / (beta * (1 - gam)),
         "final_position_error": pos_err, "final_heading_error_deg": math.degrees(head_err),
         "peak_force": float(np.max(np.abs(res.u[:, 0]))), "peak_moment": float(np.max(np.abs(res.u[:, 1]))),
