@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import require_tool
+from nhgen import GENERATED_DIR
 from nhgen.codegen import load_casadi, load_mirror, load_numpy
 from nhgen.codegen.render import common_files, render_bundle
 from nhgen.codegen.sample import sample_bundle
@@ -127,5 +128,80 @@ def test_registered_laws_verify(model, bundle):
         for name in ("c_host", "c_host_ctypes"):
             assert per[name].bit_mismatch == 0, "\n".join(lines)
             assert per[name].status_mismatch == 0, "\n".join(lines)
-    if bad:
-        pytest.xfail("float32 accuracy beyond 5e-5 (see docs/codegen.md):\n" + "\n".join(bad))
+    # float backends within 5e-5 |ref| + 1e-5 max|ref_j| at every point (docs/codegen.md,
+    # "float32 accuracy": the worst case is the tracking law's yaw moment, condition number
+    # up to ~1e5 where it cancels, covered by the absolute floor tied to the output's range)
+    assert not bad, "\n".join(bad)
+
+
+def _guarded_bundles():
+    from nhgen.laws import registry
+    from nhgen.symbolic.functions import guards_in
+
+    out = []
+    for m, bs in registry().items():
+        for name, fn in bs.items():
+            b = fn()
+            if any(guards_in(e) for f in b.functions for o in f.outputs for e in o.exprs):
+                out.append((m, name))
+    return out
+
+
+@pytest.mark.parametrize("model,bundle", _guarded_bundles())
+def test_registered_laws_on_their_singular_set(model, bundle, tmp_path):
+    """Points exactly on d = 0 for every guard (brentq along random lines, or least squares
+    for a norm; rounded to float32).  Every backend gives the same status, SINGULAR (or
+    NONFINITE where the law has a further unguarded singularity there), and finite outputs;
+    the C through ctypes is bit-identical to the mirror.  Where d changes sign through its zero
+    set, on SINGULAR rows the double backends return the law evaluated with guard = +eps or
+    -eps (the sign follows the rounding of d ~ 0) to 1e-9, and the float backends are bounded
+    by that value plus the output's range over regular points.  The float backends are not
+    accurate there in general: a numerator that also vanishes on the singular set is divided
+    by eps (docs/codegen.md, "Singular-set points")."""
+    from nhgen.laws import registry
+    from nhgen.verify.compare import (build_shared, reference_with_guard, run_ctypes, sample,
+                                      singular_set_points)
+
+    require_tool("gcc")
+    b = registry()[model][bundle]()
+    scal = load_numpy(model, bundle)
+    bat = load_numpy(model, bundle, batch=True)
+    cas = load_casadi(model, bundle)
+    mir = load_mirror(model, bundle)
+    lib = build_shared(b, GENERATED_DIR, tmp_path)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for f in b.functions:
+        regular, _ = eval_batch(bat, f, sample(f, 200, rng))
+        span = np.maximum(1.0, np.abs(np.hstack(regular)).max(0))  # output range, regular points
+        for g, X, kind in singular_set_points(f, 4, rng):
+            got = {
+                "numpy": eval_scalar(scal, f, X), "numpy_batch": eval_batch(bat, f, X),
+                "casadi": eval_casadi(cas, f, X), "mirror": eval_batch(mir, f, X),
+                "c_host_ctypes": run_ctypes(lib, b, {f.name: X})[f.name],
+            }
+            want = np.asarray(got["numpy"][1])
+            assert set(want) <= {1, 2}, (f.name, g, want)
+            sing = want == 1
+            refs = None
+            if kind == "crossing":
+                refs = [np.hstack(reference_with_guard(f, X, g, s)) for s in (1.0, -1.0)]
+                scale = np.maximum(1.0, np.maximum(np.abs(refs[0]).max(0), np.abs(refs[1]).max(0)))
+            for name, (outs, status) in got.items():
+                where = (model, bundle, f.name, name, g)
+                v = np.hstack([np.asarray(o, dtype=float) for o in outs])
+                assert list(np.asarray(status)) == list(want), where
+                assert np.all(np.isfinite(v)), where
+                if refs is None:
+                    continue
+                if name in ("numpy", "numpy_batch", "casadi"):
+                    ok = [np.all(np.abs(v - r) <= 1e-9 * np.abs(r) + 1e-10 * scale, axis=1) for r in refs]
+                    assert np.all((ok[0] | ok[1])[sing]), where
+                else:
+                    bound = np.maximum(np.abs(refs[0]), np.abs(refs[1])) + span
+                    assert np.all((np.abs(v) <= bound)[sing]), where
+            m = np.hstack([np.asarray(o, np.float32) for o in got["mirror"][0]]).view(np.uint32)
+            c = np.hstack([np.asarray(o, np.float32) for o in got["c_host_ctypes"][0]]).view(np.uint32)
+            assert np.array_equal(m, c), (f.name, g)
+            checked += int(sing.sum())
+    assert checked > 0

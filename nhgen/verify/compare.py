@@ -291,11 +291,31 @@ def build_shared(bundle: Bundle, root: Path, work: Path) -> Path:
                               work / f"lib_{bundle.model}_{bundle.name}.so")
 
 
+def c_arg_arrays(bundle: Bundle, spec: FunctionSpec, X: np.ndarray) -> list[np.ndarray]:
+    """The C arguments of ``spec`` at the points X: one float32 (N, k) C-contiguous array each.
+
+    A parameter argument is laid out as the bundle's params struct (one float per field of
+    every function's parameters, in field order; fields this function does not use are 0)."""
+    from ..codegen.backends.c.render import param_fields
+
+    fields = list(param_fields(bundle))
+    out = []
+    for a, cols in zip(spec.inputs, split_args(spec, X)):
+        if a.is_parameters:
+            full = np.zeros((X.shape[0], len(fields)), dtype=np.float32)
+            for k, s in enumerate(a.symbols):
+                full[:, fields.index(s)] = cols[:, k]
+            out.append(full)
+        else:
+            out.append(np.ascontiguousarray(cols, dtype=np.float32))
+    return out
+
+
 def run_ctypes(lib_path: Path, bundle: Bundle, samples: dict) -> dict:
     """Call every function of the shared library through ``ctypes``, row by row.
 
-    Each argument is a float32 (N, k) C-contiguous array; the pointer of row i is passed
-    (parameter structs are laid out as k consecutive floats); outputs likewise."""
+    Each argument is a float32 (N, k) C-contiguous array (:func:`c_arg_arrays`); the pointer
+    of row i is passed; outputs likewise."""
     import ctypes
 
     from ..codegen.backends.c.render import c_names
@@ -304,12 +324,14 @@ def run_ctypes(lib_path: Path, bundle: Bundle, samples: dict) -> dict:
     names = c_names(bundle)["functions"]
     res = {}
     for f in bundle.functions:
+        if f.name not in samples:
+            continue
         X = samples[f.name]
         n = X.shape[0]
         fn = getattr(lib, names[f.name])
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.c_void_p] * (len(f.inputs) + len(f.outputs))
-        ins = [np.ascontiguousarray(a, dtype=np.float32) for a in split_args(f, X)]
+        ins = c_arg_arrays(bundle, f, X)
         outs = [np.zeros((n, len(o.exprs)), dtype=np.float32) for o in f.outputs]
         status = np.empty(n, dtype=np.int64)
         bases = [(a.ctypes.data, a.shape[1] * 4) for a in ins + outs]
@@ -421,3 +443,95 @@ def verify_cli(models, all_models=False, points=1000, arm=True, seed=0) -> int:
                 failed += line.startswith("FAIL")
     sys.stdout.flush()
     return 1 if failed else 0
+
+
+# ------------------------------------------------------------ singular set ---
+def singular_set_points(spec: FunctionSpec, n: int, rng: np.random.Generator, tries: int = 200) -> list:
+    """Points on the zero set of each guarded denominator: ``[(guard, X, kind)]``, X (k, n_in).
+
+    ``kind`` is ``"crossing"`` where ``d`` changes sign through its zero set (a hypersurface:
+    the law is continuous in the guard's value there), ``"zero"`` otherwise (``d`` vanishing on
+    a region, or an isolated zero of a norm, where other terms of a law are often singular too).
+
+    For each guard ``guard(d, eps)``: from a random point, along a random direction scaled to
+    the input ranges, the first sign change of ``d`` on a grid is refined with ``brentq``
+    (float64) and the point rounded to float32 (so ``|d|`` is at the rounding level, far
+    inside the band).  Where ``d`` vanishes on a whole region (e.g. ``max(m, 0)``), sampled
+    points with ``d == 0`` are taken as they are; where ``d >= 0`` has isolated zeros (a norm),
+    ``d = 0`` is solved by least squares in the inputs it depends on.  Only those inputs move."""
+    from scipy.optimize import brentq
+
+    syms = list(spec.input_symbols)
+    r = np.array(symbol_ranges(spec)).reshape(-1, 2)
+    width = r[:, 1] - r[:, 0]
+    found = []
+    gs = []
+    for o in spec.outputs:
+        for e in o.exprs:
+            for g in guards_in(e):
+                if g not in gs:
+                    gs.append(g)
+    for g in gs:
+        d = sp.lambdify(syms, g.args[0], modules="numpy")
+        eps = sp.lambdify(syms, g.args[1], modules="numpy")
+        moving = np.array([s in g.args[0].free_symbols for s in syms])
+        pts = []
+        kind = "zero"
+        with np.errstate(all="ignore"):
+            X = sample(spec, tries, rng)
+            dv = np.asarray(d(*X.T), dtype=float)
+            for row in X[dv == 0.0][:n]:
+                pts.append(row)
+            for x0 in X[:40]:
+                if len(pts) >= n:
+                    break
+                v = rng.normal(size=len(syms)) * width * moving
+                ts = np.linspace(-0.5, 0.5, 65)
+                vals = np.array([d(*(x0 + t * v)) for t in ts], dtype=float)
+                sc = np.nonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)[0]
+                if not len(sc):
+                    continue
+                t = brentq(lambda t: d(*(x0 + t * v)), ts[sc[0]], ts[sc[0] + 1], xtol=1e-15)
+                x = (x0 + t * v).astype(np.float32).astype(np.float64)
+                if abs(d(*x)) < eps(*x):  # may leave FunctionSpec.ranges: laws sampled away from d = 0
+                    pts.append(x)
+                    kind = "crossing"
+            if not pts:
+                # d >= 0 with an isolated zero (e.g. a norm): no sign change on any line;
+                # solve d = 0 in the moving inputs by least squares from random starts
+                from scipy.optimize import least_squares
+
+                idx = np.nonzero(moving)[0]
+                for x0 in X[:3 * n]:
+                    if len(pts) >= n:
+                        break
+
+                    def resid(z, x0=x0):
+                        x = x0.copy()
+                        x[idx] = z
+                        return [d(*x)]
+
+                    sol = least_squares(resid, x0[idx], bounds=(r[idx, 0], r[idx, 1]), xtol=1e-15,
+                                        ftol=1e-15, gtol=1e-15, max_nfev=2000)
+                    x = x0.copy()
+                    x[idx] = sol.x
+                    x = x.astype(np.float32).astype(np.float64)
+                    if abs(d(*x)) < eps(*x):
+                        pts.append(x)
+        if pts:
+            found.append((g, np.array(pts[:n]), kind))
+    return found
+
+
+def reference_with_guard(spec: FunctionSpec, X: np.ndarray, g, value_sign: float) -> list[np.ndarray]:
+    """Spec outputs in float64 with ``g`` replaced by ``value_sign * eps`` (the guard's value
+    on its singular set; which sign a backend takes depends on how it rounds ``d`` near 0)."""
+    syms = spec.input_symbols
+    cols = [X[:, i] for i in range(X.shape[1])]
+    outs = []
+    with np.errstate(all="ignore"):
+        for o in spec.outputs:
+            f = sp.lambdify(syms, [e.xreplace({g: value_sign * g.args[1]}) for e in o.exprs], modules="numpy")
+            outs.append(np.stack([np.broadcast_to(np.asarray(v, dtype=float), (X.shape[0],)) for v in f(*cols)],
+                                 axis=-1))
+    return outs
