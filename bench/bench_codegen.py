@@ -38,7 +38,7 @@ from nhgen import GENERATED_DIR
 from nhgen.codegen import load_casadi, load_numpy
 from nhgen.laws import registry
 from nhgen.verify import arm
-from nhgen.verify.compare import build_c, sample, split_args
+from nhgen.verify.compare import build_c, c_arg_arrays, sample, split_args
 
 
 def _median_rate(fn, calls, repeats=5):
@@ -116,11 +116,11 @@ int main(int argc, char **argv)
 """
 
 
-def _loop_source(spec, fname: str, decl: str) -> str:
+def _loop_source(spec, fname: str, decl: str, widths=None) -> str:
     offs, c = [], 0
-    for a in spec.inputs:
+    for w in widths or [len(a.symbols) for a in spec.inputs]:
         offs.append(c)
-        c += len(a.symbols)
+        c += w
     outs = " ".join(f"float o{j}[{len(o.exprs)}];" for j, o in enumerate(spec.outputs))
     args = [f"(const void *)(p + {o})" for o in offs] + [f"o{j}" for j in range(len(spec.outputs))]
     sink = " + ".join(f"o{j}[0]" for j in range(len(spec.outputs)))
@@ -138,17 +138,21 @@ def bench_host_c(bundle, spec, X, tmp: Path) -> dict:
     from nhgen.codegen.backends.c.render import c_names
 
     cdir = GENERATED_DIR / bundle.model / "c"
-    data = tmp / f"{spec.name}.in.bin"
-    X.astype(np.float32).tofile(data)
     n = X.shape[0]
     res = {}
     gen = c_names(bundle)["functions"][spec.name]
     flags = ["-O2", "-ffp-contract=off", "-std=gnu99", f"-I{cdir}", f"-I{GENERATED_DIR / 'c_common'}"]
+    # generated code: parameters as the bundle's struct (c_arg_arrays); naive: spec order
+    blocks = c_arg_arrays(bundle, spec, X)
+    gdata = tmp / f"{spec.name}.gen.bin"
+    np.hstack(blocks).astype(np.float32).tofile(gdata)
+    data = tmp / f"{spec.name}.in.bin"
+    X.astype(np.float32).tofile(data)
     src = tmp / f"loop_gen_{spec.name}.c"
-    src.write_text(_loop_source(spec, gen, f'#include "{bundle.name}.h"'))
+    src.write_text(_loop_source(spec, gen, f'#include "{bundle.name}.h"', [b.shape[1] for b in blocks]))
     exe = tmp / f"loop_gen_{spec.name}"
     subprocess.run(["gcc", *flags, str(src), str(cdir / f"{bundle.name}.c"), "-o", str(exe), "-lm"], check=True)
-    res["host_c_ns_per_call"] = _median_ns(exe, data, n)
+    res["host_c_ns_per_call"] = _median_ns(exe, gdata, n)
     for variant in ("float", "double"):
         nsrc = tmp / f"naive_{variant}_{spec.name}.c"
         nsrc.write_text(naive_c(spec, variant))
@@ -232,7 +236,7 @@ def bench_function(bundle, spec, n_scalar=2000, n_batch=100_000, exe=None, host_
     if exe is not None:
         from nhgen.codegen.backends.c.render import c_names
         cname = c_names(bundle)["functions"][spec.name]
-        med, unal = _unicorn_counts(exe, cname, spec, args)
+        med, unal = _unicorn_counts(exe, cname, spec, c_arg_arrays(bundle, spec, X))
         res["armv4t_instructions_per_call_median"] = med
         res["armv4t_unaligned_accesses"] = unal
         with tempfile.TemporaryDirectory() as tmp:
