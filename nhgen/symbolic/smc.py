@@ -509,14 +509,18 @@ class SMCLaw:
 
 
 def _affine(expr, inputs, file, key):
-    expr = sp.expand(expr)
+    """Coefficients of the inputs and the input-free rest, without expanding the
+    expression: the nested products of the derivative chain (the reference
+    derivatives of (2.12) along the vessel) stay factored, which keeps the
+    generated law small.  Affinity is checked on the expansion."""
     coeffs = {}
     for u in inputs:
         c = expr.diff(u)
-        if any(c.diff(v) != 0 for v in inputs):
+        if any(sp.expand(c.diff(v)) != 0 for v in inputs):
             raise ModelError(file, key, f"the surface derivative is not affine in the inputs (in {u})")
+        c = sp.expand(c)
         coeffs[u] = sp.factor(c) if sp.count_ops(c) < 60 else c
-    rest = sp.expand(expr.subs({u: 0 for u in inputs}))
+    rest = expr.subs({u: 0 for u in inputs})
     return coeffs, rest
 
 
@@ -652,7 +656,7 @@ def _robust_solve(ctl, r, pivot, rest, denom, varying):
     a = r.args
     scale = a.get("scale", sp.Integer(1))
     b = sp.factor(sp.expand(scale * pivot))
-    h = sp.expand(-scale * rest)
+    h = -scale * rest
     s = ctl.surfaces[r.surface]
     params = [ctl.model.parameters[p] for p in ctl.uncertain]
     # H: first-order bound of |h - h_hat| over the declared box (3.56)

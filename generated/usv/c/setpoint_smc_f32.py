@@ -309,37 +309,37 @@ def setpoint_law(state, setpoint, params):
         eps_z5 = _a2[..., 12]
         f_lim = _a2[..., 13]
         T_lim = _a2[..., 14]
-        _tmp0 = (_h("0x1.0000000000000p+0")/m22)
-        _tmp1 = _tmp0*omega
-        _tmp2 = nh_sinf(psi)
-        _tmp3 = x - xs
-        _tmp4 = nh_cosf(psi)
-        _tmp5 = y - ys
-        _tmp6 = _tmp4*_tmp5
-        _tmp7 = _tmp0*d2
-        _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6)
-        _tmp9 = -_tmp8
-        _tmp10 = m11*vx
-        _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp12 = _tmp10 + _tmp11
-        _tmp13 = -_tmp1*_tmp12
+        _tmp0 = nh_sinf(psi)
+        _tmp1 = x - xs
+        _tmp2 = nh_cosf(psi)
+        _tmp3 = y - ys
+        _tmp4 = _tmp2*_tmp3
+        _tmp5 = _tmp0*_tmp1 - _tmp4
+        _tmp6 = -_tmp5
+        _tmp7 = (_h("0x1.0000000000000p+0")/m22)
+        _tmp8 = _tmp7*omega
+        _tmp9 = m11*vx
+        _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2)
+        _tmp11 = _tmp10 + _tmp9
+        _tmp12 = -_tmp11*_tmp8
+        _tmp13 = _tmp7*d2
         _tmp14 = _h("0x1.0000000000000p+1") - gamma2
         _tmp15 = (_h("0x1.0000000000000p+0")/_tmp14)
         _tmp16 = d3*omega
-        _tmp17 = _tmp10*vy
+        _tmp17 = _tmp9*vy
         _tmp18 = m22*vx*vy
         _tmp19 = lam*(psi - psis) + omega
         _tmp20 = nh_satf((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*nh_spowf(_tmp19, gamma1) + lam*omega))/T_lim)
         _g0, _m = nh_guardf(omega, eps_z5)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*nh_spowf(_tmp15*nh_spowf(_tmp13, _tmp14) + _tmp9 + vy, _tmp15*gamma2) - beta3*nh_spowf(_tmp13, gamma2))/_g0))/f_lim))
+        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*nh_spowf(_tmp13*_tmp6 + _tmp15*nh_spowf(_tmp12, _tmp14) + vy, _tmp15*gamma2) - beta3*nh_spowf(_tmp12, gamma2))/_g0))/f_lim))
         _o0[..., 1] = T_lim*nh_satf(_tmp20)
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
         _o1[..., 0] = _tmp19
-        _o1[..., 1] = _tmp11/m11 + vx
-        _o1[..., 2] = -_tmp8 + vy
-        _o1[..., 3] = _tmp13
+        _o1[..., 1] = _tmp10/m11 + vx
+        _o1[..., 2] = -_tmp13*_tmp5 + vy
+        _o1[..., 3] = _tmp12
         _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)
@@ -388,26 +388,25 @@ def surge_law(state, setpoint, params):
         T_lim = _a2[..., 11]
         _tmp0 = m22*vy
         _tmp1 = (_h("0x1.0000000000000p+0")/m11)
-        _tmp2 = _tmp1*d2
-        _tmp3 = nh_sinf(psi)
-        _tmp4 = x - xs
-        _tmp5 = nh_cosf(psi)
-        _tmp6 = y - ys
-        _tmp7 = _tmp5*_tmp6
-        _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5)
-        _tmp9 = _tmp1*_tmp8 + vx
-        _tmp10 = m11*vx
-        _tmp11 = lam*(psi - psis) + omega
-        _tmp12 = (_h("0x1.0000000000000p+0")/m22)
-        _tmp13 = _tmp3*_tmp4 - _tmp7
+        _tmp2 = nh_sinf(psi)
+        _tmp3 = x - xs
+        _tmp4 = nh_cosf(psi)
+        _tmp5 = y - ys
+        _tmp6 = _tmp4*_tmp5
+        _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp8 = _tmp1*_tmp7 + vx
+        _tmp9 = m11*vx
+        _tmp10 = lam*(psi - psis) + omega
+        _tmp11 = (_h("0x1.0000000000000p+0")/m22)
+        _tmp12 = _tmp2*_tmp3 - _tmp6
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*nh_spowf(_tmp9, gamma1)))/f_lim))
-        _o0[..., 1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*nh_spowf(_tmp11, gamma1) + lam*omega))/T_lim))
+        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(-_tmp1*d2*(_tmp12*omega - vx) + beta_s2*nh_spowf(_tmp8, gamma1)))/f_lim))
+        _o0[..., 1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp9*vy + d3*omega - m33*(beta1*nh_spowf(_tmp10, gamma1) + lam*omega))/T_lim))
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
-        _o1[..., 0] = _tmp11
-        _o1[..., 1] = _tmp9
-        _o1[..., 2] = -_tmp12*_tmp13*d2 + vy
-        _o1[..., 3] = -_tmp12*omega*(_tmp10 + _tmp8)
+        _o1[..., 0] = _tmp10
+        _o1[..., 1] = _tmp8
+        _o1[..., 2] = -_tmp11*_tmp12*d2 + vy
+        _o1[..., 3] = -_tmp11*omega*(_tmp7 + _tmp9)
         _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)

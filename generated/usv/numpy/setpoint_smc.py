@@ -63,24 +63,24 @@ def setpoint_law(state, setpoint, params):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
     status = 0
     try:
-        _tmp0 = (1.0/m22)
-        _tmp1 = _tmp0*omega
-        _tmp2 = math.sin(psi)
-        _tmp3 = x - xs
-        _tmp4 = math.cos(psi)
-        _tmp5 = y - ys
-        _tmp6 = _tmp4*_tmp5
-        _tmp7 = _tmp0*d2
-        _tmp8 = _tmp7*(_tmp2*_tmp3 - _tmp6)
-        _tmp9 = -_tmp8
-        _tmp10 = m11*vx
-        _tmp11 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
-        _tmp12 = _tmp10 + _tmp11
-        _tmp13 = -_tmp1*_tmp12
+        _tmp0 = math.sin(psi)
+        _tmp1 = x - xs
+        _tmp2 = math.cos(psi)
+        _tmp3 = y - ys
+        _tmp4 = _tmp2*_tmp3
+        _tmp5 = _tmp0*_tmp1 - _tmp4
+        _tmp6 = -_tmp5
+        _tmp7 = (1.0/m22)
+        _tmp8 = _tmp7*omega
+        _tmp9 = m11*vx
+        _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2)
+        _tmp11 = _tmp10 + _tmp9
+        _tmp12 = -_tmp11*_tmp8
+        _tmp13 = _tmp7*d2
         _tmp14 = 2.0 - gamma2
         _tmp15 = (1.0/_tmp14)
         _tmp16 = d3*omega
-        _tmp17 = _tmp10*vy
+        _tmp17 = _tmp9*vy
         _tmp18 = m22*vx*vy
         _tmp19 = lam*(psi - psis) + omega
         _tmp20 = _sat((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*_spow(_tmp19, gamma1) + lam*omega))/T_lim)
@@ -88,12 +88,12 @@ def setpoint_law(state, setpoint, params):
         if not (abs(_g0) >= eps_z5):  # guard: |d| < eps
             _g0 = eps_z5 if _g0 >= 0.0 else -eps_z5
             status = 1
-        _o0_0 = f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp0*_tmp12*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp1*d2*vx + _tmp9*(omega*omega) - beta2*_spow(_tmp15*_spow(_tmp13, _tmp14) + _tmp9 + vy, _tmp15*gamma2) - beta3*_spow(_tmp13, gamma2))/_g0))/f_lim))
+        _o0_0 = f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*_spow(_tmp13*_tmp6 + _tmp15*_spow(_tmp12, _tmp14) + vy, _tmp15*gamma2) - beta3*_spow(_tmp12, gamma2))/_g0))/f_lim))
         _o0_1 = T_lim*_sat(_tmp20)
         _o1_0 = _tmp19
-        _o1_1 = _tmp11/m11 + vx
-        _o1_2 = -_tmp8 + vy
-        _o1_3 = _tmp13
+        _o1_1 = _tmp10/m11 + vx
+        _o1_2 = -_tmp13*_tmp5 + vy
+        _o1_3 = _tmp12
         _o2_0 = omega
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
@@ -120,24 +120,23 @@ def surge_law(state, setpoint, params):
     try:
         _tmp0 = m22*vy
         _tmp1 = (1.0/m11)
-        _tmp2 = _tmp1*d2
-        _tmp3 = math.sin(psi)
-        _tmp4 = x - xs
-        _tmp5 = math.cos(psi)
-        _tmp6 = y - ys
-        _tmp7 = _tmp5*_tmp6
-        _tmp8 = d2*(_tmp3*_tmp6 + _tmp4*_tmp5)
-        _tmp9 = _tmp1*_tmp8 + vx
-        _tmp10 = m11*vx
-        _tmp11 = lam*(psi - psis) + omega
-        _tmp12 = (1.0/m22)
-        _tmp13 = _tmp3*_tmp4 - _tmp7
-        _o0_0 = f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(-_tmp2*(_tmp13*omega - vx) + beta_s2*_spow(_tmp9, gamma1)))/f_lim))
-        _o0_1 = T_lim*_sat(_sat((_tmp0*vx - _tmp10*vy + d3*omega - m33*(beta1*_spow(_tmp11, gamma1) + lam*omega))/T_lim))
-        _o1_0 = _tmp11
-        _o1_1 = _tmp9
-        _o1_2 = -_tmp12*_tmp13*d2 + vy
-        _o1_3 = -_tmp12*omega*(_tmp10 + _tmp8)
+        _tmp2 = math.sin(psi)
+        _tmp3 = x - xs
+        _tmp4 = math.cos(psi)
+        _tmp5 = y - ys
+        _tmp6 = _tmp4*_tmp5
+        _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)
+        _tmp8 = _tmp1*_tmp7 + vx
+        _tmp9 = m11*vx
+        _tmp10 = lam*(psi - psis) + omega
+        _tmp11 = (1.0/m22)
+        _tmp12 = _tmp2*_tmp3 - _tmp6
+        _o0_0 = f_lim*_sat(_sat(-(_tmp0*omega - d1*vx + m11*(-_tmp1*d2*(_tmp12*omega - vx) + beta_s2*_spow(_tmp8, gamma1)))/f_lim))
+        _o0_1 = T_lim*_sat(_sat((_tmp0*vx - _tmp9*vy + d3*omega - m33*(beta1*_spow(_tmp10, gamma1) + lam*omega))/T_lim))
+        _o1_0 = _tmp10
+        _o1_1 = _tmp8
+        _o1_2 = -_tmp11*_tmp12*d2 + vy
+        _o1_3 = -_tmp11*omega*(_tmp7 + _tmp9)
         _o2_0 = omega
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
