@@ -40,18 +40,32 @@ def test_qemu_armv4t_bit_exact(toy_root):
         assert "Tag_CPU_arch v4T" in r.notes
 
 
-def test_registered_laws_on_armv4t_bit_exact_with_mirror():
+def test_registered_laws_on_armv4t_bit_exact_with_mirror(tmp_path):
+    """One qemu run per bundle (every function's points in one stream), compared bit for bit
+    with the float32 mirror (whose accuracy against SymPy tests/test_verify.py checks)."""
+    from nhgen import GENERATED_DIR
+    from nhgen.codegen import load_mirror
     from nhgen.laws import registry
+    from nhgen.verify.compare import bits_equal, eval_batch, run_c, sample, special_points
 
     for t in (arm.ARM_CC, arm.QEMU):
         require_tool(t)
+    rng = np.random.default_rng(0)
     for model, bundles in registry().items():
         for name, fn in bundles.items():
             b = fn()
-            rep = verify_bundle(b, points=1000, arm=True, host_c=False)
-            for fname, per in rep.items():
-                r = per["c_armv4t"]
-                assert r.bit_mismatch == 0 and r.status_mismatch == 0, (model, name, fname)
+            samples = {}
+            for f in b.functions:
+                X = sample(f, 1000, rng)
+                samples[f.name] = np.vstack([X, special_points(f, X)])
+            exe = build_c(b, GENERATED_DIR, tmp_path / f"{model}_{name}", "arm")
+            assert arm.cpu_arch(exe) == "v4T"
+            got = run_c(exe, b, samples, "arm")
+            mir = load_mirror(model, name)
+            for f in b.functions:
+                outs, status = eval_batch(mir, f, samples[f.name])
+                assert bits_equal(got[f.name][0], outs) == 0, (model, name, f.name)
+                assert np.array_equal(got[f.name][1], status), (model, name, f.name)
 
 
 def test_unicorn_instruction_count_and_alignment(toy_root, tmp_path):

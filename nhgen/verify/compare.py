@@ -228,21 +228,15 @@ def parse_harness(lines: list[str], spec: FunctionSpec):
 # ---------------------------------------------------------------- C build ---
 def build_c(bundle: Bundle, root: Path, work: Path, target: str) -> Path:
     """Compile the bundle's generated C and the harness for ``target`` ('host' or 'arm')."""
-    from ..codegen.backends.c.render import c_names
-    from ..codegen.render import flatten_bundle, jinja_env
+    from ..codegen.backends.c.render import c_names, param_fields
+    from ..codegen.render import jinja_env
     from . import arm
 
-    flats = flatten_bundle(bundle)
-    from ..codegen.backends.c.render import _c_function, param_fields
-    from ..codegen.backends.c import default_config
-    from ..codegen.backends.numpy.render import _function_context
-
+    # the harness needs names and shapes only (no CSE: the generated C is already on disk)
     names = c_names(bundle)
     fields = param_fields(bundle)
     funcs = []
-    for f in flats:
-        ctx = _function_context(f)
-        ctx["c"] = _c_function(f, bundle, default_config(), fields, names)
+    for f in bundle.functions:
         inputs, call = [], []
         for a in f.inputs:
             if a.is_parameters:
@@ -251,10 +245,10 @@ def build_c(bundle: Bundle, root: Path, work: Path, target: str) -> Path:
             else:
                 inputs.append(dict(params=False, name="a_" + a.name, n=len(a.symbols)))
                 call.append("a_" + a.name)
-        outputs = [("o_" + o.spec.name, len(o.exprs)) for o in f.outputs]
+        outputs = [("o_" + o.name, len(o.exprs)) for o in f.outputs]
         call += [n for n, _ in outputs]
-        ctx["harness"] = dict(inputs=inputs, outputs=outputs, call=", ".join(call))
-        funcs.append(ctx)
+        funcs.append(dict(c=dict(cname=names["functions"][f.name]),
+                          harness=dict(inputs=inputs, outputs=outputs, call=", ".join(call))))
     text = jinja_env().get_template("c/harness.c.jinja").render(bundle=bundle, functions=funcs, names=names)
     work.mkdir(parents=True, exist_ok=True)
     h = work / f"harness_{bundle.model}_{bundle.name}.c"
