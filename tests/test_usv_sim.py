@@ -140,11 +140,12 @@ def test_setpoint_model_mismatch():
 
 def test_setpoint_pose_measurement_bounded():
     """--measure pose: velocities from filtered differences of noisy poses.  The outcome is
-    bounded, not exact: omega noise near z5_switch toggles the hybrid law (docs/usv.md)."""
-    _, _, _, res, rep = run_setpoint(1, drag="linear", measure="pose", velocity_filter=0.2, progress=False)
+    bounded, not exact; the dwell time of the hybrid law keeps omega noise near z5_switch
+    from chattering between the two surge solves (docs/usv.md)."""
+    _, _, _, res, rep = run_setpoint(1, drag="linear", measure="pose", progress=False)
     assert np.all(np.isfinite(res.x))
-    assert rep["final_position_error"] < 0.1
-    assert rep["final_heading_error_deg"] < 2.0
+    assert rep["final_position_error"] < 0.03
+    assert rep["final_heading_error_deg"] < 1.0
     assert rep["peak_force"] <= 5.0 + 1e-9
 
 

@@ -203,7 +203,7 @@ class SetpointController:
       and (3.26) only has a small position error left.
     """
 
-    def __init__(self, start, setpoint, f_lim=None, T_lim=None, gains=None, approach=False):
+    def __init__(self, start, setpoint, f_lim=None, T_lim=None, gains=None, approach=False, dwell=0.0):
         from ..symbolic.smc import load_controller
         from ..symbolic.smc_laws import setpoint_function
         self.ctl = load_controller("usv_setpoint", gains)
@@ -228,6 +228,8 @@ class SetpointController:
         self.z1_min = hy.get("z1_min", 0.05)
         self.approach_time = None
         self.approach_legs = []
+        self.mode, self.mode_since = 0.0, -math.inf
+        self.dwell = dwell
         dist = math.hypot(setpoint[0] - start[0], setpoint[1] - start[1])
         if approach and dist > hy.get("approach_radius", 0.03):
             self.phase = "approach"
@@ -283,11 +285,15 @@ class SetpointController:
         psis = y[2] - wrap_angle(y[2] - sp_[2])
         args = (y, (sp_[0], sp_[1], psis))
         u, s, piv, status = self.mod.setpoint_law(*args, self.params)
-        mode = 1.0
-        if abs(piv[0]) < self.z5_switch:
+        want = 0.0 if abs(piv[0]) < self.z5_switch else 1.0
+        # minimum dwell time in each mode of the hybrid law, so that noise on a measured
+        # omega near z5_switch does not chatter between the two surge solves
+        if want != self.mode and t - self.mode_since >= self.dwell - 1e-12:
+            self.mode, self.mode_since = want, t
+        mode = self.mode
+        if mode == 0.0:
             # hybrid law: near z5 = 0 the surge input reaches s2 directly (surge mode)
             u, s, piv, status = self.mod.surge_law(*args, self.params_surge)
-            mode = 0.0
         if status == 1:
             self.singular_samples += 1
         return np.array(u), {"s1": s[0], "s2": s[1], "s3": s[2], "s4": s[3], "z5": piv[0], "mode": mode,
@@ -297,11 +303,11 @@ class SetpointController:
 def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.0, duration=None, drag="power",
                  mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0, velocity_filter=0.05,
                  gains=None, f_max=None, progress=True, approach=None):
+    from ..symbolic.smc import load_controller
     setup = setpoint_setup(case, start, setpoint, duration, f_max)
     if saturate:
         # slower heading and (3.26) gains under the propeller limits ([hybrid.saturated_gains]);
         # --gain still overrides them
-        from ..symbolic.smc import load_controller
         gains = {**load_controller("usv_setpoint").hybrid.get("saturated_gains", {}), **(gains or {})}
         if duration is None:
             setup.duration = max(setup.duration, 40.0)
@@ -312,7 +318,8 @@ def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.
     plant, meas = _plant_and_measure(args, dt)
     lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (None, None)
     ctl = SetpointController(setup.start, setup.setpoint, lim_f, lim_T, gains,
-                             approach=saturate if approach is None else approach)
+                             approach=saturate if approach is None else approach,
+                             dwell=load_controller("usv_setpoint").hybrid.get("dwell", 0.0) if measure == "pose" else 0.0)
     x0 = np.array([*setup.start, 0.0, 0.0, 0.0])
     res = run_zoh(plant.rhs, ctl, x0, setup.duration, dt, measure=meas, actuator=plant.actuator,
                   state_names=STATE_NAMES, label=setup.label, progress=progress)
