@@ -131,7 +131,8 @@ def _symbol(name: str, real=True, positive=False) -> sp.Symbol:
     return sp.Symbol(name, real=real, positive=positive or None)
 
 
-def _check_keys(table, allowed, file, prefix):
+def check_keys(table, allowed, file, prefix):
+    """Reject keys of ``table`` outside ``allowed``; errors name the file and ``prefix.key``."""
     if not isinstance(table, dict):
         raise ModelError(file, prefix, f"expected a table, got {type(table).__name__}")
     for k in table:
@@ -196,7 +197,7 @@ def _variables(table, file, section, taken, required=True):
         key = f"{section}.{name}"
         _claim(name, file, key, taken)
         spec = {} if spec is None else spec
-        _check_keys(spec, VAR_KEYS, file, key)
+        check_keys(spec, VAR_KEYS, file, key)
         angle = spec.get("angle", False)
         if not isinstance(angle, bool):
             raise ModelError(file, f"{key}.angle", "expected true or false")
@@ -217,7 +218,7 @@ def _parameters(table, file, section, taken):
         _claim(name, file, key, taken)
         if isinstance(spec, (int, float)) and not isinstance(spec, bool):
             spec = {"value": spec}
-        _check_keys(spec, PARAM_KEYS, file, key)
+        check_keys(spec, PARAM_KEYS, file, key)
         if "value" not in spec:
             raise ModelError(file, f"{key}.value", "missing nominal value")
         value = _real(spec["value"], file, f"{key}.value")
@@ -304,11 +305,11 @@ def load_model(name_or_path: str | Path, variant: str | None = "default") -> Mod
 
 def _load(path: Path, data: dict, variant: str | None) -> Model:
     file = path
-    _check_keys(data, TOP_KEYS, file, "")
+    check_keys(data, TOP_KEYS, file, "")
     meta = data.get("model")
     if meta is None:
         raise ModelError(file, "model", "missing section [model] with at least 'name'")
-    _check_keys(meta, MODEL_KEYS, file, "model")
+    check_keys(meta, MODEL_KEYS, file, "model")
     name = _string(meta.get("name"), file, "model.name", required=True)
     if not name.isidentifier():
         raise ModelError(file, "model.name", f"{name!r} is not a valid name")
@@ -324,7 +325,7 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
     if not isinstance(variants, dict):
         raise ModelError(file, "variants", "expected a table of variants")
     for vname, vspec in variants.items():
-        _check_keys(vspec, VARIANT_KEYS, file, f"variants.{vname}")
+        check_keys(vspec, VARIANT_KEYS, file, f"variants.{vname}")
     if variant == "default":
         variant = meta.get("default_variant")
         if variant is not None:
@@ -374,7 +375,7 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
 
     actuators = data.get("actuators", {})
     if actuators:
-        _check_keys(actuators, ACTUATOR_KEYS, file, "actuators")
+        check_keys(actuators, ACTUATOR_KEYS, file, "actuators")
         act_inputs = actuators.get("inputs", [])
         if not isinstance(act_inputs, list) or not all(isinstance(a, str) for a in act_inputs):
             raise ModelError(file, "actuators.inputs", "expected a list of names")
@@ -401,7 +402,7 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
         }
 
     checks = data.get("checks", {})
-    _check_keys(checks, CHECK_KEYS, file, "checks")
+    check_keys(checks, CHECK_KEYS, file, "checks")
     if "bracket_depth" in checks:
         d = checks["bracket_depth"]
         if isinstance(d, bool) or not isinstance(d, int) or d < 1:
@@ -430,7 +431,7 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
 
 def _transform(tname, spec, file, states, inputs, params, names, variants, taken) -> Transform:
     key = f"transforms.{tname}"
-    _check_keys(spec, TRANSFORM_KEYS, file, key)
+    check_keys(spec, TRANSFORM_KEYS, file, key)
     local_taken = dict(taken)
     variant = spec.get("variant")
     if variant is not None:

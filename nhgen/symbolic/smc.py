@@ -48,7 +48,7 @@ from .. import MODELS_DIR
 from ..errors import ModelError
 from ..model import load_model
 from ..model.expr import parse_expr
-from ..model.load import read_toml
+from ..model.load import check_keys as _check_keys, read_toml
 from .functions import guard, sat, spow
 
 CONTROLLERS_DIR = MODELS_DIR / "controllers"
@@ -140,15 +140,6 @@ def _interval(text, file, key):
     if not lo < hi:
         raise ModelError(file, key, f"empty interval {text!r}")
     return (lo, hi, m.group(1) == "[", m.group(4) == "]")
-
-
-def _check_keys(table, allowed, file, prefix):
-    if not isinstance(table, dict):
-        raise ModelError(file, prefix, f"expected a table, got {type(table).__name__}")
-    for k in table:
-        if k not in allowed:
-            raise ModelError(file, f"{prefix}.{k}" if prefix else k,
-                             f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
 def resolve_controller_path(name_or_path) -> Path:
