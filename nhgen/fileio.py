@@ -29,17 +29,26 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, argument: str = "ou
     """Write ``data`` to ``path`` atomically (temp file + rename)."""
     path = Path(path)
     _check_writable_dir(path.parent, argument)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+    except BaseException as exc:
+        _discard(tmp)
+        if isinstance(exc, OSError):
+            raise ArgumentError(argument, f"cannot write {path}: {exc.strerror or exc}") from None
         raise
+
+
+def _discard(tmp) -> None:
+    if tmp is None:
+        return
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
 
 
 def atomic_write_text(path: str | os.PathLike, text: str, argument: str = "output") -> None:
@@ -54,6 +63,7 @@ def atomic_write_tree(files: Mapping[str | os.PathLike, str | bytes], argument: 
     target untouched.
     """
     staged: list[tuple[str, Path]] = []
+    path = None
     try:
         for path, content in sorted(files.items(), key=lambda kv: str(kv[0])):
             path = Path(path)
@@ -63,15 +73,28 @@ def atomic_write_tree(files: Mapping[str | os.PathLike, str | bytes], argument: 
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
             staged.append((tmp, path))
-    except BaseException:
+    except BaseException as exc:
         for tmp, _ in staged:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
+            _discard(tmp)
+        if isinstance(exc, OSError):
+            raise ArgumentError(argument, f"cannot write {path}: {exc.strerror or exc}") from None
         raise
     for tmp, path in staged:
         os.replace(tmp, path)
+
+
+def check_writable(path: str | os.PathLike, argument: str) -> None:
+    """Fail fast, before a long computation, if ``path`` cannot be written atomically."""
+    path = Path(path)
+    _check_writable_dir(path.parent, argument)
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise ArgumentError(argument, f"cannot write in {path.parent}: {exc.strerror or exc}") from None
+    finally:
+        _discard(tmp)
 
 
 def write_json(path: str | os.PathLike, obj, argument: str = "--json") -> None:

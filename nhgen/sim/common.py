@@ -42,10 +42,9 @@ with ``plant(t, x, u) -> xdot`` and ``controller(t, y, k) -> (u, info)``
 """
 from __future__ import annotations
 
+import io
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,7 +54,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..errors import ArgumentError, SimulationError
-from ..fileio import write_json
+from ..fileio import atomic_write_bytes, check_writable, write_json
 
 __all__ = [
     "SimResult", "Progress", "run_zoh", "add_output_arguments", "write_json_result", "jsonable",
@@ -316,29 +315,17 @@ def new_figure(nrows: int = 1, ncols: int = 1, figsize=(10.0, 7.5), **kwargs):
 
 
 def save_figure(fig, path, argument: str = "--plot", dpi: int = 120) -> None:
-    """Save ``fig`` to ``path`` atomically (temporary sibling + ``os.replace``)."""
+    """Render ``fig`` in memory, then write it atomically (:func:`nhgen.fileio.atomic_write_bytes`)."""
     fmt = _plot_format(path, argument)
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ArgumentError(argument, f"cannot create directory {path.parent}: {exc.strerror}") from None
-    if not os.access(path.parent, os.W_OK):
-        raise ArgumentError(argument, f"directory {path.parent} is not writable")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format=fmt, dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue(), argument)
 
 
 def check_output_paths(args) -> None:
-    """Fail fast (before a long run) on a bad ``--plot`` suffix."""
+    """Fail fast (before a long run) on a bad ``--plot`` suffix or an unwritable output path."""
     if getattr(args, "plot", None):
         _plot_format(args.plot)
+        check_writable(args.plot, "--plot")
+    if getattr(args, "json", None):
+        check_writable(args.json, "--json")
