@@ -16,6 +16,7 @@
  *   O t p0 p1 p2 r VARS   its outputs: PWM, stop reason, float bits of every app variable
  *   A t seq | J t seq reason | S t reason   applied, rejected, stopped
  *   T t seq ok            a telemetry packet sent (ok=0: dropped, transmitter busy)
+ *   K t                   the end of a communication step (its P and T lines come before)
  *   X t x y theta         true pose of the simulated robot at the end
  */
 #define _POSIX_C_SOURCE 200809L
@@ -232,6 +233,7 @@ int main(int argc, char **argv)
             if (tick % NH_APP_COMM_PERIOD_MS == 0) {
                 pump_rx();
                 nh_app_comm_step(tick);
+                fprintf(simlog, "K %lu\n", tick);
             }
             if (tick % NH_APP_PERIOD_MS == 0) {
                 fprintf(simlog, "C %lu %ld %ld %ld\n", tick, enc(0), enc(1), enc(2));

@@ -2,7 +2,9 @@
  * Replay harness: the app's control and protocol logic on recorded inputs.
  * Built for the host (cc) and for ARMv4T (arm-none-eabi-gcc, rdimon specs,
  * run under qemu-arm -cpu ti925t); both must print the same lines.
- * stdin:  I t e0 e1 e2 | P t HEX | C t e0 e1 e2   (as logged by the host simulation)
+ * stdin:  I t e0 e1 e2 | P t HEX | T t seq ok | K t | C t e0 e1 e2   (as logged by the
+ *         host simulation: the packets read and the telemetry send outcomes of the
+ *         communication step that the following K line closes)
  * stdout: O t p0 p1 p2 reason VARS                (after every C line)
  * Only integers and hex are parsed and printed, so no libc float conversion
  * enters the comparison.
@@ -21,8 +23,29 @@ void ecrobot_set_motor_rev(U8 port_id, S32 rev) { (void)port_id; (void)rev; }
 void ecrobot_init_bt_slave(const CHAR *pin) { (void)pin; }
 SINT ecrobot_get_bt_status(void) { return BT_STREAM; }
 void ecrobot_term_bt_connection(void) { }
-U32 ecrobot_send_bt_packet(U8 *buf, U32 bufLen) { (void)buf; return bufLen; }
-U32 ecrobot_read_bt_packet(U8 *buf, U32 bufLen) { (void)buf; (void)bufLen; return 0; }
+/* the recorded communication step: its packets and its send outcomes, in order */
+static unsigned char rx_q[8][256];
+static unsigned int rx_len[8], rx_n, rx_k;
+static int tx_ok[8];
+static unsigned int tx_n, tx_k;
+
+U32 ecrobot_send_bt_packet(U8 *buf, U32 bufLen)
+{
+    (void)buf;
+    return (tx_k < tx_n && tx_ok[tx_k++]) ? bufLen : 0u;
+}
+
+U32 ecrobot_read_bt_packet(U8 *buf, U32 bufLen)
+{
+    unsigned int n;
+    if (rx_k >= rx_n) {
+        return 0;
+    }
+    n = rx_len[rx_k] < bufLen ? rx_len[rx_k] : (unsigned int)bufLen;
+    memcpy(buf, rx_q[rx_k], n);
+    rx_k++;
+    return n;
+}
 U32 systick_get_ms(void) { return 0; }
 void systick_wait_ms(U32 ms) { (void)ms; }
 
@@ -80,7 +103,7 @@ int main(void)
                 printf(" %08x", u);
             }
             printf("\n");
-        } else if (line[0] == 'P') {
+        } else if (line[0] == 'P' && rx_n < 8u) {
             unsigned int n = 0;
             while (*s == ' ') {
                 s++;
@@ -89,7 +112,16 @@ int main(void)
                 pkt[n++] = (unsigned char)(hexval(s[0]) * 16 + hexval(s[1]));
                 s += 2;
             }
-            nh_app_handle_packet(pkt, n, (unsigned long)t);
+            memcpy(rx_q[rx_n], pkt, n);
+            rx_len[rx_n++] = n;
+        } else if (line[0] == 'T' && tx_n < 8u) {
+            long seq, ok;
+            s = parse_long(s, &seq);
+            parse_long(s, &ok);
+            tx_ok[tx_n++] = ok != 0;
+        } else if (line[0] == 'K') {
+            nh_app_comm_step((unsigned long)t);
+            rx_n = rx_k = tx_n = tx_k = 0;
         }
     }
     return 0;
