@@ -27,7 +27,8 @@ PARAM_KEYS = {"value", "uncertainty", "unit", "source", "description", "positive
 VARIANT_KEYS = {"description", "definitions", "parameters"}
 TRANSFORM_KEYS = {"description", "variant", "reference", "new_inputs", "coordinates", "inverse",
                   "abbreviations", "equations"}
-ACTUATOR_KEYS = {"description", "inputs", "map", "limits"}
+ACTUATOR_KEYS = {"description", "inputs", "map", "limits", "thrust_table"}
+THRUST_TABLE_KEYS = {"description", "pwm", "thrust", "unit"}
 CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "expect_rank", "expect_brockett"}
 
 
@@ -394,7 +395,11 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
         if len(amap) != len(act_inputs):
             raise ModelError(file, "actuators.map",
                              f"not square: {len(amap)} inputs mapped from {len(act_inputs)} actuators")
+        table = actuators.get("thrust_table")
+        if table is not None:
+            table = _thrust_table(table, file)
         actuators = {
+            "thrust_table": table,
             "description": _string(actuators.get("description"), file, "actuators.description"),
             "inputs": tuple(act_names[a] for a in act_inputs),
             "map": {k: parse_expr(v, act_names, file, f"actuators.map.{k}") for k, v in amap.items()},
@@ -427,6 +432,27 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
     return Model(name, path, _string(meta.get("title"), file, "model.title"),
                  _string(meta.get("source"), file, "model.source"), states, inputs, params, limits,
                  definitions, equations, variants, variant, transforms, actuators, checks, data)
+
+
+def _thrust_table(table, file) -> dict:
+    """Per-propeller static thrust against motor PWM: strictly increasing in both (Appendix B)."""
+    key = "actuators.thrust_table"
+    check_keys(table, THRUST_TABLE_KEYS, file, key)
+    cols = {}
+    for col in ("pwm", "thrust"):
+        vals = table.get(col)
+        if not isinstance(vals, list) or len(vals) < 2:
+            raise ModelError(file, f"{key}.{col}", "expected a list of at least two numbers")
+        cols[col] = [_real(v, file, f"{key}.{col}") for v in vals]
+        if any(b <= a for a, b in zip(cols[col], cols[col][1:])):
+            raise ModelError(file, f"{key}.{col}", "must be strictly increasing (the table is inverted)")
+    if len(cols["pwm"]) != len(cols["thrust"]):
+        raise ModelError(file, key, f"pwm has {len(cols['pwm'])} entries, thrust {len(cols['thrust'])}")
+    if not (-100.0 <= cols["pwm"][0] and cols["pwm"][-1] <= 100.0):
+        raise ModelError(file, f"{key}.pwm", "PWM duty must lie in [-100, 100]")
+    return {"pwm": tuple(cols["pwm"]), "thrust": tuple(cols["thrust"]),
+            "description": _string(table.get("description"), file, f"{key}.description"),
+            "unit": _string(table.get("unit"), file, f"{key}.unit")}
 
 
 def _transform(tname, spec, file, states, inputs, params, names, variants, taken) -> Transform:
