@@ -48,6 +48,7 @@ def check_model(name_or_path, depth: int | None = None) -> dict:
         "bracket_fields": {b.label: [sp.sstr(e) for e in b.field] for b in acc.basis},
         "determinant": sp.sstr(acc.determinant) if acc.determinant is not None else None,
         "rank_drop_set": [f"{sp.sstr(f)} = 0" for f in acc.rank_drop],
+        "fields_undefined_where": [f"{sp.sstr(f)} = 0" for f in acc.undefined],
     }
     eqm = checks.get("equilibrium")
     if eqm is None:

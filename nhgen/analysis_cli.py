@@ -26,7 +26,10 @@ def _table(rec) -> str:
         ("accessibility rank", f"{rec['accessibility_rank']}  ({'accessible' if rec['accessible'] else 'NOT accessible'})"),
         ("spanning fields", ", ".join(rec["brackets"])),
         ("determinant", rec["determinant"] if rec["determinant"] is not None else "-"),
-        ("rank drops where", "; ".join(rec["rank_drop_set"]) or "nowhere (determinant has no state-dependent factor)"),
+        ("rank drops where", "; ".join(rec["rank_drop_set"])
+         or ("nowhere the fields are defined" if rec["fields_undefined_where"]
+             else "nowhere (determinant has no state-dependent factor)")),
+        ("fields undefined", "; ".join(rec["fields_undefined_where"]) or "-"),
         ("Brockett necessary", {True: "holds", False: "FAILS", None: "inconclusive"}[rec["brockett_necessary_condition"]]
          + f"  ({rec['brockett_reason']})"),
         ("result", "ok" if rec["ok"] else "FAILED: " + "; ".join(rec["failures"])),

@@ -29,16 +29,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse with the project's error convention: one line, exit code 2."""
 
     def error(self, message):  # pragma: no cover - exercised through the CLI tests
-        self.exit(2, f"nhgen: error: {self.prog}: {message}\n")
-
-
-def _import_optional(name):
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name != name:
-            raise
-        return None
+        prog = self.prog.removeprefix("nhgen").strip()
+        self.exit(2, f"nhgen: error: {prog + ': ' if prog else ''}{message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,16 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
     for name in VERB_MODULES:
-        mod = _import_optional(name)
-        if mod is not None:
-            mod.register(sub)
+        importlib.import_module(name).register(sub)
     sim = sub.add_parser("simulate", help="closed-loop simulations reproducing the thesis' experiments")
     sim_sub = sim.add_subparsers(dest="scenario", metavar="SCENARIO", parser_class=_Parser)
     sim_sub.required = True
     for name in SCENARIO_MODULES:
-        mod = _import_optional(name)
-        if mod is not None:
-            mod.register_scenarios(sim_sub)
+        importlib.import_module(name).register_scenarios(sim_sub)
     return parser
 
 

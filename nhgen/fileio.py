@@ -16,6 +16,16 @@ from typing import Mapping
 from .errors import ArgumentError
 
 
+def _file_mode() -> int:
+    """The mode an ordinary ``open(path, "w")`` would give: 0o666 less the umask."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_MODE = _file_mode()
+
+
 def _check_writable_dir(directory: Path, argument: str) -> None:
     try:
         directory.mkdir(parents=True, exist_ok=True)
@@ -34,6 +44,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, argument: str = "ou
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, _MODE)   # mkstemp creates 0600
         os.replace(tmp, path)
     except BaseException as exc:
         _discard(tmp)
@@ -72,6 +83,7 @@ def atomic_write_tree(files: Mapping[str | os.PathLike, str | bytes], argument: 
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
+            os.chmod(tmp, _MODE)   # mkstemp creates 0600
             staged.append((tmp, path))
     except BaseException as exc:
         for tmp, _ in staged:

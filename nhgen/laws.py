@@ -42,10 +42,6 @@ def registry() -> dict[str, dict[str, Callable[[], Bundle]]]:
     global _loaded
     if not _loaded:
         for mod in LAW_MODULES:
-            try:
-                importlib.import_module(mod)
-            except ModuleNotFoundError as exc:
-                if exc.name != mod:
-                    raise
+            importlib.import_module(mod)
         _loaded = True
     return {m: dict(sorted(b.items())) for m, b in sorted(_REGISTRY.items())}

@@ -112,3 +112,9 @@ def test_check_fails_when_an_expectation_fails(tmp_path, capsys):
     assert main(["check", str(p), "--json"]) == 1
     rec = json.loads(capsys.readouterr().out)
     assert rec["accessibility_rank"] == 2 and not rec["ok"]
+
+
+def test_kinematic_car_fields_undefined_where_cos_phi_vanishes():
+    rec = check_model("kinematic_car")
+    assert rec["rank_drop_set"] == []
+    assert rec["fields_undefined_where"] == ["cos(phi) = 0"]

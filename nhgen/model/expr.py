@@ -24,6 +24,10 @@ FUNCTIONS = {
 }
 CONSTANTS = {"pi": sp.pi, "E": sp.E}
 
+#: Limits that keep a hostile or mistyped file from hanging the parser.
+MAX_EXPONENT = 64
+MAX_LENGTH = 10_000
+
 _BINOPS = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,
@@ -50,6 +54,8 @@ def parse_expr(text, names: Mapping[str, sp.Expr], file, key: str) -> sp.Expr:
         raise ModelError(file, key, f"expected an expression string, got {type(text).__name__}")
     if not isinstance(text, str):
         return _number(text)
+    if len(text) > MAX_LENGTH:
+        raise ModelError(file, key, f"expression longer than {MAX_LENGTH} characters")
     if "^" in text:
         raise ModelError(file, key, "'^' is not a power here; write '**'")
     try:
@@ -74,7 +80,10 @@ def parse_expr(text, names: Mapping[str, sp.Expr], file, key: str) -> sp.Expr:
                 raise ModelError(file, key, f"function {node.id!r} used without arguments in {text!r}")
             raise ModelError(file, key, f"undefined symbol {node.id!r} in {text!r}")
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-            return _BINOPS[type(node.op)](build(node.left), build(node.right))
+            left, right = build(node.left), build(node.right)
+            if isinstance(node.op, ast.Pow) and right.is_Number and abs(right) > MAX_EXPONENT:
+                raise ModelError(file, key, f"exponent {right} is too large (at most {MAX_EXPONENT}) in {text!r}")
+            return _BINOPS[type(node.op)](left, right)
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
             v = build(node.operand)
             return -v if isinstance(node.op, ast.USub) else v
@@ -90,4 +99,7 @@ def parse_expr(text, names: Mapping[str, sp.Expr], file, key: str) -> sp.Expr:
                 raise ModelError(file, key, f"bad call to {node.func.id} in {text!r}: {exc}") from None
         raise ModelError(file, key, f"unsupported syntax {type(node).__name__} in {text!r}")
 
-    return build(tree)
+    expr = build(tree)
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+        raise ModelError(file, key, f"expression is not finite (division by zero?): {text!r}")
+    return expr

@@ -48,6 +48,7 @@ class AccessibilityResult:
     basis: list[Bracket]            # fields spanning it (chosen as simply as possible)
     determinant: sp.Expr | None     # of the basis, when it is square
     rank_drop: list[sp.Expr] = field(default_factory=list)   # factors whose zero set drops the rank
+    undefined: list[sp.Expr] = field(default_factory=list)   # denominator factors: fields undefined there
     evaluated: int = 0              # number of bracket fields computed
 
     @property
@@ -142,18 +143,30 @@ def accessibility(system: ControlAffineSystem, depth: int) -> AccessibilityResul
     basis.sort(key=lambda b: order[id(b)])
     det = None
     drop: list[sp.Expr] = []
+    undefined: list[sp.Expr] = []
     if len(basis) == n:
         det = sp.factor(sp.simplify(sp.Matrix.hstack(*[b.field for b in basis]).det()))
         drop = rank_drop_factors(det, system.states)
-    return AccessibilityResult(system.name, n, depth, len(basis), basis, det, drop, len(fields))
+        undefined = undefined_factors(det, system.states)
+    return AccessibilityResult(system.name, n, depth, len(basis), basis, det, drop, undefined, len(fields))
 
 
 def rank_drop_factors(det: sp.Expr, states) -> list[sp.Expr]:
     """Factors of the determinant that depend on the state: the rank may drop where they vanish."""
     states = set(states)
-    num, den = sp.fraction(sp.factor(sp.together(det)))
+    num, _ = sp.fraction(sp.factor(sp.together(det)))
+    return _state_factors(num, states)
+
+
+def undefined_factors(det: sp.Expr, states) -> list[sp.Expr]:
+    """Factors of the determinant's denominator: where they vanish the fields themselves are undefined."""
+    _, den = sp.fraction(sp.factor(sp.together(det)))
+    return _state_factors(den, set(states))
+
+
+def _state_factors(expr, states) -> list[sp.Expr]:
     factors = []
-    for f in sp.Mul.make_args(num):
+    for f in sp.Mul.make_args(expr):
         base = f.base if f.is_Pow and f.exp.is_positive else f
         if base.free_symbols & states and base not in factors:
             factors.append(base)
