@@ -287,6 +287,10 @@ def resolve_model_path(name_or_path: str | Path, argument="MODEL") -> Path:
             raise ModelError(p, None, "no such model file")
         return p
     candidate = MODELS_DIR / f"{s}.toml"
+    if not MODELS_DIR.is_dir():
+        from ..errors import ArgumentError
+        raise ArgumentError(argument, f"no models directory at {MODELS_DIR}: run nhgen from a checkout "
+                                      "(pip install -e .) or set NHGEN_ROOT to the project root")
     if not candidate.exists():
         known = ", ".join(available_models()) or "none"
         from ..errors import ArgumentError
