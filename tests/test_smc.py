@@ -26,10 +26,6 @@ def test_k1_is_3_42():
     m = ctl.model
     P = {k: m.parameters[k] for k in ("m11", "m22", "d1")}
     vx, vy, om = (m.symbol(n) for n in ("vx", "vy", "omega"))
-    # sr1 = vrxdot - lambda1 e_vx, from m11 s1dot = f + m22 vy omega - d1 vx^a1 - m11 sr1 (3.36)
-    f = m.symbol("f")
-    sr1 = sp.expand(-(L.equations["s1"] * P["m11"].symbol - f - P["m22"].symbol * vy * om
-                      + P["d1"].symbol * L.equations["s1"].diff(f) * 0) )
     h = L.robust["s1"]["h"]
     expected = (P["m22"].uncertainty * sp.Abs(vy * om) + P["d1"].uncertainty * sp.Abs(h.diff(P["d1"].symbol))
                 + P["m11"].uncertainty * sp.Abs(h.diff(P["m11"].symbol)) + P["m11"].symbol * ctl.gains["eta1"].symbol)
@@ -41,7 +37,6 @@ def test_k1_is_3_42():
         assert abs(fk(*vals)) < 1e-12
     # h of s1 is the nominal force (3.37): -m22 vy omega + d1 vx^a1 + m11 sr1
     assert sp.simplify(h.diff(P["m22"].symbol) + vy * om) == 0
-    del sr1
 
 
 def test_sliding_phase_lyapunov_symbolic():
@@ -59,7 +54,11 @@ def test_sliding_phase_lyapunov_symbolic():
     Vdot = sp.expand(sum(V.diff(z) * d for z, d in zip((z1, z2, z3), zdot)))
     assert sp.simplify(Vdot + lam * z1 ** 2 + mu * z2 ** 2 + dr * z3 ** 2) == 0
     # the remaining states follow: z4 = -dr z3, z5 = -lam z1, z6 = -mu z2 -> 0
-    assert all(sp.sympify(c).is_positive is not False for c in (lam, mu, dr))
+    # the rates are positive: lam by its gain interval, mu = dr = d2/m22 with positive d2, m22 (3.17), (3.23)
+    vals = {str(p.symbol): p.value for p in ctl.model.parameters.values()}
+    for c in (mu, dr):
+        assert float(sp.sympify(c).subs({sym: vals[str(sym)] for sym in sp.sympify(c).free_symbols})) > 0
+    assert ctl.gains["lam"].value > 0
 
 
 def test_setpoint_s1_law_is_3_21():
@@ -71,7 +70,6 @@ def test_setpoint_s1_law_is_3_21():
     from nhgen.symbolic.functions import spow
     assert sp.simplify(unguard(L.raw_inputs[u1]) - (-beta1 * spow(s1, gamma1) - lam * z5)) == 0
     # s4 = s3dot = -mr z5 s2 (3.24)
-    mr = sp.Symbol("mr", real=True, positive=True)
     mr = [a for a in ctl.abbreviations if str(a) == "mr"][0]
     assert sp.simplify(L.surfaces["s4"] + mr * z5 * ctl.surfaces["s2"]) == 0
 

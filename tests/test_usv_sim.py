@@ -59,7 +59,8 @@ def test_s3_s4_pair_obeys_its_reaching_law(case1_linear):
     w = -2.0 * np.sign(phi) * np.abs(phi) ** (g / (2 - g)) - 1.1 * np.sign(s4) * np.abs(s4) ** g
     ds4 = np.gradient(s4, t)
     kk = k & (np.abs(s4) > 0.05)
-    assert np.median(np.abs(ds4[kk] - w[kk])) < 0.1 * np.median(np.abs(w[kk]))
+    # a percentile bound over the samples, not a median: a systematic deviation on a quarter of them fails
+    assert np.percentile(np.abs(ds4[kk] - w[kk]), 75) < 0.1 * np.max(np.abs(w[kk]))
 
 
 def test_equal_headings_hybrid_start():
@@ -97,7 +98,10 @@ def test_track_zero_integrals_guarded_not_stopped():
     stop_on_singular it stops with a clear report."""
     _, _, res, rep = run_track("line", duration=12.0, start_on_surface=False, progress=False)
     assert rep["guard_samples"] > 0 and rep["b_near_zero"]
-    assert rep["first_guard"]["t"] == pytest.approx(3.55, abs=0.05)
+    # the first guarded sample is a sample where |b| < eps_b (3.50)
+    i = int(np.argmin(np.abs(res.t - rep["first_guard"]["t"])))
+    assert abs(res.info["b"][i]) < rep["eps_b"]
+    assert np.all(np.abs(res.info["b"][:i]) >= rep["eps_b"])
     assert np.all(np.isfinite(res.x))
     with pytest.raises(SimulationError, match="singular set b"):
         run_track("line", duration=5.0, start_on_surface=False, stop_on_singular=True, progress=False)
@@ -162,9 +166,20 @@ def _cli(*args):
     (["usv-track", "--target", "square"], "unknown target"),
     (["usv-track", "--gain", "Phi1=0"], "Phi1"),
     (["usv-setpoint", "--case", "1", "--plot", "out.bmp"], "plot format"),
+    (["usv-setpoint", "--case", "1", "--pose-noise=-1,0"], "--pose-noise"),
+    (["usv-setpoint", "--case", "1", "--pose-noise", "1,2,3"], "--pose-noise"),
+    (["usv-setpoint", "--case", "1", "--pose-noise", "nan,0"], "--pose-noise"),
+    (["usv-setpoint", "--case", "1", "--velocity-filter", "nan"], "--velocity-filter"),
+    (["usv-setpoint", "--case", "1", "--velocity-filter=-1"], "--velocity-filter"),
+    (["usv-setpoint", "--case", "1", "--mismatch", "-1"], "--mismatch"),
+    (["usv-setpoint", "--case", "1", "--noise-seed", "-1"], "--noise-seed"),
+    (["usv-setpoint", "--case", "1", "--duration", "0.001"], "--duration"),
+    (["usv-track", "--speed", "50"], "unreachable"),
 ])
-def test_bad_input_one_line_exit_2(args, needle):
-    r = _cli("simulate", *args)
+def test_bad_input_one_line_exit_2(args, needle, tmp_path):
+    out = tmp_path / "r.json"
+    r = _cli("simulate", *args, "--json", str(out))
+    assert not out.exists()
     assert r.returncode == 2, r.stderr
     assert needle in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
@@ -180,6 +195,28 @@ def test_cli_json(tmp_path):
         assert key in rep
     assert rep["final_position_error"] < 0.005
     assert (tmp_path / "c2.png").stat().st_size > 1000
+
+
+def test_nonfinite_law_output_stops_with_report():
+    """A NaN measurement makes the generated law return status 2: the run stops naming the law."""
+    def nan_measure(t, x):
+        y = x.copy()
+        if t > 0.5:
+            y[5] = math.nan
+        return y
+    import nhgen.sim.usv_scenarios as S
+    from nhgen.sim.common import run_zoh
+    from nhgen.sim.usv import UsvPlant, STATE_NAMES
+    plant = UsvPlant(drag="linear")
+    ctl = S.SetpointController((0.47, 0.28, 0.0), (2.0, 2.0, math.pi / 2))
+    with pytest.raises(SimulationError, match=r"status 2.*t = 0\.5"):
+        run_zoh(plant.rhs, ctl, np.array([0.47, 0.28, 0.0, 0, 0, 0]), 1.0, 0.01, measure=nan_measure,
+                state_names=STATE_NAMES, progress=False)
+    jet = S.TargetJet(*S.target_expressions("line", 0.2))
+    tc = S.TrackingController(jet, 0.01)
+    with pytest.raises(SimulationError, match="tracking_law.*status 2"):
+        run_zoh(plant.rhs, tc, np.array([0.4, 0.5, 0.5, 0, 0, 0]), 1.0, 0.01, measure=nan_measure,
+                state_names=STATE_NAMES, progress=False)
 
 
 def test_reach_time_helper():

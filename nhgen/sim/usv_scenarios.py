@@ -38,6 +38,9 @@ CASES = {
           "duration": 20.0},
 }
 REACH_BAND = 1e-3      # a surface counts as reached once |s| stays below this
+CONVERGED_WINDOW = 5.0  # s: a setpoint run has converged if the last 5 s stay inside 2 cm and 2 deg
+TRACK_ENTRY_BAND = 0.05  # m: tracking convergence time = last entry into this band ...
+TRACK_SETTLE = 2.0       # s: ... plus this settling margin; errors are reported after that time
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -79,6 +82,46 @@ def _triple(text, argument, degrees_last=True):
     return tuple(v)
 
 
+def _pose_noise_arg(text):
+    """``--pose-noise SIGMA_M,SIGMA_RAD``: two finite, nonnegative standard deviations."""
+    parts = str(text).split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected SIGMA_M,SIGMA_RAD (two numbers), got {text!r}")
+    try:
+        v = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers, got {text!r}") from None
+    if not all(math.isfinite(a) and a >= 0 for a in v):
+        raise argparse.ArgumentTypeError(f"standard deviations must be finite and >= 0, got {text!r}")
+    return v
+
+
+def _nonnegative_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (a random seed), got {text}")
+    return v
+
+
+def _nonnegative_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    return v
+
+
+def _check_duration(duration, dt, argument="--duration"):
+    """At least ten control samples: the reports take differences and reach times."""
+    if duration is not None and duration < 10 * dt:
+        raise ArgumentError(argument, f"{duration:g} s is shorter than ten control samples ({10 * dt:g} s)")
+
+
 def _check_in_workspace(pose, argument):
     model = load_model("usv")
     for name, val in zip(("x", "y"), pose[:2]):
@@ -109,14 +152,14 @@ def _common_arguments(p):
     p.add_argument("--rate", type=positive_float, default=100.0, metavar="HZ", help="control rate (default 100)")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="simulated time")
     p.add_argument("--drag", choices=("power", "linear"), default="power", help="plant drag model (default power)")
-    p.add_argument("--mismatch", type=int, default=None, metavar="SEED",
+    p.add_argument("--mismatch", type=_nonnegative_int, default=None, metavar="SEED",
                    help="plant parameters drawn within the Table 3.2 bounds with this seed")
     p.add_argument("--measure", choices=("state", "pose"), default="state",
                    help="pose: camera-only, velocities by differences (default: full state)")
-    p.add_argument("--pose-noise", type=lambda s: tuple(float(v) for v in s.split(",")), default=(0.002, 0.01),
+    p.add_argument("--pose-noise", type=_pose_noise_arg, default=(0.002, 0.01),
                    metavar="SIGMA_M,SIGMA_RAD", help="pose noise with --measure pose (default 0.002,0.01)")
-    p.add_argument("--noise-seed", type=int, default=0)
-    p.add_argument("--velocity-filter", type=float, default=0.05, metavar="TAU",
+    p.add_argument("--noise-seed", type=_nonnegative_int, default=0)
+    p.add_argument("--velocity-filter", type=_nonnegative_float, default=0.05, metavar="TAU",
                    help="low-pass time constant of the velocity estimate, s (default 0.05)")
     p.add_argument("--gain", action="append", metavar="NAME=VALUE", help="override a controller gain")
     add_output_arguments(p)
@@ -294,6 +337,11 @@ class SetpointController:
         if mode == 0.0:
             # hybrid law: near z5 = 0 the surge input reaches s2 directly (surge mode)
             u, s, piv, status = self.mod.surge_law(*args, self.params_surge)
+        if status == 2:
+            law = "surge_law (surge mode)" if mode == 0.0 else "setpoint_law ((3.21), (3.26))"
+            raise SimulationError(f"usv-setpoint: {law} returned non-finite values (status 2) at t = {t:.3f} s; "
+                                  f"surfaces s1..s4 = {np.asarray(s).tolist()}, z5 = {piv[0]}; measured state "
+                                  f"{format_state(y, STATE_NAMES)}")
         if status == 1:
             self.singular_samples += 1
         return np.array(u), {"s1": s[0], "s2": s[1], "s3": s[2], "s4": s[3], "z5": piv[0], "mode": mode,
@@ -315,7 +363,10 @@ def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.
                               measure=measure, noise_seed=noise_seed, velocity_filter=velocity_filter,
                               pose_noise=pose_noise_)
     dt = 1.0 / rate
+    _check_duration(setup.duration, dt)
     plant, meas = _plant_and_measure(args, dt)
+    # the law's surge bound: the plant limit with --saturate (case 2: its own 1.8 N), else the f_lim gain.
+    # Case 2's 1.8 N as the law limit without --saturate does not converge with the thesis gains (docs/usv.md).
     lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (None, None)
     ctl = SetpointController(setup.start, setup.setpoint, lim_f, lim_T, gains,
                              approach=saturate if approach is None else approach,
@@ -339,6 +390,9 @@ def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
     xf = res.x[-1]
     pos_err = math.hypot(xf[0] - setup.setpoint[0], xf[1] - setup.setpoint[1])
     head_err = abs(float(wrap_angle(xf[2] - setup.setpoint[2])))
+    win = t >= t[-1] - CONVERGED_WINDOW
+    pos_win = np.hypot(res.x[win, 0] - setup.setpoint[0], res.x[win, 1] - setup.setpoint[1])
+    head_win = np.abs(wrap_angle(res.x[win, 2] - setup.setpoint[2]))
     s1_0 = abs(s1[np.argmax(main)])
     gam, beta = ctl.ctl.gains["gamma1"].value, ctl.ctl.gains["beta1"].value
     return {
@@ -356,7 +410,10 @@ def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
         "hybrid_switch_time": ctl.switch_time, "approach_end_time": ctl.approach_time,
         "approach_legs": list(ctl.approach_legs), "retrigger_times": list(ctl.retrigger_times),
         "law_f_lim": ctl.f_lim,
-        "converged": bool(pos_err < 0.02 and head_err < math.radians(2.0)),
+        # converged: inside 2 cm and 2 deg over the whole last CONVERGED_WINDOW of the run, not only at its end
+        "converged": bool(np.all(pos_win < 0.02) and np.all(head_win < math.radians(2.0))),
+        "converged_window": CONVERGED_WINDOW,
+        "max_position_error_final_window": float(np.max(pos_win)),
     }
 
 
@@ -488,6 +545,10 @@ class TrackingController:
                 g = self.ctl.gains
                 self.I = np.array([-s[0] / g["lambda1"].value, -s[1] / g["lambda2"].value ** 2])
         u, s, e, d, status = self.mod.tracking_law(y, self.I, tj, self.params)
+        if status == 2:
+            raise SimulationError(f"usv-track: tracking_law returned non-finite values (status 2) at t = {t:.3f} s; "
+                                  f"surfaces s1 (3.35), s2 (3.44) = {np.asarray(s).tolist()}, b = {d[0]}; "
+                                  f"measured state {format_state(y, STATE_NAMES)}")
         b = d[0]
         if abs(b) < self.eps_b:
             self.singular_samples += 1
@@ -505,6 +566,22 @@ class TrackingController:
                              "yt": tj[4], "status": status}
 
 
+def max_surge_speed(f_max=None) -> float:
+    """Steady surge speed under the force f_max (nominal plant): d1 vx^a1 = f_max (3.4), (3.8)."""
+    m = load_model("usv")
+    f = m.limits["f_max"].value if f_max is None else f_max
+    return (f / m.parameters["d1"].value) ** (1.0 / m.parameters["a1"].value)
+
+
+def _check_target_speed(speed, saturate):
+    """The reference (2.12) moves at the target speed once the gap has closed: the vessel must be able to
+    hold it with the propellers' f_max (always, not only with --saturate: f_max is the physical thrust)."""
+    vmax = max_surge_speed()
+    if not (math.isfinite(speed) and 0 < speed < vmax):
+        raise ArgumentError("--speed", f"target speed {speed:g} m/s is unreachable: the vessel's steady surge speed "
+                                       f"under f_max is {vmax:.3f} m/s (d1 vx^a1 = f_max)")
+
+
 def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, rate=100.0, duration=None,
               drag="power", mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0,
               velocity_filter=0.05, gains=None, progress=True, stop_on_singular=False, start_on_surface=True):
@@ -516,6 +593,8 @@ def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, 
         start = _triple(start, "--start")
     _check_in_workspace(start, "--start")
     duration = duration or (40.0 if target == "line" else 60.0)
+    _check_duration(duration, 1.0 / rate)
+    _check_target_speed(speed, saturate)
     args = argparse.Namespace(mismatch=mismatch, drag=drag, saturate=saturate, f_max=None, measure=measure,
                               noise_seed=noise_seed, velocity_filter=velocity_filter, pose_noise=pose_noise_)
     dt = 1.0 / rate
@@ -531,18 +610,23 @@ def run_track(target="line", speed=0.2, radius=0.5, start=None, saturate=False, 
 
 def track_report(label, target, plant, ctl, res) -> dict:
     """RMS and maximum position error after convergence (the time after which the
-    error stays inside the 2 cm band), over the last half of the run, peak inputs,
+    error stays inside the 5 cm band, plus a 2 s settling margin), over the last half of the run, peak inputs,
     and how close ``b`` (3.50) came to its singular set."""
     t = res.t
     err = np.hypot(res.x[:, 0] - res.info["xt"], res.x[:, 1] - res.info["yt"])
-    t_conv = reach_time(t, err, 0.02)
+    # convergence time defined independently of the reported errors: the error stays within
+    # TRACK_ENTRY_BAND from t_entry on; the max / RMS are measured from t_entry + TRACK_SETTLE, so they can
+    # exceed any band (and fail a test)
+    t_entry = reach_time(t, err, TRACK_ENTRY_BAND)
+    t_conv = t_entry + TRACK_SETTLE if math.isfinite(t_entry) and t_entry + TRACK_SETTLE <= t[-1] else math.nan
     after = t >= (t_conv if math.isfinite(t_conv) else t[-1] / 2)
     late = t >= t[-1] / 2
     bmin = float(np.min(np.abs(res.info["b"])))
     return {
         "scenario": label, "target": target, "saturate": plant.saturate, "drag": plant.drag,
         "rate_hz": 1.0 / (t[1] - t[0]), "duration": float(t[-1]),
-        "convergence_time": t_conv, "convergence_band": 0.02,
+        "convergence_time": t_conv, "convergence_entry_time": t_entry, "convergence_band": TRACK_ENTRY_BAND,
+        "convergence_settle_margin": TRACK_SETTLE,
         "rms_position_error": rms(err[after]), "max_position_error": float(np.max(err[after])),
         "rms_position_error_last_half": rms(err[late]), "max_position_error_last_half": float(np.max(err[late])),
         "final_position_error": float(err[-1]),
