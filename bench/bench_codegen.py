@@ -168,6 +168,8 @@ def bench_host_c(bundle, spec, X, tmp: Path) -> dict:
 
 
 def _unicorn_counts(exe: Path, fname: str, spec, args, n=20) -> int:
+    """Median instructions per call over n points; UnicornCaller.call raises (and the bench
+    stops) on any unaligned access or a call that does not return."""
     uc = arm.UnicornCaller(exe)
     counts = []
     for i in range(n):

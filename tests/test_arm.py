@@ -1,5 +1,6 @@
 """The C on an emulated ARMv4T: qemu-arm -cpu ti925t (bit-exact with the float32 mirror),
-Unicorn for instructions per call and unaligned accesses."""
+Unicorn (TI925T) for instructions per call and unaligned accesses, for the toy bundle and for
+every registered law (the ARM part of ``nhgen verify``)."""
 from __future__ import annotations
 
 import struct
@@ -29,7 +30,7 @@ def toy_root(tmp_path_factory):
 
 
 def test_qemu_armv4t_bit_exact(toy_root):
-    for t in (arm.ARM_CC, arm.QEMU, "gcc"):
+    for t in (arm.ARM_CC, arm.QEMU, "gcc", "py:unicorn", "py:elftools"):
         require_tool(t)
     b = sample_bundle()
     rep = verify_bundle(b, root=toy_root, points=1000, arm=True, host_c=False)
@@ -38,34 +39,71 @@ def test_qemu_armv4t_bit_exact(toy_root):
         r = per["c_armv4t"]
         assert r.ok and r.bit_mismatch == 0, "\n".join(lines)
         assert "Tag_CPU_arch v4T" in r.notes
+        u = per["c_armv4t_unicorn"]
+        assert u.ok and u.fault is None and len(u.instructions) == 4, "\n".join(lines)
+    assert any("c_armv4t_unicorn" in ln and "instructions/call" in ln for ln in lines)
 
 
-def test_registered_laws_on_armv4t_bit_exact_with_mirror(tmp_path):
-    """One qemu run per bundle (every function's points in one stream), compared bit for bit
-    with the float32 mirror (whose accuracy against SymPy tests/test_verify.py checks)."""
+@pytest.fixture(scope="module")
+def registered_arm(tmp_path_factory):
+    """{(model, bundle): (Bundle, linked ARM ELF of the committed C + harness)}, built once."""
     from nhgen import GENERATED_DIR
-    from nhgen.codegen import load_mirror
     from nhgen.laws import registry
-    from nhgen.verify.compare import bits_equal, eval_batch, run_c, sample, special_points
 
     for t in (arm.ARM_CC, arm.QEMU):
         require_tool(t)
-    rng = np.random.default_rng(0)
+    work = tmp_path_factory.mktemp("arm_registered")
+    out = {}
     for model, bundles in registry().items():
         for name, fn in bundles.items():
             b = fn()
-            samples = {}
-            for f in b.functions:
-                X = sample(f, 1000, rng)
-                samples[f.name] = np.vstack([X, special_points(f, X)])
-            exe = build_c(b, GENERATED_DIR, tmp_path / f"{model}_{name}", "arm")
-            assert arm.cpu_arch(exe) == "v4T"
-            got = run_c(exe, b, samples, "arm")
-            mir = load_mirror(model, name)
-            for f in b.functions:
-                outs, status = eval_batch(mir, f, samples[f.name])
-                assert bits_equal(got[f.name][0], outs) == 0, (model, name, f.name)
-                assert np.array_equal(got[f.name][1], status), (model, name, f.name)
+            out[(model, name)] = (b, build_c(b, GENERATED_DIR, work / f"{model}_{name}", "arm"))
+    return out
+
+
+def test_registered_laws_on_armv4t_bit_exact_with_mirror(registered_arm):
+    """One qemu run per bundle (every function's points in one stream), compared bit for bit
+    with the float32 mirror (whose accuracy against SymPy tests/test_verify.py checks)."""
+    from nhgen.codegen import load_mirror
+    from nhgen.verify.compare import bits_equal, eval_batch, run_c, sample, special_points
+
+    rng = np.random.default_rng(0)
+    for (model, name), (b, exe) in registered_arm.items():
+        samples = {}
+        for f in b.functions:
+            X = sample(f, 1000, rng)
+            samples[f.name] = np.vstack([X, special_points(f, X)])
+        assert arm.cpu_arch(exe) == "v4T"
+        got = run_c(exe, b, samples, "arm")
+        mir = load_mirror(model, name)
+        for f in b.functions:
+            outs, status = eval_batch(mir, f, samples[f.name])
+            assert bits_equal(got[f.name][0], outs) == 0, (model, name, f.name)
+            assert np.array_equal(got[f.name][1], status), (model, name, f.name)
+
+
+def test_registered_laws_unicorn_aligned_and_counted(registered_arm):
+    """Every registered function under Unicorn's TI925T at 3 random points and the nominal
+    point (as ``nhgen verify`` does): returns normally, zero unaligned accesses, a finite
+    instruction count per call, outputs bit-identical to the float32 mirror."""
+    from nhgen.codegen import load_mirror
+    from nhgen.verify.compare import UNICORN_RANDOM_POINTS, nominal_point, sample, unicorn_check
+
+    require_tool("py:unicorn")
+    require_tool("py:elftools")
+    rng = np.random.default_rng(1)
+    checked = 0
+    for (model, name), (b, exe) in registered_arm.items():
+        pts = {f.name: np.vstack([sample(f, UNICORN_RANDOM_POINTS, rng), nominal_point(f)]) for f in b.functions}
+        res = unicorn_check(b, exe, pts, load_mirror(model, name))
+        for f in b.functions:
+            r = res[f.name]
+            assert r.fault is None, (model, name, f.name, r.fault)
+            assert r.ok and r.bit_mismatch == 0, (model, name, f.name)
+            assert len(r.instructions) == UNICORN_RANDOM_POINTS + 1
+            assert all(0 < n < arm.UnicornCaller.LIMIT for n in r.instructions), (model, name, f.name)
+            checked += 1
+    assert checked >= 20
 
 
 def test_unicorn_instruction_count_and_alignment(toy_root, tmp_path):
@@ -86,8 +124,35 @@ def test_unicorn_instruction_count_and_alignment(toy_root, tmp_path):
     mir = load_mirror("demo", "toy", root=toy_root)
     u, w, status = mir.toy_law(np.array([0.3, 0.2, 0.1, 0.5]), np.array([2.0, 0.5, 0.6, 1.5]), np.array([0.1]))
     assert outs[0] == u.astype(np.float32).tobytes() and outs[1] == w.astype(np.float32).tobytes()
-    # a misaligned state pointer is reported (the ARM7TDMI would silently rotate the word)
-    uc2 = arm.UnicornCaller(exe)
-    uc2.DATA += 0  # same layout; shift the first blob by 2 bytes through padding
-    st, outs, n = uc2.call("nh_demo_toy_law", [b"\0\0" + state, params, ref], [8, 4], offsets=[2, 0, 0])
-    assert uc2.unaligned
+
+
+def test_unicorn_detects_unaligned_access(toy_root, tmp_path):
+    """A deliberately misaligned state pointer (2 bytes past a word boundary): the ARM7TDMI
+    would silently rotate the loaded word; the caller must stop and raise instead."""
+    require_tool(arm.ARM_CC)
+    require_tool("py:unicorn")
+    require_tool("py:elftools")
+    exe = build_c(sample_bundle(), toy_root, tmp_path, "arm")
+    uc = arm.UnicornCaller(exe)
+    state = struct.pack("<4f", 0.3, 0.2, 0.1, 0.5)
+    params = struct.pack("<4f", 2.0, 0.5, 0.6, 1.5)
+    ref = struct.pack("<f", 0.1)
+    with pytest.raises(arm.UnalignedAccess, match="unaligned 4-byte access"):
+        uc.call("nh_demo_toy_law", [b"\0\0" + state, params, ref], [8, 4], offsets=[2, 0, 0])
+    assert uc.unaligned and all(a % s for a, s in uc.unaligned)
+    # the same caller still works with aligned pointers afterwards
+    st, _, n = uc.call("nh_demo_toy_law", [state, params, ref], [8, 4])
+    assert st == 0 and not uc.unaligned and n > 0
+
+
+def test_unicorn_instruction_limit_raises(toy_root, tmp_path):
+    require_tool(arm.ARM_CC)
+    require_tool("py:unicorn")
+    require_tool("py:elftools")
+    exe = build_c(sample_bundle(), toy_root, tmp_path, "arm")
+    uc = arm.UnicornCaller(exe)
+    uc.LIMIT = 100
+    state = struct.pack("<4f", 0.3, 0.2, 0.1, 0.5)
+    params = struct.pack("<4f", 2.0, 0.5, 0.6, 1.5)
+    with pytest.raises(arm.InstructionLimit, match="limit 100"):
+        uc.call("nh_demo_toy_law", [state, params, struct.pack("<f", 0.1)], [8, 4])

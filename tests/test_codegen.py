@@ -96,15 +96,47 @@ def test_c_compiles_warning_free(rendered, tmp_path, target):
 def test_generated_tree_c_compiles(tmp_path):
     """Every committed C bundle compiles warning-free with both compilers."""
     from nhgen import GENERATED_DIR
+    from nhgen.laws import registry
 
     require_tool("gcc")
     require_tool(arm.ARM_CC)
-    srcs = sorted(GENERATED_DIR.glob("*/c/*.c"))
-    if not srcs:
-        pytest.skip("no generated C yet")
+    srcs = [GENERATED_DIR / m / "c" / f"{b}.c" for m, bs in registry().items() for b in bs]
+    missing = [str(s) for s in srcs if not s.is_file()]
+    assert not missing, f"generated C missing (run `nhgen derive --all`): {missing}"
     for target in ("host", "arm"):
         for s in srcs:
             arm.compile_objects([s], [s.parent, GENERATED_DIR / "c_common"], tmp_path, target)
+
+
+def test_model_amalgamation_one_source_per_model(tmp_path):
+    """``generated/<model>/c/<model>.c`` (unity source of every bundle) and ``<model>.h``
+    compile warning-free as one translation unit with host gcc and arm-none-eabi-gcc, and
+    define every function of every bundle of the model (linked against a main that calls
+    through the one header)."""
+    from nhgen import GENERATED_DIR
+    from nhgen.codegen.backends.c.render import c_names
+    from nhgen.codegen.render import model_files
+    from nhgen.laws import registry
+
+    require_tool("gcc")
+    require_tool(arm.ARM_CC)
+    for model, bundles in registry().items():
+        cdir = GENERATED_DIR / model / "c"
+        files = model_files(model, list(bundles))
+        for rel, text in files.items():
+            assert (GENERATED_DIR / rel).read_text() == text, f"generated/{rel} stale: run nhgen derive {model}"
+        fns = [n for fn in bundles.values() for n in c_names(fn())["functions"].values()]
+        main = tmp_path / f"main_{model}.c"
+        main.write_text(f'#include "{model}.h"\n#include <stddef.h>\n'
+                        "int main(void) {\n    void *fns[] = {" + ", ".join(f"(void *){n}" for n in fns)
+                        + "};\n    size_t i, k = 0;\n    for (i = 0; i < sizeof fns / sizeof fns[0]; i++) k += fns[i] != NULL;\n"
+                        "    return (int)(k != sizeof fns / sizeof fns[0]);\n}\n")
+        for target in ("host", "arm"):
+            inc = [cdir, GENERATED_DIR / "c_common"]
+            objs = arm.compile_objects([cdir / f"{model}.c", main], inc, tmp_path, target)
+            arm.link(objs, tmp_path / f"{model}.{target}", target)
+            if target == "arm":
+                assert arm.cpu_arch(objs[0]) == "v4T"
 
 
 def test_name_clash_output_named_like_input():

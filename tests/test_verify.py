@@ -205,3 +205,30 @@ def test_registered_laws_on_their_singular_set(model, bundle, tmp_path):
             assert np.array_equal(m, c), (f.name, g)
             checked += int(sing.sum())
     assert checked > 0
+
+
+@pytest.mark.arm
+def test_verify_cli_reports_arm_instructions_and_fails_on_unaligned(capsys, monkeypatch):
+    """``nhgen verify`` runs every function under Unicorn (TI925T): one line per function with
+    the instructions per call; an unaligned access makes the run fail (exit 1)."""
+    from nhgen.laws import registry
+    from nhgen.verify import arm
+    from nhgen.verify.compare import verify_cli
+
+    for t in ("gcc", arm.ARM_CC, arm.QEMU, "py:unicorn", "py:elftools"):
+        require_tool(t)
+    assert verify_cli(["diffdrive"], points=20) == 0
+    out = capsys.readouterr().out.splitlines()
+    for name, fn in registry()["diffdrive"].items():
+        for f in fn().functions:
+            line = [ln for ln in out if f"diffdrive/{name}/{f.name} " in ln and "c_armv4t_unicorn" in ln]
+            assert len(line) == 1 and line[0].startswith("ok") and "instructions/call min" in line[0], out
+
+    def unaligned(self, name, *a, **k):
+        raise arm.UnalignedAccess(f"{name}: unaligned 4-byte access at 0x70000002")
+
+    monkeypatch.setattr(arm.UnicornCaller, "call", unaligned)
+    assert verify_cli(["diffdrive"], points=20) == 1
+    out = capsys.readouterr().out.splitlines()
+    fails = [ln for ln in out if ln.startswith("FAIL")]
+    assert fails and all("c_armv4t_unicorn" in ln and "unaligned" in ln for ln in fails), out

@@ -31,10 +31,10 @@ def register(subparsers) -> None:
                    help="write nothing; exit 1 naming stale, missing or extra files in generated/")
     p.set_defaults(func=_derive)
 
-    v = subparsers.add_parser("verify", help="check every generated backend against SymPy (C also on ARMv4T)")
+    v = subparsers.add_parser("verify", help="check every generated backend against SymPy (C also on ARMv4T: qemu, and Unicorn instructions per call; any unaligned access fails)")
     v.add_argument("models", nargs="*", metavar="MODEL")
     v.add_argument("--all", action="store_true", help="every registered model")
     v.add_argument("--points", type=int, default=1000, help="random points per function (default 1000)")
-    v.add_argument("--no-arm", action="store_true", help="skip the cross-compiled ARMv4T run")
+    v.add_argument("--no-arm", action="store_true", help="skip the cross-compiled ARMv4T runs (qemu and Unicorn)")
     v.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     v.set_defaults(func=_verify)

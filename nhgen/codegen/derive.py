@@ -9,7 +9,7 @@ from pathlib import Path
 from .. import GENERATED_DIR
 from ..errors import ArgumentError, NhgenError
 from ..fileio import atomic_write_tree
-from .render import BACKENDS, common_files, render_bundle
+from .render import BACKENDS, common_files, model_files, render_bundle
 
 #: files in generated/ never considered stale
 _IGNORED_DIRS = {"__pycache__"}
@@ -36,6 +36,8 @@ def render_models(models: list[str], progress=True) -> dict[str, str]:
     reg = registry()
     files: dict[str, str] = {}
     for model in models:
+        if reg[model]:
+            files.update(model_files(model, list(reg[model])))
         for bname, fn in reg[model].items():
             t0 = time.perf_counter()
             try:

@@ -77,3 +77,10 @@ def common_files() -> dict[str, str]:
     from .backends import c as c_backend
 
     return c_backend.common_files()
+
+
+def model_files(model: str, bundles: list[str]) -> dict[str, str]:
+    """Files per model across its bundles (the C amalgamation ``<model>.h`` / ``<model>.c``)."""
+    from .backends import c as c_backend
+
+    return c_backend.model_files(model, bundles)

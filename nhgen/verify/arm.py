@@ -6,7 +6,8 @@
   linked with ``--specs=rdimon.specs`` and run under ``qemu-arm -cpu ti925t``
   (which rejects ARMv5 instructions), vectors streamed through stdin/stdout;
 * Unicorn (``UC_CPU_ARM_TI925T``): one call of one function, instructions
-  counted by a code hook, every unaligned halfword/word access reported.
+  counted by a code hook; an unaligned halfword/word access, the instruction limit or any
+  other abnormal stop raises (:class:`ArmFault` and subclasses).
 """
 from __future__ import annotations
 
@@ -29,11 +30,31 @@ class ToolMissing(NhgenError):
     pass
 
 
+class ArmFault(NhgenError):
+    """A call under Unicorn did not return normally."""
+
+
+class UnalignedAccess(ArmFault):
+    """A halfword/word access at an address not a multiple of its size (the ARM7TDMI has no
+    alignment trap: an unaligned LDR silently rotates the word, so this must never happen)."""
+
+
+class InstructionLimit(ArmFault):
+    """The call executed ``UnicornCaller.LIMIT`` instructions without returning."""
+
+
 def need(tool: str) -> str:
     path = shutil.which(tool)
     if not path:
         raise ToolMissing(f"{tool} not found on PATH")
     return path
+
+
+def need_module(name: str) -> None:
+    import importlib.util
+
+    if importlib.util.find_spec(name) is None:
+        raise ToolMissing(f"Python module {name} not installed (needed for the Unicorn ARMv4T run)")
 
 
 def _run(cmd, **kw):
@@ -95,6 +116,8 @@ class UnicornCaller:
     STACK_SIZE = 0x40000
     DATA = 0x70000000
     RET = 0x6FFF0000
+    #: instructions per call before :class:`InstructionLimit` is raised
+    LIMIT = 10_000_000
 
     def __init__(self, elf: Path):
         from elftools.elf.elffile import ELFFile
@@ -146,7 +169,10 @@ class UnicornCaller:
              offsets: list[int] | None = None) -> tuple[int, list[bytes], int]:
         """Call ``name(ptr_0, ..., ptr_n)`` with input blobs and output buffers (all pointers).
 
-        Returns (return value r0, output buffers, instructions executed)."""
+        Returns (return value r0, output buffers, instructions executed).  Raises
+        :class:`UnalignedAccess` on any unaligned halfword/word access, :class:`InstructionLimit`
+        when the call has not returned after ``LIMIT`` instructions, :class:`ArmFault` on any
+        other abnormal stop."""
         from unicorn.arm_const import UC_ARM_REG_LR, UC_ARM_REG_PC, UC_ARM_REG_R0, UC_ARM_REG_SP
 
         if not self._hooks_ready:
@@ -174,7 +200,20 @@ class UnicornCaller:
         entry = self.symbols[name]
         self.count = 0
         self.unaligned = []
-        self.uc.emu_start(entry, self.RET, count=10_000_000)
+        try:
+            self.uc.emu_start(entry, self.RET, count=self.LIMIT)
+        except Exception as exc:  # UcError: unmapped memory, invalid instruction, ...
+            raise ArmFault(f"{name}: emulation fault after {self.count} instructions: {exc}") from exc
+        pc = self.uc.reg_read(UC_ARM_REG_PC)
+        if self.unaligned:
+            a, n = self.unaligned[0]
+            raise UnalignedAccess(f"{name}: unaligned {n}-byte access at 0x{a:08x} "
+                                  f"(after {self.count} instructions)")
+        if (pc & ~1) != self.RET:
+            if self.count >= self.LIMIT:
+                raise InstructionLimit(f"{name}: no return after {self.count} instructions "
+                                       f"(limit {self.LIMIT})")
+            raise ArmFault(f"{name}: stopped at pc 0x{pc:08x} after {self.count} instructions")
         r0 = self.uc.reg_read(UC_ARM_REG_R0)
         res = [bytes(self.uc.mem_read(a, n)) for a, n in outs]
         return r0, res, self.count

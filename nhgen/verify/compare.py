@@ -20,6 +20,10 @@ Tolerances, per output component j with scale_j = max(1, max |ref_j|):
   ``|x - ref| <= 5e-5 |ref| + 1e-5 scale_j``, and the C results must be
   bit-identical to the float32 mirror.
 
+On ARMv4T, additionally, every function runs under Unicorn (TI925T) at
+``UNICORN_RANDOM_POINTS`` random points and the nominal point: the instructions per call are
+reported and any unaligned access fails (:func:`unicorn_check`).
+
 Status codes must be identical to the reference in the double backends; for
 float backends, identical to the mirror everywhere and to the reference except
 where a guard is on its boundary (``| |d| - eps | < 1e-3 eps``, counted).
@@ -128,10 +132,15 @@ class BackendResult:
     status_mismatch: int = 0
     bit_mismatch: int | None = None
     notes: list[str] = field(default_factory=list)
+    #: ARMv4T instructions executed per call (Unicorn), one entry per point
+    instructions: list[int] | None = None
+    #: a fault that makes the backend fail regardless of the values (unaligned access, ...)
+    fault: str | None = None
 
     @property
     def ok(self) -> bool:
-        return self.failures == 0 and self.status_mismatch == 0 and not self.bit_mismatch
+        return (self.failures == 0 and self.status_mismatch == 0 and not self.bit_mismatch
+                and self.fault is None)
 
 
 def compare_values(name, outs, status, ref: Reference, double: bool, check_border=True) -> BackendResult:
@@ -348,6 +357,64 @@ def special_points(spec: FunctionSpec, X: np.ndarray) -> np.ndarray:
     return np.array(rows)
 
 
+def nominal_point(spec: FunctionSpec) -> np.ndarray:
+    """(1, n_in) float32-representable point: parameters at their nominal values, every other
+    input symbol at the centre of its range (``symbol_ranges``)."""
+    x = []
+    for a in spec.inputs:
+        for i, s in enumerate(a.symbols):
+            if a.is_parameters and a.nominal is not None:
+                x.append(a.nominal[i])
+            else:
+                lo, hi = spec.ranges.get(s, DEFAULT_RANGE)
+                x.append(0.5 * (float(lo) + float(hi)))
+    return np.array([x], dtype=np.float32).astype(np.float64)
+
+
+#: random points (the first rows of the verification sample) run under Unicorn, plus the nominal
+UNICORN_RANDOM_POINTS = 3
+
+
+def unicorn_check(bundle: Bundle, exe: Path, X_by_fn: dict, mirror=None) -> dict:
+    """Call every function of ``bundle`` in the linked ARM ELF ``exe`` under Unicorn
+    (``UC_CPU_ARM_TI925T``, ARMv4T) at the rows of ``X_by_fn[f.name]``.
+
+    Returns {function: BackendResult "c_armv4t_unicorn"} with the instructions executed per
+    call; an unaligned halfword/word access, a call that does not return within
+    ``UnicornCaller.LIMIT`` instructions, or any other emulation fault sets ``fault`` (fails).
+    The outputs must also be bit-identical to the float32 mirror (``mirror``, when given)."""
+    from ..codegen.backends.c.render import c_names
+    from . import arm
+
+    uc = arm.UnicornCaller(exe)
+    names = c_names(bundle)["functions"]
+    out = {}
+    for f in bundle.functions:
+        X = X_by_fn[f.name]
+        res = BackendResult("c_armv4t_unicorn", instructions=[], bit_mismatch=0)
+        ins = c_arg_arrays(bundle, f, X)
+        widths = [len(o.exprs) for o in f.outputs]
+        got = [np.zeros((X.shape[0], w), dtype=np.float32) for w in widths]
+        status = np.zeros(X.shape[0], dtype=np.int64)
+        for i in range(X.shape[0]):
+            try:
+                st, bufs, n = uc.call(names[f.name], [a[i].tobytes() for a in ins], [4 * w for w in widths])
+            except arm.ArmFault as exc:
+                res.fault = str(exc)
+                break
+            res.instructions.append(n)
+            status[i] = st
+            for j, b in enumerate(bufs):
+                got[j][i] = np.frombuffer(b, dtype="<f4")
+        if mirror is not None and res.fault is None:
+            mo, ms = eval_batch(mirror, f, X)
+            res.bit_mismatch = bits_equal(got, mo) + int((status != np.asarray(ms)).sum())
+        if res.fault:
+            res.notes.append(res.fault)
+        out[f.name] = res
+    return out
+
+
 def verify_bundle(bundle: Bundle, root: Path | None = None, points: int = 1000, arm: bool = True,
                   seed: int = 0, work: Path | None = None, host_c: bool = True,
                   extra: dict | None = None) -> dict:
@@ -401,6 +468,11 @@ def verify_bundle(bundle: Bundle, root: Path | None = None, points: int = 1000, 
                     from . import arm as armmod
                     res.notes.append(f"Tag_CPU_arch {armmod.cpu_arch(exe)}")
                 report[f.name][name] = res
+            if t == "arm":
+                pts = {f.name: np.vstack([samples[f.name][:UNICORN_RANDOM_POINTS], nominal_point(f)])
+                       for f in bundle.functions}
+                for fname, res in unicorn_check(bundle, exe, pts, mir).items():
+                    report[fname]["c_armv4t_unicorn"] = res
     return report
 
 
@@ -411,6 +483,13 @@ def format_report(bundle: Bundle, report: dict, n: int) -> list[str]:
             flag = "ok  " if r.ok else "FAIL"
             bits = "" if r.bit_mismatch is None else f", {r.bit_mismatch} bit diffs vs mirror"
             notes = ("; " + "; ".join(r.notes)) if r.notes else ""
+            if r.instructions is not None:
+                ins = sorted(r.instructions)
+                counts = (f"instructions/call min {ins[0]}, median {ins[len(ins) // 2]}, max {ins[-1]}"
+                          if ins else "no call completed")
+                lines.append(f"{flag} {bundle.model}/{bundle.name}/{fname} {b:15s} {counts} "
+                             f"({len(ins)} calls, {'no unaligned access' if r.fault is None else 'FAULT'}){bits}{notes}")
+                continue
             lines.append(f"{flag} {bundle.model}/{bundle.name}/{fname} {b:15s} max rel {r.max_rel:.2e}, "
                          f"max abs {r.max_abs:.2e}, {r.failures} out of tolerance, "
                          f"{r.status_mismatch} status diffs{bits} ({n} points){notes}")
@@ -427,6 +506,8 @@ def verify_cli(models, all_models=False, points=1000, arm=True, seed=0) -> int:
         from . import arm as armmod
         for tool in (armmod.ARM_CC, armmod.QEMU):
             armmod.need(tool)
+        armmod.need_module("unicorn")
+        armmod.need_module("elftools")
     failed = 0
     for m in names:
         for bname, fn in reg[m].items():
