@@ -56,6 +56,7 @@ def test_sliding_phase_lyapunov_symbolic():
     # the remaining states follow: z4 = -dr z3, z5 = -lam z1, z6 = -mu z2 -> 0
     # the rates are positive: lam by its gain interval, mu = dr = d2/m22 with positive d2, m22 (3.17), (3.23)
     vals = {str(p.symbol): p.value for p in ctl.model.parameters.values()}
+    vals.update(dr=vals["d2"] / vals["m22"], mr=vals["m11"] / vals["m22"])      # (3.17)
     for c in (mu, dr):
         assert float(sp.sympify(c).subs({sym: vals[str(sym)] for sym in sp.sympify(c).free_symbols})) > 0
     assert ctl.gains["lam"].value > 0
