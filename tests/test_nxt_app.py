@@ -31,9 +31,14 @@ APPS = [("robot", None), ("usv", None), (str(FIX_APPS / "robot.toml"), FIX_GEN),
 
 
 def _app_params(a, g):
-    if g is None and not _real_laws_present(a):
-        return pytest.param(a, g, marks=pytest.mark.skip(reason="generated laws not derived"))
-    return pytest.param(a, g)
+    """Real apps need the generated laws (a missing law fails the test); the fixture apps test
+    the fixture path explicitly, with tests/fixtures/nxt_generated."""
+    return pytest.param(a, g, id=Path(a).stem + ("-fixture" if g is not None else ""))
+
+
+def test_real_laws_are_present():
+    for app in ("robot", "usv"):
+        assert _real_laws_present(app), f"{app}: generated laws missing: run `nhgen derive`"
 
 
 # ------------------------------------------------------------------ protocol
@@ -213,3 +218,105 @@ def test_unaligned_cast_is_rejected_by_the_flags(tmp_path):
     proc = subprocess.run(["arm-none-eabi-gcc", *NXTOSEK_FLAGS, *STRICT_FLAGS, "-I", str(STUB_INCLUDE), "-c",
                            str(c), "-o", str(tmp_path / "bad.o")], capture_output=True, text=True)
     assert proc.returncode != 0 and "cast-align" in proc.stderr
+
+
+# ------------------------------------------------------------------ one source for every value
+def test_values_come_from_the_model_and_controller_files():
+    """Table 3.2, the diffdrive geometry and the gains are read at deploy time from their files;
+    the app description keeps only its own values (docs/nxt.md)."""
+    import tomllib
+    from nhgen.model import load_model
+    from nhgen.symbolic.robot_laws import load_kanayama
+    from nhgen.symbolic.smc import load_controller
+    usv, dd = load_model("usv"), load_model("diffdrive")
+    ctl, kan = load_controller("usv_setpoint"), load_kanayama()
+    a = load_app("usv")
+    smc = dict(next(p for p in a.params if p["var"] == "P_smc")["fields"])
+    for n in ("m11", "m22", "m33", "d1", "d2", "d3"):
+        assert smc[n] == usv.parameters[n].value
+    for n in ("lam", "beta1", "gamma1", "beta2", "beta3", "gamma2", "eps_z5", "beta_s2"):
+        assert smc[n] == ctl.gains[n].value
+    tt = usv.actuators["thrust_table"]
+    assert a.drive["table_thrust"] == list(tt["thrust"]) and a.drive["table_pwm"] == list(tt["pwm"])
+    # the on-board force limit: what both propellers give in either direction (reverse is weaker)
+    assert smc["f_lim"] == 2 * min(max(tt["thrust"]), -min(tt["thrust"]))
+    assert -smc["f_lim"] >= 2 * min(tt["thrust"]) and smc["f_lim"] <= 2 * max(tt["thrust"])
+    assert smc["T_lim"] == usv.limits["T_max"].value
+    assert a.hybrid["switch"] == ctl.gains["z5_switch"].value and a.hybrid["dwell"] == ctl.hybrid["dwell"]
+    r = load_app("robot")
+    kp = dict(next(p for p in r.params if p["var"] == "P_kan")["fields"])
+    assert (kp["kx"], kp["ky"], kp["ktheta"]) == (kan.kx, kan.ky, kan.ktheta)
+    assert (kp["r"], kp["l"]) == (dd.parameters["r"].value, dd.parameters["l"].value)
+    # nothing typed twice: no numeric parameter value, no thrust table in the descriptions
+    for name in ("usv", "robot"):
+        raw = tomllib.loads((Path(__file__).parent.parent / "models" / "nxt" / f"{name}.toml").read_text())
+        for p in raw["params"].values():
+            assert all(isinstance(v, str) for v in p.get("values", {}).values()), p
+        assert "thrust_table" not in raw["drive"]
+
+
+def test_generated_values_follow_the_controller_file(tmp_path, monkeypatch):
+    """A changed gain in the controller file reaches the app without editing the app description."""
+    import shutil
+    import nhgen.symbolic.smc as smc_mod
+    src = Path(smc_mod.resolve_controller_path("usv_setpoint"))
+    ctl = tmp_path / "usv_setpoint.toml"
+    shutil.copy(src, ctl)
+    ctl.write_text(ctl.read_text().replace("beta_s2 = { value = 1.0", "beta_s2 = { value = 1.25"))
+    import nhgen.nxt.app as app_mod
+    real = smc_mod.load_controller
+    monkeypatch.setattr(app_mod, "_controller", lambda name: real(ctl if name == "usv_setpoint" else name))
+    a = load_app("usv")
+    assert dict(next(p for p in a.params if p["var"] == "P_smc")["fields"])["beta_s2"] == 1.25
+    assert ".beta_s2 = 1.25F" in render_app(a)["nh_app.c"]
+
+
+def test_output_is_byte_identical_across_checkouts(tmp_path):
+    """No file of a generated app depends on where the tree is checked out."""
+    import shutil
+    import sys
+    from nhgen import ROOT
+    from nhgen.nxt.deploy import deploy_nxt
+    root = tmp_path / "elsewhere" / "nhgen-tree"
+    for d in ("nhgen", "models", "templates", "generated"):
+        shutil.copytree(ROOT / d, root / d, ignore=shutil.ignore_patterns("__pycache__"))
+    code = ("import sys; from nhgen.nxt.deploy import deploy_nxt; "
+            "[deploy_nxt(a, sys.argv[1] + '/' + a, dry_run=True, check_timing=False) for a in ('robot', 'usv')]")
+    env = {**os.environ, "PYTHONPATH": str(root), "NHGEN_ROOT": str(root)}
+    env.pop("NXTOSEK", None)
+    outs = [tmp_path / "out0", tmp_path / "out1"]
+    subprocess.run([sys.executable, "-c", code, str(outs[1])], cwd=root, env=env, check=True)
+    for app in ("robot", "usv"):
+        deploy_nxt(app, outs[0] / app, dry_run=True, check_timing=False, nxtosek="")
+    for app in ("robot", "usv"):
+        a = {p.name: p.read_bytes() for p in (outs[0] / app).iterdir()}
+        b = {p.name: p.read_bytes() for p in (outs[1] / app).iterdir()}
+        assert a.keys() == b.keys() and len(a) > 10
+        for n in a:
+            assert a[n] == b[n], n
+            assert str(tmp_path).encode() not in b[n] and str(ROOT).encode() not in a[n], n
+        assert b"Generated by nhgen from models/nxt/" + app.encode() + b".toml" in a["nh_app.c"]
+
+
+def test_failed_build_preconditions_write_nothing(tmp_path, monkeypatch, capsys):
+    """A bad NXTOSEK, or --upload without one, is refused before the app is written."""
+    monkeypatch.setenv("NXTOSEK", str(tmp_path / "nonexist"))
+    out = tmp_path / "D"
+    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "usv.toml"), "--out", str(out),
+                        "--generated", str(FIX_GEN)])
+    assert "NXTOSEK" in err and not out.exists()
+    monkeypatch.delenv("NXTOSEK")
+    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "usv.toml"), "--out", str(out), "--upload",
+                        "--generated", str(FIX_GEN)])
+    assert "--upload" in err and not out.exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--duration", "nan"], "--duration"), (["--duration", "-1"], "--duration"), (["--duration", "0"], "--duration"),
+    (["--duration", "inf"], "--duration"), (["--interval", "nan"], "--interval"), (["--interval", "-0.1"], "--interval"),
+    (["--interval", "0"], "--interval"), (["--interval", "0.5"], "link timeout"),
+    (["--command", "onboard=1,nan"], "--command"),
+])
+def test_link_numeric_options_are_validated(capsys, argv, words):
+    err = _err(capsys, ["link", "--port", "/dev/nhgen-no-such-port", "--app", str(FIX_APPS / "robot.toml"), *argv])
+    assert words in err and "cannot open" not in err

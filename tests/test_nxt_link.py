@@ -7,8 +7,6 @@ machinery in tests/nxt_harness.py."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
-
 import pytest
 
 from nhgen import GENERATED_DIR
@@ -17,15 +15,15 @@ from nxt_harness import (TX_DROP_EVERY, SimRun, applied_seqs, check_arm_replay_m
                          check_fault_outcomes, check_link_loss_stop_and_resume, check_no_command_applied_twice,
                          check_stop_after_bad_frames, check_telemetry_reasons_and_gaps)
 
-FIX = Path(__file__).parent / "fixtures"
 FAULTS = {6: "drop", 10: "corrupt", 14: "dup", 18: "swap", 22: "delay:0.3"}
 
 
 def _robot_app():
+    """The real app with the generated laws; missing laws fail the test (no fixture fallback)."""
     a = load_app("robot")
-    if all((GENERATED_DIR / m / "c" / f"{b}.c").is_file() for m, b in a.bundles):
-        return a, None
-    return load_app(FIX / "nxt_apps" / "robot.toml"), FIX / "nxt_generated"
+    missing = [f"{m}/c/{b}.c" for m, b in a.bundles if not (GENERATED_DIR / m / "c" / f"{b}.c").is_file()]
+    assert not missing, f"generated laws missing: {missing}: run `nhgen derive`"
+    return a, None
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,13 @@ through the inverse of the app's thrust table to the propeller forces, (3.7)
 gives (f, T), and the generated equations of motion (3.1)-(3.6), (3.8) of
 ``generated/usv/numpy/dynamics.py`` are integrated in real time.  In mode
 ``force`` the host sends (f, T); in mode ``pose`` it sends the measured pose and
-the setpoint, and the generated setpoint law (3.20)-(3.28) runs on board.  Every
+the setpoint, and the hybrid setpoint law runs on board: the generated
+(3.20)-(3.28), replaced by its surge mode while |z5| < z5_switch, with the dwell
+of the controller file (Section 3.3.4, nhgen/sim/usv_scenarios.py).  Every
 control step the NXT logged is checked against the float32 mirror of the
-generated C (bit for bit) and against the float64 numpy law."""
+generated C (bit for bit), against the float64 numpy law, and the boat moves
+towards the setpoint.  The generated laws are required: without them these
+tests fail (the fixture laws are exercised in tests/test_nxt_app.py)."""
 from __future__ import annotations
 
 import math
@@ -31,14 +35,14 @@ from nxt_harness import (TX_DROP_EVERY, SimRun, check_arm_replay_matches_host, c
 FORCE_FAULTS = {4: "drop", 7: "corrupt", 10: "dup", 13: "swap", 16: "delay:0.3"}
 POSE_FAULTS = {27: "drop", 30: "corrupt", 33: "dup", 36: "swap", 39: "delay:0.3"}
 FAULTS = {**FORCE_FAULTS, **POSE_FAULTS}
-FORCE_CMD = (0.6, 0.01)          # f (N), T (N m): both propellers forward
+FORCE_CMD = (0.6, 0.002)         # f (N), T (N m): both propellers forward, a slow turn (|z5| > z5_switch)
 SETPOINT = (0.6, 0.25, 0.0)      # xs, ys, psis
 
 
 def _usv_app():
     a = load_app("usv")
-    if not all((GENERATED_DIR / m / "c" / f"{b}.c").is_file() for m, b in a.bundles):
-        pytest.skip("generated usv laws not derived")
+    missing = [f"{m}/c/{b}.c" for m, b in a.bundles if not (GENERATED_DIR / m / "c" / f"{b}.c").is_file()]
+    assert not missing, f"generated laws missing: {missing}: run `nhgen derive usv`"
     return a
 
 
@@ -101,12 +105,16 @@ def session(tmp_path_factory):
     t0 = time.monotonic()
     start_dist = math.dist(plant.state[:2], SETPOINT[:2])
 
-    def drive(link, mode, until, min_seq=0):
+    dist: dict[str, list[float]] = {"pose1": [], "pose2": []}
+
+    def drive(link, mode, until, min_seq=0, phase=None):
         last = 0.0
         seq = 0
         while time.monotonic() - t0 < until or seq < min_seq:
             now = time.monotonic()
             plant.advance(now, link.telemetry[-1].pwm if link.telemetry else (0, 0))
+            if phase:
+                dist[phase].append(math.dist(plant.state[:2], SETPOINT[:2]))
             if now - last >= 0.04:
                 vals = list(FORCE_CMD) if mode == "force" else [*plant.state, *SETPOINT]
                 seq = link.command(mode, vals)
@@ -116,7 +124,7 @@ def session(tmp_path_factory):
             time.sleep(0.003)
 
     drive(link1, "force", 0.9, min_seq=max(FORCE_FAULTS) + 6)
-    drive(link1, "pose", 2.0, min_seq=max(POSE_FAULTS) + 9)   # the delayed frame is released before the outage
+    drive(link1, "pose", 2.0, min_seq=max(POSE_FAULTS) + 9, phase="pose1")   # the delayed frame is released before the outage
     link1.poll()
     link1.close()
     t_out = time.monotonic()
@@ -124,11 +132,11 @@ def session(tmp_path_factory):
     plant.advance(time.monotonic(), (0, 0))    # the motors are stopped during the outage (checked below)
     link2 = run.link()
     link2.open()
-    drive(link2, "pose", max(3.4, t_out - t0 + 1.2))
+    drive(link2, "pose", max(3.4, t_out - t0 + 1.2), phase="pose2")
     link2.close()
     ev = run.finish()
     return {"app": app, "run": run, "ev": ev, "links": (link1, link2), "modes": modes, "plant": plant,
-            "start_dist": start_dist}
+            "start_dist": start_dist, "dist": dist}
 
 
 def test_usv_no_command_applied_twice_and_host_never_resends(session):
@@ -213,24 +221,72 @@ def test_usv_force_mode_allocation_and_thrust_table(session):
     _check_allocation_and_pwm(app, rows)
 
 
+def _hybrid_modes(session):
+    """The hybrid law's mode at every running pose-mode step, re-derived from the logged inputs:
+    the mirror of nh_usv_setpoint_law gives z5; surge mode while |z5| < z5_switch, a mode left
+    only after dwell / T steps in it; a fresh controller (surge mode, free to leave) whenever
+    pose mode (re)starts.  z5_switch and the dwell come from the controller file."""
+    from nhgen.symbolic.smc import load_controller
+    app = session["app"]
+    ctl = load_controller("usv_setpoint")
+    switch = np.float32(ctl.gains["z5_switch"].value)
+    dwell_steps = math.ceil(ctl.hybrid["dwell"] / (app.period_ms / 1000.0) - 1e-9)
+    msmc, nsmc = load_mirror("usv", "setpoint_smc"), load_numpy("usv", "setpoint_smc")
+    p = _params(app, "P_smc")
+    pvec = np.asarray([p[n] for n in _param_names(nsmc.setpoint_law)], dtype=np.float32)
+    all_rows = _steps(session)
+    expect, prev = [], False
+    surge = steps = None
+    for r in all_rows:
+        running = r[2] == 0 and r[4] == "pose"
+        if running:
+            if not prev:
+                surge, steps = True, dwell_steps
+            st = np.array([[r[3][n] for n in ("x", "y", "psi", "vx", "vy", "omega")]], dtype=np.float32)
+            sp = np.array([[r[3][n] for n in ("xs", "ys", "psis")]], dtype=np.float32)
+            z5 = msmc.setpoint_law(st, sp, pvec)[2][0, 0]
+            want = bool(-switch < z5 < switch)
+            if want != surge and steps >= dwell_steps:
+                surge, steps = want, 0
+            steps = min(steps + 1, dwell_steps)
+            expect.append((r, surge))
+        prev = running
+    return expect
+
+
 def _pose_law(session):
-    """The running pose-mode steps, their law inputs (float32), the P_smc values, the
-    parameter vector, and the mirror's outputs for those inputs."""
-    rows = [r for r in _steps(session) if r[4] == "pose" and r[2] == 0]
+    """The running pose-mode steps, the mode of the hybrid law, their law inputs (float32), the
+    P_smc values, the parameter vector, and the mirror's outputs of the law of each step's mode."""
+    hy = _hybrid_modes(session)
+    rows = [r for r, _ in hy]
+    surge = np.array([m for _, m in hy])
     msmc, nsmc = load_mirror("usv", "setpoint_smc"), load_numpy("usv", "setpoint_smc")
     p = _params(session["app"], "P_smc")
     pvec = [p[n] for n in _param_names(nsmc.setpoint_law)]
+    pvec_surge = [p[n] for n in _param_names(nsmc.surge_law)]
     state = np.array([[r[3][n] for n in ("x", "y", "psi", "vx", "vy", "omega")] for r in rows], dtype=np.float32)
     sp = np.array([[r[3][n] for n in ("xs", "ys", "psis")] for r in rows], dtype=np.float32)
-    return rows, state, sp, p, pvec, msmc.setpoint_law(state, sp, np.asarray(pvec, dtype=np.float32))
+    main = msmc.setpoint_law(state, sp, np.asarray(pvec, dtype=np.float32))
+    surge_out = msmc.surge_law(state, sp, np.asarray(pvec_surge, dtype=np.float32))
+    out = tuple(np.where(surge.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(main, surge_out))
+    return rows, surge, state, sp, p, pvec, out
 
 
-def test_usv_pose_mode_runs_the_generated_setpoint_law(session):
+def test_usv_pose_mode_runs_the_hybrid_setpoint_law(session):
+    """On board: (3.20)-(3.28), or its surge mode while |z5| < z5_switch (Section 3.3.4), the
+    mode switched as in nhgen/sim/usv_scenarios.py, each step equal to the mirror of the
+    generated C of that mode's law, bit for bit."""
     app = session["app"]
     nsmc = load_numpy("usv", "setpoint_smc")
-    rows, state, sp, p, pvec, (inp, surf, piv, _) = _pose_law(session)
+    rows, surge, state, sp, p, pvec, (inp, surf, piv, status) = _pose_law(session)
     assert len(rows) > 50
     assert (sp == np.float32(SETPOINT)).all()
+    got_mode = np.array([r[3]["law_mode"] for r in rows])
+    assert (got_mode == np.where(surge, 0.0, 1.0)).all()   # the on-board switch = the simulation's rule
+    # the force phase leaves a slow turn (|z5| > z5_switch): the law (3.26) runs first, then surge
+    # mode once the turn has decayed; both laws are checked below
+    assert (~surge).sum() > 5 and surge.sum() > 5
+    assert not surge[0]
     got_in = np.array([[r[3]["f"], r[3]["T_z"]] for r in rows], dtype=np.float32)
     got_s = np.array([[r[3][n] for n in ("s1", "s2", "s3", "s4")] for r in rows], dtype=np.float32)
     got_z = np.array([[r[3]["z5"]] for r in rows], dtype=np.float32)
@@ -238,15 +294,18 @@ def test_usv_pose_mode_runs_the_generated_setpoint_law(session):
     assert (got_in.view(np.uint32) == inp.view(np.uint32)).all()
     assert (got_s.view(np.uint32) == surf.view(np.uint32)).all()
     assert (got_z.view(np.uint32) == piv.view(np.uint32)).all()
-    # finite and within the limits of Section 3.4
+    # finite and within the on-board limits (f_lim from the thrust table, T_lim = T_max)
     assert np.isfinite(got_in).all()
     assert (np.abs(got_in[:, 0]) <= np.float32(p["f_lim"])).all()
     assert (np.abs(got_in[:, 1]) <= np.float32(p["T_lim"])).all()
-    # the float64 numpy law on the same (float32) inputs, within float32 tolerance
-    ref = np.array([nsmc.setpoint_law(s.astype(float), q.astype(float), pvec)[0] for s, q in zip(state, sp)])
+    # the float64 numpy laws on the same (float32) inputs, within float32 tolerance
+    names = {True: _param_names(nsmc.surge_law), False: _param_names(nsmc.setpoint_law)}
+    ref = np.array([(nsmc.surge_law if m else nsmc.setpoint_law)(s.astype(float), q.astype(float),
+                                                                 [p[n] for n in names[bool(m)]])[0]
+                    for s, q, m in zip(state, sp, surge)])
     tol = 1e-4 * np.array([p["f_lim"], p["T_lim"]])
     assert (np.abs(got_in - ref) <= tol).all(), np.abs(got_in - ref).max(axis=0)
-    assert np.abs(got_in).max(axis=0)[0] > 0.05           # the law is not idle
+    assert got_in[:, 0].max() > 0.05           # from rest the law pushes forward, not back
     _check_allocation_and_pwm(app, rows)
 
 
@@ -256,19 +315,24 @@ def test_usv_motors_are_zero_whenever_stopped(session):
     assert all(r[1] == (0, 0) for r in stopped)
 
 
-def test_usv_plant_follows_the_reported_pwm_and_guard_is_reported(session):
-    """The plant moved under the NXT's thrust.  At rest omega = z5 = 0, so the surge solve's
-    guard |omega| >= eps_z5 fires (status 1, reported in the telemetry's law status): the app
-    runs nh_usv_setpoint_law alone, not the surge mode of the hybrid law (Section 3.3)."""
+def test_usv_boat_moves_towards_the_setpoint_in_pose_mode(session):
+    """In the host's plant the boat, under the NXT's thrust, gets closer to the setpoint over
+    each pose phase; from rest the propellers push forward (not both at -100 %)."""
     plant = session["plant"]
     assert all(math.isfinite(v) for v in plant.state)
-    assert math.dist(plant.state[:2], (0.0, 0.0)) > 0.02, plant.state
-    _, state, _, p, _, (_, _, _, status) = _pose_law(session)
-    guarded = (np.abs(state[:, 5]) < np.float32(p["eps_z5"]))
-    assert ((status & 1) != 0).tolist() == guarded.tolist()
+    for phase in ("pose1", "pose2"):
+        d = session["dist"][phase]
+        assert len(d) > 50, phase
+        assert d[-1] < d[0] - 0.03, (phase, d[0], d[-1])
+        # decreasing over the phase: every 10th sample no farther than the one before, within 2 mm
+        assert all(b <= a + 0.002 for a, b in zip(d[::10], d[10::10])), phase
+    assert session["dist"]["pose2"][-1] < session["start_dist"] - 0.1
+    rows = [r for r in _steps(session) if r[4] == "pose" and r[2] == 0]
+    assert max(min(r[1]) for r in rows) > 0                 # both propellers forward at some step
+    _, surge, _, _, _, _, (_, _, _, status) = _pose_law(session)
     tel = [t for link in session["links"] for t in link.telemetry if t.mode == 2 and t.running]
     assert tel and {t.law_status for t in tel} <= {0, 1}
-    assert any(t.law_status == 1 for t in tel) == bool(guarded.any())
+    assert ((status & 2) == 0).all()
 
 
 @pytest.mark.arm

@@ -12,6 +12,7 @@ project's own (docs/nxt.md).
 """
 from __future__ import annotations
 
+import functools
 import math
 import re
 import tomllib
@@ -77,12 +78,34 @@ class App:
     motors: list[dict]
     telemetry: list[str]
     settable_vars: list[str] = field(default_factory=list)
+    #: hybrid law (Section 3.3.4): {"main", "surge", "pivot", "switch", "dwell", "controller"} or None
+    hybrid: dict | None = None
     raw: dict = field(repr=False, default_factory=dict)
+
+    @property
+    def source_text(self) -> str:
+        return display_path(self.source)
+
+    @property
+    def hybrid_dwell_steps(self) -> int:
+        """The dwell in whole control steps: a mode may change once this many steps have run in it."""
+        return int(math.ceil(self.hybrid["dwell"] / (self.period_ms / 1000.0) - 1e-9))
+
+    @property
+    def hybrid_modes(self) -> list[str]:
+        return next(c.modes for c in self.calls if c.name == self.hybrid["main"])
+
+    @property
+    def resolved(self) -> bool:
+        return all(p["fields"] is not None for p in self.params)
 
     # ---- derived tables shared by the C templates and the Python host ----
     @property
     def param_table(self) -> list[dict]:
         """Settable parameters, in the index order used by PARAM_SET."""
+        if not self.resolved:
+            raise AppError(f"{self.source_text}: parameter blocks not resolved against the controller headers "
+                           "(run `nhgen derive` for the app's models)")
         fields: list[tuple[str, str]] = [(p["var"], f) for p in self.params for f, _ in p["fields"]]
         fields += [("V", v) for v in self.settable_vars]
         counts: dict[str, int] = {}
@@ -186,8 +209,79 @@ def _ident(name, file, key) -> str:
     return name
 
 
-def load_app(app: str | Path, period_ms: int | None = None) -> App:
-    """Parse and validate an app description; every error names the file and key."""
+def _model(name: str, file: Path, key: str):
+    from ..model import load_model
+    try:
+        return load_model(name)
+    except NhgenError as exc:
+        raise ModelError(file, key, f"model {name!r}: {exc}") from None
+
+
+def _controller_gains(name: str, file: Path, key: str) -> dict[str, float]:
+    """Gain values of a controller file in models/controllers/ (the SMC loader of
+    nhgen.symbolic.smc, or the Kanayama gains file of (2.6))."""
+    if not _IDENT.match(name):
+        raise ModelError(file, key, f"{name!r} is not a controller name")
+    try:
+        if name == "kanayama":
+            from ..symbolic.robot_laws import load_kanayama
+            g = load_kanayama()
+            return {"kx": g.kx, "ky": g.ky, "ktheta": g.ktheta}
+        return {n: float(g.value) for n, g in _controller(name).gains.items()}
+    except NhgenError as exc:
+        raise ModelError(file, key, f"controller {name!r}: {exc}") from None
+
+
+def _controller(name: str):
+    from ..symbolic.smc import resolve_controller_path
+    path = Path(resolve_controller_path(name))
+    return _controller_cached(str(path), path.stat().st_mtime_ns if path.exists() else 0)
+
+
+@functools.lru_cache(maxsize=8)
+def _controller_cached(path: str, mtime: int):
+    from ..symbolic.smc import load_controller
+    return load_controller(path)
+
+
+def _derived_value(text: str, model, raw: dict, file: Path, key: str) -> float:
+    """An app value derived from the model file at deploy time:
+    ``limits.NAME`` is a limit of the model; ``thrust_table`` is the symmetric
+    surge force both propellers can give in either direction, 2 min(max thrust,
+    -min thrust) of the model's [actuators.thrust_table] (reverse thrust is the
+    smaller one), so that the law's force limit never asks for more than the
+    table can give (docs/nxt.md)."""
+    if model is None:
+        raise ModelError(file, key, f"{text!r} needs the block's model")
+    if text.startswith("limits."):
+        lim = model.limits.get(text[len("limits."):])
+        if lim is None:
+            raise ModelError(file, key, f"models/{model.name}.toml has no limit {text[7:]!r}")
+        return float(lim.value)
+    if text == "thrust_table":
+        t = model.actuators.get("thrust_table")
+        if not t:
+            raise ModelError(file, key, f"models/{model.name}.toml declares no [actuators.thrust_table]")
+        return 2.0 * min(max(t["thrust"]), -min(t["thrust"]))
+    raise ModelError(file, key, f"{text!r}: expected a number, 'limits.NAME' or 'thrust_table'")
+
+
+def display_path(p: Path) -> str:
+    """A path as written into generated files: relative to the repository, so that
+    the output does not depend on where the tree is checked out."""
+    from .. import MODELS_DIR as _m
+    root = Path(_m).resolve().parent
+    try:
+        return Path(p).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return Path(p).name
+
+
+def load_app(app: str | Path, period_ms: int | None = None, generated: Path | None = None) -> App:
+    """Parse and validate an app description; every error names the file and key.
+    The parameter blocks are resolved against the controller headers of
+    ``generated`` (default generated/) when they exist; render_app resolves them
+    again against the tree it copies from."""
     file = app_path(app)
     try:
         raw = tomllib.loads(file.read_text())
@@ -235,14 +329,40 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
     for var, p in raw.get("params", {}).items():
         _ident(var, file, f"params.{var}")
         typ = _ident(_req(p, "type", str, file, f"params.{var}."), file, f"params.{var}.type")
-        vals = _req(p, "values", dict, file, f"params.{var}.")
-        fields = []
+        for k in p:
+            if k not in ("type", "model", "controller", "values"):
+                raise ModelError(file, f"params.{var}.{k}", "unknown key (allowed: type, model, controller, values)")
+        # Values come from their one source, read at deploy time: the model file's
+        # parameters, the controller file's gains, and only then the app's own values.
+        available: dict[str, float] = {}
+        origin: dict[str, str] = {}
+        model = None
+        if "model" in p:
+            model = _model(_req(p, "model", str, file, f"params.{var}."), file, f"params.{var}.model")
+            for n, par in model.parameters.items():
+                available[n], origin[n] = float(par.value), f"models/{model.name}.toml"
+        if "controller" in p:
+            cname = _req(p, "controller", str, file, f"params.{var}.")
+            for n, v in _controller_gains(cname, file, f"params.{var}.controller").items():
+                available[n], origin[n] = v, f"models/controllers/{cname}.toml"
+        vals = p.get("values", {})
+        if not isinstance(vals, dict):
+            raise ModelError(file, f"params.{var}.values", "expected a table")
+        own = []
         for f, v in vals.items():
             _ident(f, file, f"params.{var}.values.{f}")
+            if isinstance(v, str):
+                v = _derived_value(v, model, raw, file, f"params.{var}.values.{f}")
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
                 raise ModelError(file, f"params.{var}.values.{f}", "must be a finite number")
-            fields.append((f, float(v)))
-        params.append({"var": var, "type": typ, "fields": fields})
+            available[f], origin[f] = float(v), "app"
+            own.append(f)
+        if not available:
+            raise ModelError(file, f"params.{var}", "no values: give model, controller or values")
+        # a block of the app's own values only is complete as given (checked against the struct later)
+        own_only = "model" not in p and "controller" not in p
+        params.append({"var": var, "type": typ, "available": available, "origin": origin, "own": own,
+                       "fields": list(available.items()) if own_only else None})
 
     rv = raw.get("vars", {})
     if not isinstance(rv, dict) or not rv:
@@ -338,9 +458,22 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
                 raise ModelError(file, f"drive.propeller[{j}].port", f"{port!r} is not one of A, B, C")
             _vars([w.get("thrust")], f"drive.propeller[{j}].thrust")
             motors.append({"port": port, "port_macro": PORTS[port], "thrust": w["thrust"]})
-        t = d.get("thrust_table", {})
-        thrust = [float(x) for x in _req(t, "thrust_n", list, file, "drive.thrust_table.")]
-        pwm = [float(x) for x in _req(t, "pwm", list, file, "drive.thrust_table.")]
+        if "thrust_table" in d and "model" in d:
+            raise ModelError(file, "drive.thrust_table", "give either drive.model (the model's "
+                             "[actuators.thrust_table]) or drive.thrust_table, not both")
+        if "model" in d:
+            # the propellers' table of the vessel model (one source: models/<model>.toml)
+            m = _model(_req(d, "model", str, file, "drive."), file, "drive.model")
+            t = m.actuators.get("thrust_table")
+            if not t:
+                raise ModelError(file, "drive.model", f"models/{m.name}.toml declares no [actuators.thrust_table]")
+            t = {"thrust_n": list(t["thrust"]), "pwm": list(t["pwm"])}
+            where = f"models/{m.name}.toml actuators.thrust_table."
+        else:
+            t = d.get("thrust_table", {})
+            where = "drive.thrust_table."
+        thrust = [float(x) for x in _req(t, "thrust_n", list, file, where)]
+        pwm = [float(x) for x in _req(t, "pwm", list, file, where)]
         if len(thrust) != len(pwm) or len(thrust) < 2:
             raise ModelError(file, "drive.thrust_table", "thrust_n and pwm need the same length, at least 2")
         if any(b <= a for a, b in zip(thrust, thrust[1:])):
@@ -360,10 +493,47 @@ def load_app(app: str | Path, period_ms: int | None = None) -> App:
         raise ModelError(file, "telemetry", f"at most {MAX_TELEMETRY_FLOATS} floats fit a telemetry packet")
 
     settable = _vars(a.get("settable_vars", []), "app.settable_vars")
-    return App(name=name, settable_vars=settable, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
+
+    hybrid = None
+    hy = raw.get("hybrid")
+    if hy is not None:
+        # The mode switch of the hybrid setpoint law (Section 3.3.4): the surge-mode law replaces
+        # the main one while |pivot| < z5_switch, with a minimum dwell time in each mode.  The
+        # threshold is a gain of the controller file and the dwell its [hybrid] table's, read here.
+        for k in hy:
+            if k not in ("controller", "main", "surge", "pivot", "mode_var"):
+                raise ModelError(file, f"hybrid.{k}", "unknown key (allowed: controller, main, surge, pivot, mode_var)")
+        cname = _req(hy, "controller", str, file, "hybrid.")
+        try:
+            ctl = _controller(cname)
+        except NhgenError as exc:
+            raise ModelError(file, "hybrid.controller", f"controller {cname!r}: {exc}") from None
+        if "z5_switch" not in ctl.gains or "dwell" not in ctl.hybrid:
+            raise ModelError(file, "hybrid.controller",
+                             f"{cname}: needs the gain z5_switch and [hybrid] dwell")
+        names = {c.name: c for c in calls}
+        main_c, surge_c = (names.get(_req(hy, k, str, file, "hybrid.")) for k in ("main", "surge"))
+        if main_c is None or surge_c is None:
+            raise ModelError(file, "hybrid", "main and surge must name calls")
+        if main_c.outputs != surge_c.outputs or main_c.modes != surge_c.modes:
+            raise ModelError(file, "hybrid", "the main and surge calls need the same outputs and modes")
+        _vars([_req(hy, "pivot", str, file, "hybrid."), _req(hy, "mode_var", str, file, "hybrid.")], "hybrid")
+        hybrid = {"controller": cname, "main": main_c.name, "surge": surge_c.name, "pivot": hy["pivot"],
+                  "mode_var": hy["mode_var"], "switch": float(ctl.gains["z5_switch"].value),
+                  "dwell": float(ctl.hybrid["dwell"])}
+        if not hybrid["dwell"] >= 0.0 or not hybrid["switch"] > 0.0:
+            raise ModelError(file, "hybrid.controller", f"{cname}: z5_switch must be > 0 and dwell >= 0")
+
+    res = App(name=name, settable_vars=settable, hybrid=hybrid, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
                telemetry_period_ms=tele, link_timeout_ms=timeout, bt_pin=pin, stacks=stacks, timing=timing,
                bundles=bundles, params=params, vars=vars_, calls=calls, modes=modes, drive=drive,
                motors=motors, telemetry=tel, raw=raw)
+    gen = Path(generated) if generated is not None else GENERATED_DIR
+    try:
+        resolve_params(res, _c_headers(gen, res))
+    except AppError:
+        pass        # no generated laws yet: render_app reports it
+    return res
 
 
 # --------------------------------------------------------------------------- controller C
@@ -439,18 +609,36 @@ def _check_functions(app: App, cfiles: dict[str, str]) -> None:
         if nargs != want:
             raise AppError(f"{app.source}: call {c.name}: {c.function} takes {nargs} arguments, "
                            f"the description gives {want} ({len(c.inputs)} inputs, {len(c.outputs)} outputs)")
+    resolve_params(app, headers)
+
+
+def _c_headers(gen: Path, app: App) -> str:
+    texts = []
+    for model in sorted({m for m, _ in app.bundles}):
+        d = gen / model / "c"
+        if not d.is_dir():
+            raise AppError(f"{d} does not exist")
+        texts += [f.read_text() for f in sorted(d.glob("*.h"))]
+    return _COMMENT.sub(" ", "\n".join(texts))
+
+
+def resolve_params(app: App, headers: str) -> None:
+    """Each parameter block gets the fields of its C struct, in the struct's order, with the
+    values of its sources (model, controller, the app's own).  A field with no value, or an
+    app value for a field the struct does not have, is an error."""
     for p in app.params:
         m = re.search(r"typedef\s+struct\s*\{([^}]*)\}\s*" + re.escape(p["type"]) + r"\s*;", headers)
         if not m:
-            raise AppError(f"{app.source}: params.{p['var']}: type {p['type']} is not defined in the controller headers")
+            raise AppError(f"{app.source_text}: params.{p['var']}: type {p['type']} is not defined in the "
+                           "controller headers")
         have = re.findall(r"float\s+(\w+)\s*;", m.group(1))
-        given = [f for f, _ in p["fields"]]
-        missing = [f for f in have if f not in given]
-        extra = [f for f in given if f not in have]
+        missing = [f for f in have if f not in p["available"]]
+        extra = [f for f in p["own"] if f not in have]
         if missing or extra:
-            raise AppError(f"{app.source}: params.{p['var']}: {p['type']} has fields {', '.join(have)}"
-                           + (f"; missing {', '.join(missing)}" if missing else "")
+            raise AppError(f"{app.source_text}: params.{p['var']}: {p['type']} has fields {', '.join(have)}"
+                           + (f"; no value for {', '.join(missing)}" if missing else "")
                            + (f"; unknown {', '.join(extra)}" if extra else ""))
+        p["fields"] = [(f, p["available"][f]) for f in have]
 
 
 # --------------------------------------------------------------------------- rendering

@@ -57,8 +57,24 @@ def _parse_command(text):
     return mode, values
 
 
+def _check_link_numbers(args) -> None:
+    """Every numeric option of `nhgen link`: finite and in range (one-line error, exit 2)."""
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ArgumentError("--duration", f"{args.duration!r}: must be a finite number of seconds > 0")
+    if not (math.isfinite(args.interval) and 0 < args.interval <= args.duration):
+        raise ArgumentError("--interval", f"{args.interval!r}: must be a finite number of seconds, > 0 and "
+                                          "at most --duration")
+    if command_values := (_parse_command(args.command) or (None, []))[1]:
+        if not all(math.isfinite(v) for v in command_values):
+            raise ArgumentError("--command", f"{args.command!r}: the values must be finite")
+
+
 def _link(args) -> int:
+    _check_link_numbers(args)
     manifest = load_manifest(args.manifest or args.app)
+    if args.interval * 1000.0 >= manifest["link_timeout_ms"]:
+        raise ArgumentError("--interval", f"{args.interval:g} s: must be below the app's link timeout "
+                                          f"({manifest['link_timeout_ms']} ms), or the NXT stops the motors")
     sets = _parse_sets(args.set)
     command = _parse_command(args.command)
     link = Link(args.port, manifest)

@@ -94,8 +94,14 @@ def deploy_nxt(app_name: str, out: str | Path, *, dry_run: bool = False, upload:
                period_ms: int | None = None, generated: str | Path | None = None,
                nxtosek: str | None = None, check_timing: bool = True) -> DeployResult:
     out = Path(out)
-    app = load_app(app_name, period_ms=period_ms)
+    app = load_app(app_name, period_ms=period_ms, generated=Path(generated) if generated else None)
     check_out_dir(out)
+    # the build and upload preconditions are checked before anything is written
+    nxtosek = nxtosek if nxtosek is not None else os.environ.get("NXTOSEK")
+    if upload and not dry_run and not nxtosek:
+        raise NhgenError("--upload needs a built .rxe: set NXTOSEK to an nxtOSEK tree")
+    if nxtosek and not dry_run and not (Path(nxtosek) / "ecrobot" / "ecrobot.mak").is_file():
+        raise ArgumentError("NXTOSEK", f"{nxtosek} is not an nxtOSEK tree (no ecrobot/ecrobot.mak)")
     files = render_app(app, Path(generated) if generated else None)
     timing = measure_timing(app, files) if check_timing else None
     if timing is not None and timing["step_time_us"] > timing["budget_us"]:
@@ -109,18 +115,13 @@ def deploy_nxt(app_name: str, out: str | Path, *, dry_run: bool = False, upload:
     atomic_write_tree({out / name: text for name, text in files.items()}, argument="--out")
     res = DeployResult(app=app, out=out, files=sorted(files), timing=timing)
 
-    nxtosek = nxtosek if nxtosek is not None else os.environ.get("NXTOSEK")
     make = f"make -C {shlex.quote(str(out))} all NXTOSEK={shlex.quote(nxtosek or '/path/to/nxtOSEK')}"
     rxe = out / f"{app.name}.rxe"
     upload_cmd = (f"python -c \"import nxt.locator; b = nxt.locator.find(); d = open('{rxe}', 'rb').read(); "
                   f"f = b.open_file('{rxe.name}', 'wb', len(d)); f.write(d); f.close()\"")
     if dry_run or not nxtosek:
         res.next_steps = [make, upload_cmd + "   # or NeXTTool /COM=usb -download=" + rxe.name]
-        if upload and not dry_run:
-            raise NhgenError("--upload needs a built .rxe: set NXTOSEK to an nxtOSEK tree")
         return res
-    if not (Path(nxtosek) / "ecrobot" / "ecrobot.mak").is_file():
-        raise ArgumentError("NXTOSEK", f"{nxtosek} is not an nxtOSEK tree (no ecrobot/ecrobot.mak)")
     proc = subprocess.run(["make", "-C", str(out), "all", f"NXTOSEK={nxtosek}"], capture_output=True, text=True)
     if proc.returncode != 0:
         lines = (proc.stderr or proc.stdout).strip().splitlines()
