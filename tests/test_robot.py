@@ -101,15 +101,31 @@ def test_robot_track_closed_loop_cuts_error(gains):
 
 def test_robot_coordinate_phase_spacing_holds(gains):
     out, runs, cyc, phases, slots = run_coordinate(load_trajectory("coordination"), gains, progress=False)
+    # convergence: every reference within 1 cm of the ellipse from then on (independent of the phases)
     assert out["converged"] and out["convergence_time"] < 30
-    assert out["max_deviation_after_convergence"] < 0.02
-    assert out["max_phase_spacing_error_after_convergence"] <= 0.02
-    k = int(out["convergence_time"] / 0.01)
-    for i in range(1, 3):    # evenly spaced: 120 deg apart, held to the end of the run
-        sep = np.abs(R.wrap_angle(phases[i][k:] - phases[0][k:]))
-        assert np.all(np.abs(sep - 2 * math.pi / 3) < 0.03)
+    assert out["convergence_criterion"]["reference_distance_to_ellipse_m"] == 0.01
+    assert out["max_deviation_measured_encoder"] < 0.02          # the thesis' "within 2 cm" (encoders)
+    assert out["max_deviation_true"] is not None and out["max_deviation_measured_camera"] is not None
+    for rb in out["robots"]:
+        assert rb["max_deviation_true_after_convergence"] >= 0
+    # the phase spacing then settles as e' = -kappa Omega sin e predicts (Section 2.3, slot clock) ...
+    ph = out["phase_spacing"]
+    assert ph["settle_time"] is not None
+    assert abs(ph["settle_time"] - ph["predicted_settle_time"]) < 1.0
+    # ... and is held: well inside 0.02 rad over the last 10 s
+    assert ph["max_error_last_10s"] < 0.005
+    # slots evenly spaced, 120 deg apart
+    assert np.allclose(sorted(R.wrap_angle(np.array(slots) - slots[0]) % (2 * math.pi)),
+                       [0, 2 * math.pi / 3, 4 * math.pi / 3])
     assert out["min_inter_robot_distance"] > 0.2
     assert all(rb["min_level_reference"] > -1e-6 for rb in out["robots"])   # all start outside: no crossing
+
+
+def test_coordinate_convergence_needs_a_hold(gains):
+    """Inside the band at the end of a run but only for less than the hold time: not converged."""
+    out, *_ = run_coordinate(load_trajectory("coordination"), gains, duration=7.0, progress=False)
+    assert not out["converged"] and out["convergence_time"] is None
+    assert out["max_deviation_measured_encoder"] is None
 
 
 def test_assign_slots_keeps_cyclic_order():
@@ -122,6 +138,9 @@ def test_assign_slots_keeps_cyclic_order():
 
 def test_robot_avoid_positive_clearance_and_reaches_target(gains):
     out, run, obstacles, target, sup = run_avoid(load_trajectory("avoidance"), gains, progress=False)
+    # the initial mode is the first entry; with obstacle 2 at y = +0.1 the path leaving cycle 1 clears it
+    assert out["switches"][0] == {"t": 0.0, "from": None, "to": "obstacle 1"}
+    assert [s["to"] for s in out["switches"]] == ["obstacle 1", "target"]
     assert min(out["min_clearance_true"]) > 0.02
     assert min(out["min_clearance_reference"]) >= sup.margin - 1e-6      # the reference stays outside the cycles
     assert out["time_to_target"] is not None and out["time_to_target"] < 60
@@ -201,7 +220,7 @@ def test_avoid_obstacle_moving_across_path_reaches_target(gains, tmp_path, speed
     assert min(out["min_clearance_reference"]) >= sup.margin - 1e-3    # the reference stays outside the cycles
     assert out["time_to_target"] is not None and out["time_to_target"] < 40
     assert out["final_distance_true"] < 0.05
-    assert [s["to"] for s in out["switches"]] == ["obstacle 2", "target"]
+    assert [s["to"] for s in out["switches"]] == ["obstacle 1", "obstacle 2", "target"]
 
 
 def test_predicted_path_and_direction_account_for_obstacle_motion():
@@ -234,3 +253,80 @@ def test_cli_avoid_bad_obstacle_velocity_one_line(capsys, arg, msg):
     assert main(["simulate", "robot-avoid", "--obstacle-velocity", arg, "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and msg in err
+
+
+def test_avoid_obstacle_2_south_follows_cycle_2(gains):
+    """Fig. 2.12 with the other sign of obstacle 2's y (``--obstacle 2:1,-0.1``): cycles 1, 2, then the target."""
+    out, run, obstacles, target, sup = run_avoid(load_trajectory("avoidance"), gains, duration=30.0, progress=False,
+                                                 obstacles_override={1: (1.0, -0.1, None)})
+    assert out["obstacles"][1] == {"centre": [1.0, -0.1], "radius": 0.15}
+    assert [s["to"] for s in out["switches"]] == ["obstacle 1", "obstacle 2", "target"]
+    assert min(out["min_clearance_true"]) > 0.02
+    assert out["time_to_target"] is not None
+
+
+@pytest.mark.parametrize("cmd", ["robot-track", "robot-coordinate", "robot-avoid"])
+@pytest.mark.parametrize("args,arg", [
+    (["--seed", "-1"], "--seed"), (["--seed", "x"], "--seed"), (["--seed", "1.5"], "--seed"),
+    (["--duration", "0.001"], "--duration"), (["--duration", "0"], "--duration"),
+    (["--duration", "nan"], "--duration"), (["--duration", "-3"], "--duration"), (["--duration", "inf"], "--duration"),
+    (["--rate", "0"], "--rate"), (["--rate", "nan"], "--rate"), (["--rate", "-100"], "--rate"),
+    (["--rate", "30"], "--rate"),
+    (["--gain", "kx=0"], "--gain"), (["--gain", "ky=-1"], "--gain"), (["--gain", "ktheta=nan"], "--gain"),
+    (["--gain", "kx"], "--gain"), (["--gain", "bogus=1"], "--gain"), (["--gain", "kx=abc"], "--gain"),
+])
+def test_cli_bad_numeric_options_one_line_nothing_written(tmp_path, capsys, cmd, args, arg):
+    j, pl = tmp_path / "o.json", tmp_path / "o.png"
+    assert main(["simulate", cmd, *args, "--json", str(j), "--plot", str(pl), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("nhgen: error: ") and arg in err
+    assert "Traceback" not in err
+    assert not j.exists() and not pl.exists()
+
+
+@pytest.mark.parametrize("cmd,args,msg", [
+    ("robot-track", ["--gain", "k1=0"], "k1 must be positive"),
+    ("robot-track", ["--gain", "k=1"], "unknown gain"),
+    ("robot-coordinate", ["--gain", "kappa=1"], "kappa must lie in (0, 1)"),
+    ("robot-coordinate", ["--gain", "k2=-0.5"], "k2 must be positive"),
+    ("robot-avoid", ["--gain", "k=0"], "k must be positive"),
+    ("robot-avoid", ["--obstacle", "2:1,x"], "expected N:X,Y"),
+    ("robot-avoid", ["--obstacle", "2:1,nan"], "finite"),
+    ("robot-avoid", ["--obstacle", "2:1,0.1,-0.1"], "radius must be positive"),
+    ("robot-avoid", ["--obstacle", "3:1,0"], "does not exist"),
+    ("robot-avoid", ["--obstacle", "2:0.55,0"], "overlap"),
+    ("robot-avoid", ["--obstacle-velocity", "1:nan,0"], "finite"),
+])
+def test_cli_bad_scenario_options_one_line(tmp_path, capsys, cmd, args, msg):
+    j = tmp_path / "o.json"
+    assert main(["simulate", cmd, *args, "--json", str(j), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and msg in err
+    assert not j.exists()
+
+
+def test_cli_rate_and_gains_are_applied(tmp_path):
+    j = tmp_path / "a.json"
+    assert main(["simulate", "robot-avoid", "--duration", "1", "--rate", "200", "--gain", "kx=5",
+                 "--gain", "k=0.4", "--noise-seed", "3", "--slip", "none", "--json", str(j), "--quiet"]) == 0
+    out = json.loads(j.read_text())
+    assert out["rate"] == 200 and out["seed"] == 3 and out["slip"] == "none"
+    assert out["gains"] == {"kx": 5.0, "ky": 64.0, "ktheta": 16.0, "k": 0.4}
+    ref = R.ReferenceGenerator((0.0, 0.0), R.Cycle(a=0.4, b=0.4, centre=(0.8, 0.0)), R.Ramp(3.0))
+    run = R.simulate_robot(ref, 0.5, R.RobotConfig(dt=0.005), progress=False)
+    assert np.all(np.diff(run.t) == pytest.approx(0.005))
+
+
+def test_nonfinite_law_status_stops_the_run():
+    """Status 2 (NONFINITE) of a generated law is a SimulationError naming the time, the state and the law."""
+    from dataclasses import replace
+    from nhgen.errors import SimulationError
+    odo = R.law("diffdrive", "odometry", "odometry_update")
+    vals = {"x": 0.0, "y": 0.0, "theta": 0.0, "dphiR": float("nan"), "dphiL": 0.0, "r": r, "l": l}
+    assert odo(vals)[-1] == 2                               # the generated code flags it ...
+    with pytest.raises(SimulationError, match=r"t = 1\.500 s: generated law odometry_update returned status 2"):
+        odo.checked(vals, 1.5, (0.0, 0.0, 0.0))             # ... and the simulation refuses it
+    ref = R.ReferenceGenerator((0.0, 0.0), R.Cycle(a=0.4, b=0.4, centre=(0.8, 0.0)), R.Ramp(3.0))
+    bad = replace(load_kanayama(), kx=float("nan"))
+    with pytest.raises(SimulationError, match=r"t = 0\.000 s: generated law kanayama_wheels .*state \["):
+        R.simulate_robot(ref, 1.0, R.RobotConfig(), gains=bad, progress=False)

@@ -253,8 +253,9 @@ class AvoidanceSupervisor:
         ref.switch(mode, t, restart_ramp=(self.restart_ramp and not again) or t == 0)
         if self.active is not None and self.active != -1:
             self.last = self.active
-        if t > 0:
-            self.switches.append({"t": round(t, 6), "from": _name(self.active), "to": _name(choice)})
+        # the initial mode is the first entry (from None at t = 0), then every switch
+        self.switches.append({"t": round(t, 6), "from": None if t == 0 else _name(self.active),
+                              "to": _name(choice)})
         self.active = choice
 
     def __call__(self, t, ref: ReferenceGenerator):

@@ -30,7 +30,10 @@ import numpy as np
 import sympy as sp
 
 from ..errors import ArgumentError, SimulationError
-from .common import SimResult, run_zoh, wrap_angle
+from .common import SimResult, format_state, run_zoh, wrap_angle
+
+#: status bit of the generated code: an input or output was NaN or infinite (nhgen.codegen.spec)
+STATUS_NONFINITE = 2
 
 #: (model, bundle) -> "generated" or "lambdify"
 LAW_SOURCE: dict[tuple[str, str], str] = {}
@@ -56,6 +59,17 @@ class LawFunction:
             raise KeyError(f"{self.spec.name}: no value for {exc.args[0]!r}") from None
         return self.fn(*args)
 
+    def checked(self, values: Mapping[str, float], t: float, state=None):
+        """Call, and stop the run on status 2 (NONFINITE): the generated code then returns its safe
+        value (zeros), which must never be applied silently."""
+        res = self(values)
+        if int(res[-1]) & STATUS_NONFINITE:
+            where = f"; state {format_state(state)}" if state is not None else ""
+            bad = {k: v for k, v in values.items() if isinstance(v, float) and not math.isfinite(v)}
+            raise SimulationError(f"t = {t:.3f} s: generated law {self.spec.name} returned status 2 "
+                                  f"(NONFINITE){where}" + (f"; non-finite inputs {sorted(bad)}" if bad else ""))
+        return res
+
 
 def _lambdified(spec):
     from ..symbolic.functions import guard  # noqa: F401  (printed by its _numpycode)
@@ -65,7 +79,9 @@ def _lambdified(spec):
 
     def call(*args):
         res = f(*args)
-        return (*[tuple(float(v) for v in np.asarray(r, dtype=float).ravel()) for r in res], 0)
+        outs = [tuple(float(v) for v in np.asarray(r, dtype=float).ravel()) for r in res]
+        ok = all(math.isfinite(v) for o in outs for v in o)
+        return (*outs, 0 if ok else STATUS_NONFINITE)
     return call
 
 
@@ -95,8 +111,8 @@ def law(model: str, bundle: str, name: str) -> LawFunction:
 # --------------------------------------------------------------------------- signals
 def ramp_values(t: float, t0: float, period: float, final: float, floor: float) -> tuple[float, float, float]:
     """Generated ``gain_ramp`` (2.14), (2.15): ``(k, k', k'')``."""
-    res = law("reference", "ramp", "gain_ramp")({"t": t, "t0": t0, "period": period, "final": final,
-                                                   "floor": floor})
+    res = law("reference", "ramp", "gain_ramp").checked({"t": t, "t0": t0, "period": period, "final": final,
+                                                   "floor": floor}, t)
     return tuple(res[0])
 
 
@@ -238,7 +254,7 @@ class ReferenceGenerator:
 
     def rate(self, t, p, clock=None):
         v, bundle, prefix = self._values(t, p, clock)
-        return np.array(law("reference", bundle, f"{prefix}_rhs")(v)[0])
+        return np.array(law("reference", bundle, f"{prefix}_rhs").checked(v, t, p)[0])
 
     def _clock_rate(self, t):
         m = self.mode
@@ -250,7 +266,7 @@ class ReferenceGenerator:
     def posture(self, t):
         """``(d1, d2, theta_r, v_r, omega_r)`` at the current reference state."""
         v, bundle, prefix = self._values(t, self.p)
-        d1, d2, post, status = law("reference", bundle, f"{prefix}_posture")(v)
+        d1, d2, post, status = law("reference", bundle, f"{prefix}_posture").checked(v, t, self.p)
         theta_r, v_r, omega_r = post
         if v_r < 1e-4:                 # stopped reference: hold the last heading
             theta_r = self._theta_hold if self._theta_hold is not None else theta_r
@@ -310,6 +326,17 @@ class RobotConfig:
     def high_slip(cls, **kw):
         """Plastic wheels on a slick surface (Figs. 2.8, 2.9)."""
         return cls(**{"slip0": 0.03, "slip_turn": 0.08, "slip_noise": 0.02, **kw})
+
+    #: ``--slip`` presets: none (ideal ground), low (rubber, the default), high (plastic, Figs. 2.8, 2.9)
+    SLIP = {"none": {"slip0": 0.0, "slip_turn": 0.0, "slip_noise": 0.0},
+            "low": {"slip0": 0.005, "slip_turn": 0.01, "slip_noise": 0.003},
+            "high": {"slip0": 0.03, "slip_turn": 0.08, "slip_noise": 0.02}}
+
+    @classmethod
+    def with_slip(cls, slip="low", **kw):
+        if slip not in cls.SLIP:
+            raise ArgumentError("--slip", f"expected one of {', '.join(cls.SLIP)}, got {slip!r}")
+        return cls(**{**cls.SLIP[slip], **kw})
 
 
 @dataclass
@@ -404,12 +431,12 @@ def simulate_robot(reference: ReferenceGenerator, duration: float, config: Robot
         # odometry (2.4) from the encoder increments
         dR, dL = y[0] - st["enc"][0], y[1] - st["enc"][1]
         st["enc"] = (y[0], y[1])
-        pose, _ = odo({"x": st["odo"][0], "y": st["odo"][1], "theta": st["odo"][2], "dphiR": dR,
-                       "dphiL": dL, **params})
+        pose, _ = odo.checked({"x": st["odo"][0], "y": st["odo"][1], "theta": st["odo"][2], "dphiR": dR,
+                               "dphiL": dL, **params}, tt, st["odo"])
         st["odo"] = np.array(pose)
         if feedback == "camera":
-            est_pose, _ = odo({"x": st["est"][0], "y": st["est"][1], "theta": st["est"][2], "dphiR": dR,
-                               "dphiL": dL, **params})
+            est_pose, _ = odo.checked({"x": st["est"][0], "y": st["est"][1], "theta": st["est"][2],
+                                       "dphiR": dR, "dphiL": dL, **params}, tt, st["est"])
             est = np.array(est_pose)
             if st["cam_new"]:
                 c = st["cam"]
@@ -429,10 +456,10 @@ def simulate_robot(reference: ReferenceGenerator, duration: float, config: Robot
         vals = {"x": fb[0], "y": fb[1], "theta": fb[2], "x_r": ref[0], "y_r": ref[1], "theta_r": th_r,
                 "v_r": v_r, "omega_r": w_r, **params}
         if closed_loop:
-            wheels, status = kan(vals)
+            wheels, status = kan.checked(vals, tt, fb)
         else:
             wheels = ((v_r + cfg.l * w_r / 2) / cfg.r, (v_r - cfg.l * w_r / 2) / cfg.r) if inv is None else \
-                inv({"v": v_r, "omega": w_r, **params})[0]
+                inv.checked({"v": v_r, "omega": w_r, **params}, tt, fb)[0]
         st["ref"].append(ref)
         st["enc_log"].append(st["odo"].copy())
         st["cam_log"].append(st["cam"].copy())
