@@ -9,7 +9,9 @@ nonlinear plant (:mod:`nhgen.sim.usv`), using :func:`nhgen.sim.common.run_zoh`.
 
 Options common to both: ``--saturate`` (propeller limits in the plant *and*
 in the law, so later equations see the applied input), ``--rate HZ``,
-``--duration S``, ``--drag power|linear`` (plant), ``--mismatch SEED``
+``--duration S``, ``--drag power|linear`` (plant; usv-setpoint defaults to
+linear, the drag of the PFL form (3.9)-(3.17) its law is derived on,
+usv-track to power), ``--mismatch SEED``
 (plant parameters drawn within the Table 3.2 bounds), ``--measure pose``
 (camera-only: velocities estimated from noisy poses), ``--gain NAME=VALUE``
 (validated against the controller file), ``--plot FILE``, ``--json FILE``.
@@ -146,12 +148,13 @@ def _plant_and_measure(args, dt):
     return plant, measure
 
 
-def _common_arguments(p):
+def _common_arguments(p, drag_default="power"):
     p.add_argument("--saturate", action="store_true",
                    help="propeller limits |f| <= f_max, |T| <= T_max in the plant and in the law")
     p.add_argument("--rate", type=positive_float, default=100.0, metavar="HZ", help="control rate (default 100)")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="simulated time")
-    p.add_argument("--drag", choices=("power", "linear"), default="power", help="plant drag model (default power)")
+    p.add_argument("--drag", choices=("power", "linear"), default=drag_default,
+                   help=f"plant drag model (default {drag_default})")
     p.add_argument("--mismatch", type=_nonnegative_int, default=None, metavar="SEED",
                    help="plant parameters drawn within the Table 3.2 bounds with this seed")
     p.add_argument("--measure", choices=("state", "pose"), default="state",
@@ -171,7 +174,9 @@ def register_scenarios(subparsers) -> None:
     p.add_argument("--start", default=None, metavar="X,Y,PSI_DEG", help="custom start pose (at rest)")
     p.add_argument("--setpoint", default=None, metavar="X,Y,PSI_DEG", help="custom setpoint")
     p.add_argument("--f-max", type=positive_float, default=None, metavar="N", help="surge force limit")
-    _common_arguments(p)
+    # default plant: linear drag, the model (3.9)-(3.17) the setpoint law (3.20)-(3.29) is derived on;
+    # --drag power is the model-mismatch study (docs/usv.md)
+    _common_arguments(p, drag_default="linear")
     p.set_defaults(func=cmd_setpoint)
 
     q = subparsers.add_parser("usv-track", help="USV trajectory-tracking sliding-mode control, Section 3.4 "
@@ -348,7 +353,7 @@ class SetpointController:
                              "status": status, "phase": 1.0 if self.phase == "main" else 0.0}
 
 
-def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.0, duration=None, drag="power",
+def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.0, duration=None, drag="linear",
                  mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0, velocity_filter=0.05,
                  gains=None, f_max=None, progress=True, approach=None):
     from ..symbolic.smc import load_controller
