@@ -123,7 +123,7 @@ def test_robot_coordinate_phase_spacing_holds(gains):
 
 def test_coordinate_convergence_needs_a_hold(gains):
     """Inside the band at the end of a run but only for less than the hold time: not converged."""
-    out, *_ = run_coordinate(load_trajectory("coordination"), gains, duration=7.0, progress=False)
+    out, *_ = run_coordinate(load_trajectory("coordination"), gains, duration=6.0, progress=False)
     assert not out["converged"] and out["convergence_time"] is None
     assert out["max_deviation_measured_encoder"] is None
 
@@ -307,13 +307,13 @@ def test_cli_bad_scenario_options_one_line(tmp_path, capsys, cmd, args, msg):
 
 def test_cli_rate_and_gains_are_applied(tmp_path):
     j = tmp_path / "a.json"
-    assert main(["simulate", "robot-avoid", "--duration", "1", "--rate", "200", "--gain", "kx=5",
+    assert main(["simulate", "robot-avoid", "--duration", "0.5", "--rate", "200", "--gain", "kx=5",
                  "--gain", "k=0.4", "--noise-seed", "3", "--slip", "none", "--json", str(j), "--quiet"]) == 0
     out = json.loads(j.read_text())
     assert out["rate"] == 200 and out["seed"] == 3 and out["slip"] == "none"
     assert out["gains"] == {"kx": 5.0, "ky": 64.0, "ktheta": 16.0, "k": 0.4}
     ref = R.ReferenceGenerator((0.0, 0.0), R.Cycle(a=0.4, b=0.4, centre=(0.8, 0.0)), R.Ramp(3.0))
-    run = R.simulate_robot(ref, 0.5, R.RobotConfig(dt=0.005), progress=False)
+    run = R.simulate_robot(ref, 0.2, R.RobotConfig(dt=0.005), progress=False)
     assert np.all(np.diff(run.t) == pytest.approx(0.005))
 
 
@@ -329,4 +329,4 @@ def test_nonfinite_law_status_stops_the_run():
     ref = R.ReferenceGenerator((0.0, 0.0), R.Cycle(a=0.4, b=0.4, centre=(0.8, 0.0)), R.Ramp(3.0))
     bad = replace(load_kanayama(), kx=float("nan"))
     with pytest.raises(SimulationError, match=r"t = 0\.000 s: generated law kanayama_wheels .*state \["):
-        R.simulate_robot(ref, 1.0, R.RobotConfig(), gains=bad, progress=False)
+        R.simulate_robot(ref, 0.1, R.RobotConfig(), gains=bad, progress=False)

@@ -446,8 +446,8 @@ def cmd_coordinate(args):
               f"deviation after it: measured {100 * out['max_deviation_measured_encoder']:.2f} cm (encoder), "
               f"{100 * out['max_deviation_measured_camera']:.2f} cm (camera), true "
               f"{100 * out['max_deviation_true']:.2f} cm ({args.feedback} feedback); phase spacing within "
-              f"{ph['band_rad']:g} rad from "
-              + (f"{ph['settle_time']:.1f} s" if ph["settle_time"] is not None else "never")
+              f"{ph['band_rad']:g} rad "
+              + (f"from {ph['settle_time']:.1f} s" if ph["settle_time"] is not None else "not reached (and held)")
               + ("" if out["min_inter_robot_distance"] is None
                  else f"; min inter-robot distance {out['min_inter_robot_distance']:.3f} m"))
     else:
