@@ -193,3 +193,32 @@ def test_committed_generated_is_fresh():
     from nhgen.codegen.derive import derive
 
     assert derive(all_models=True, check=True, progress=False) == 0
+
+
+def test_spow_pair_shares_one_pow(tmp_path):
+    """spow(x, p) next to its derivative p |x|^(p-1): one pow, spow = x |x|^(p-1); the
+    backends agree with the unshared law (x != 0, and x = +-0 for p > 1)."""
+    import math
+
+    from nhgen.codegen import load_numpy
+    from nhgen.codegen.expr import flatten
+    from nhgen.symbolic.functions import spow
+
+    x, p = sp.symbols("x p", real=True)
+    spec = FunctionSpec("f", (Argument("s", (x,)), Argument("q", (p,))),
+                        (Output("y", (spow(x, p) + 3 * p * sp.Abs(x) ** (p - 1),)),))
+    flat = flatten(spec)
+    allx = [s.expr for s in flat.statements] + list(flat.outputs[0].exprs)
+    assert not any(e.has(spow) for e in allx)
+    assert sum(1 for s in flat.statements if s.expr == sp.Abs(x) ** (p - 1)) == 1
+    files = render_bundle(Bundle("demo", "spowpair", (spec,))).files
+    c = files["demo/c/spowpair.c"]
+    assert c.count("nh_powf(") == 1 and "nh_spowf(" not in c
+    for rel, text in {**files, **common_files()}.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    f = load_numpy("demo", "spowpair", root=tmp_path).f
+    for xv, pv in [(0.7, 1.5), (-0.3, 1.5), (0.9, 0.8), (-2.0, 0.6), (0.0, 1.5), (-0.0, 1.5)]:
+        want = math.copysign(abs(xv) ** pv, xv) + 3 * pv * abs(xv) ** (pv - 1)
+        (got,), status = f([xv], [pv])
+        assert status == 0 and math.isclose(got, want, rel_tol=1e-12, abs_tol=1e-300), (xv, pv)

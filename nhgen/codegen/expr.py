@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from ..symbolic.functions import guard, guards_in
+from ..symbolic.functions import guard, guards_in, spow
 from .spec import Argument, FunctionSpec, Output
 
 #: Names no generated identifier may take (C and Python keywords, helper names).
@@ -261,6 +261,42 @@ def _cse_factored(exprs: list, tmp_gen) -> tuple[list, list]:
     order = [(ren[s], e.xreplace(ren)) for s, e in order]
     return order, [e.xreplace(ren) for e in outs]
 
+def share_spow(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """Share the power in spow pairs: where ``spow(x, p)`` and ``|x|^(p-1)`` (its derivative
+    ``p |x|^(p-1)``, e.g. in the sliding-mode laws' equivalent control, thesis (3.50)-(3.56))
+    both occur, ``t = |x|^(p-1)`` becomes a statement of its own and ``spow(x, p) = x t``:
+    one ``pow`` (exp and log) instead of two.  Equal for x != 0 (x |x|^(p-1) = sgn(x) |x|^p);
+    at x = +-0 it is +-0 for p > 1 (as spow), for p < 1 the pair's ``|x|^(p-1)`` is already
+    infinite there.  Every backend prints the same statements, so the float32 mirror stays
+    bit-exact with the C."""
+    exprs = [e for _, e in replacements] + list(reduced)
+    found = []
+    for e in exprs:
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, spow) and node not in found:
+                found.append(node)
+    pairs = []
+    for node in sorted(found, key=sp.default_sort_key):
+        x, p = node.args
+        pw = sp.Pow(sp.Abs(x), p - 1)
+        if any(e.has(pw) for e in exprs):
+            pairs.append((node, pw))
+    if not pairs:
+        return replacements, reduced
+    replacements = list(replacements)
+    defined = [sym for sym, _ in replacements]
+    for node, pw in pairs:
+        t = next(tmp_gen)
+        deps = [defined.index(s) for s in pw.free_symbols if s in defined]
+        pos = max(deps) + 1 if deps else 0
+        sub = {pw: t, node: node.args[0] * t}
+        replacements = [(sym, e.xreplace(sub)) for sym, e in replacements]
+        replacements.insert(pos, (t, pw))
+        defined.insert(pos, t)
+        reduced = [e.xreplace(sub) for e in reduced]
+    return replacements, reduced
+
+
 def flatten(spec: FunctionSpec) -> FlatFunction:
     """CSE and guard extraction for one function; the only place expressions are optimised."""
     names = input_names(spec)
@@ -276,6 +312,7 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     tmp_gen = sp.numbered_symbols("_tmpc", start=0)
     replacements, reduced = _cse_factored(exprs, tmp_gen)
     tmp_gen = sp.numbered_symbols("_tmp", start=len(replacements))
+    replacements, reduced = share_spow(replacements, reduced, tmp_gen)
 
     statements: list[Statement] = []
     guard_syms: dict = {}

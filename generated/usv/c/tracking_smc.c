@@ -59,6 +59,7 @@ int nh_usv_tracking_law(
     const float eps_b = params->eps_b;
     const float f_lim = params->f_lim;
     const float T_lim = params->T_lim;
+    const float _tmp106 = nh_powf(nh_fabsf(vy), a2 - 1.0F);
     const float _tmp0 = (1.0F/f_lim);
     const float _tmp1 = (1.0F/m11);
     const float _tmp2 = nh_spowf(vx, a1);
@@ -120,10 +121,10 @@ int nh_usv_tracking_law(
     const float _tmp58 = (lambda2*lambda2);
     const float _tmp59 = _tmp13*_tmp7;
     const float _tmp60 = _tmp16 + _tmp59 - vy;
-    const float _tmp61 = a2*nh_powf(nh_fabsf(vy), a2 - 1.0F);
+    const float _tmp61 = _tmp106*a2;
     const float _tmp62 = _tmp61*d2;
     const float _tmp63 = _tmp48 - _tmp55*_tmp62 + kr*((_tmp11*_tmp11) + (_tmp7*_tmp7));
-    const float _tmp64 = nh_spowf(vy, a2);
+    const float _tmp64 = _tmp106*vy;
     const float _tmp65 = _tmp46*omega + _tmp64*d2;
     const float _tmp66 = _tmp55*_tmp65;
     const float _tmp67 = _tmp63*_tmp66;

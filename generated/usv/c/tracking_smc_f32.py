@@ -318,6 +318,7 @@ def tracking_law(state, integrals, target, params):
         eps_b = _a3[..., 16]
         f_lim = _a3[..., 17]
         T_lim = _a3[..., 18]
+        _tmp106 = nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
         _tmp0 = (_h("0x1.0000000000000p+0")/f_lim)
         _tmp1 = (_h("0x1.0000000000000p+0")/m11)
         _tmp2 = nh_spowf(vx, a1)
@@ -379,10 +380,10 @@ def tracking_law(state, integrals, target, params):
         _tmp58 = (lambda2*lambda2)
         _tmp59 = _tmp13*_tmp7
         _tmp60 = _tmp16 + _tmp59 - vy
-        _tmp61 = a2*nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
+        _tmp61 = _tmp106*a2
         _tmp62 = _tmp61*d2
         _tmp63 = _tmp48 - _tmp55*_tmp62 + kr*((_tmp11*_tmp11) + (_tmp7*_tmp7))
-        _tmp64 = nh_spowf(vy, a2)
+        _tmp64 = _tmp106*vy
         _tmp65 = _tmp46*omega + _tmp64*d2
         _tmp66 = _tmp55*_tmp65
         _tmp67 = _tmp63*_tmp66

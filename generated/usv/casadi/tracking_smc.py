@@ -107,6 +107,7 @@ def build_tracking_law():
     f_lim = _a3[17]
     T_lim = _a3[18]
     _singular = 0
+    _tmp106 = ca.power(ca.fabs(vy), a2 - 1.0)
     _tmp0 = (1.0/f_lim)
     _tmp1 = (1.0/m11)
     _tmp2 = _spow(vx, a1)
@@ -168,10 +169,10 @@ def build_tracking_law():
     _tmp58 = (lambda2*lambda2)
     _tmp59 = _tmp13*_tmp7
     _tmp60 = _tmp16 + _tmp59 - vy
-    _tmp61 = a2*ca.power(ca.fabs(vy), a2 - 1.0)
+    _tmp61 = _tmp106*a2
     _tmp62 = _tmp61*d2
     _tmp63 = _tmp48 - _tmp55*_tmp62 + kr*((_tmp11*_tmp11) + (_tmp7*_tmp7))
-    _tmp64 = _spow(vy, a2)
+    _tmp64 = _tmp106*vy
     _tmp65 = _tmp46*omega + _tmp64*d2
     _tmp66 = _tmp55*_tmp65
     _tmp67 = _tmp63*_tmp66

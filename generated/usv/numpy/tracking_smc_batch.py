@@ -123,6 +123,7 @@ def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
         eps_b = _c3[16]
         f_lim = _c3[17]
         T_lim = _c3[18]
+        _tmp106 = numpy.power(numpy.abs(vy), a2 - 1.0)
         _tmp0 = (1.0/f_lim)
         _tmp1 = (1.0/m11)
         _tmp2 = (numpy.sign(vx)*numpy.abs(vx)**(a1))
@@ -184,10 +185,10 @@ def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
         _tmp58 = (lambda2*lambda2)
         _tmp59 = _tmp13*_tmp7
         _tmp60 = _tmp16 + _tmp59 - vy
-        _tmp61 = a2*numpy.power(numpy.abs(vy), a2 - 1.0)
+        _tmp61 = _tmp106*a2
         _tmp62 = _tmp61*d2
         _tmp63 = _tmp48 - _tmp55*_tmp62 + kr*((_tmp11*_tmp11) + (_tmp7*_tmp7))
-        _tmp64 = (numpy.sign(vy)*numpy.abs(vy)**(a2))
+        _tmp64 = _tmp106*vy
         _tmp65 = _tmp46*omega + _tmp64*d2
         _tmp66 = _tmp55*_tmp65
         _tmp67 = _tmp63*_tmp66
