@@ -173,11 +173,19 @@ def check_stop_after_bad_frames(ev, n_bad: int):
 
 def check_link_loss_stop_and_resume(ev):
     """Returns (last packet before the outage, first packet after it), NXT time in ms."""
+    # Times are the sim's own 1 ms ticks, not the host's wall clock, so a loaded machine delays
+    # them but does not stretch them.  The outage is the longest silence (the host is away
+    # 0.5 s); a starved host may leave shorter ones, and every silence longer than the link
+    # timeout must stop the motors within 200 ms as well.
     ps = [int(p[0]) for p in ev["P"]]
-    gaps = [(a, b) for a, b in zip(ps, ps[1:]) if b - a >= 400]
-    assert len(gaps) == 1, gaps
-    t_last, t_back = gaps[0]
+    silences = sorted(((b - a, a, b) for a, b in zip(ps, ps[1:])), reverse=True)
+    assert silences and silences[0][0] >= 400, silences[:3]
+    _, t_last, t_back = silences[0]
     stops = [(int(s[0]), int(s[1])) for s in ev["S"]]
+    for _, a, b in silences[1:]:
+        if b - a > 200:
+            stop = first_stop_after(ev, a)
+            assert stop is not None and stop - a <= 200, (a, b, stop)
     timeout_stops = [t for t, r in stops if r == 2 and t_last < t < t_back]
     assert timeout_stops, stops
     assert timeout_stops[0] - t_last <= 200

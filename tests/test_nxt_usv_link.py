@@ -285,6 +285,7 @@ def test_usv_pose_mode_runs_the_hybrid_setpoint_law(session):
     assert (got_mode == np.where(surge, 0.0, 1.0)).all()   # the on-board switch = the simulation's rule
     # the force phase leaves a slow turn (|z5| > z5_switch): the law (3.26) runs first, then surge
     # mode once the turn has decayed; both laws are checked below
+    print(f"\nhybrid law: {int((~surge).sum())} steps of (3.26), {int(surge.sum())} in surge mode")
     assert (~surge).sum() > 5 and surge.sum() > 5
     assert not surge[0]
     got_in = np.array([[r[3]["f"], r[3]["T_z"]] for r in rows], dtype=np.float32)
@@ -327,6 +328,9 @@ def test_usv_boat_moves_towards_the_setpoint_in_pose_mode(session):
         # decreasing over the phase: every 10th sample no farther than the one before, within 2 mm
         assert all(b <= a + 0.002 for a, b in zip(d[::10], d[10::10])), phase
     assert session["dist"]["pose2"][-1] < session["start_dist"] - 0.1
+    print("\ndistance to the setpoint: start %.3f m, pose 1 %.3f -> %.3f m, pose 2 %.3f -> %.3f m" % (
+        session["start_dist"], d1[0], d1[-1], session["dist"]["pose2"][0], session["dist"]["pose2"][-1])
+          if (d1 := session["dist"]["pose1"]) else "")
     rows = [r for r in _steps(session) if r[4] == "pose" and r[2] == 0]
     assert max(min(r[1]) for r in rows) > 0                 # both propellers forward at some step
     _, surge, _, _, _, _, (_, _, _, status) = _pose_law(session)
