@@ -95,3 +95,27 @@ def test_malformed_controller_file(tmp_path):
     p.write_text(text)
     with pytest.raises(ModelError, match="bogus"):
         load_controller(p)
+
+
+def test_pfl_power_form_keeps_the_power_law_sway_drag():
+    """[transforms.pfl_power]: (3.9)-(3.17) with the sway drag of (3.8), z4dot = -dr spow(z4, a2) - mr z5 z6."""
+    from nhgen.model import load_model
+    from nhgen.symbolic.functions import spow
+    from nhgen.symbolic.pfl import derive_pfl
+    f = derive_pfl(load_model("usv"), "pfl_power")
+    z1, z2, z3, z4, z5, z6 = f.z
+    dr, mr = (next(a for a in f.abbreviations if str(a) == n) for n in ("dr", "mr"))
+    a2 = f.model.parameters["a2"].symbol
+    assert sp.simplify(f.zdot[3] - (-dr * spow(z4, a2) - mr * z5 * z6)) == 0
+    assert sp.simplify(f.zdot[2] - (-z2 * z5 + z4)) == 0
+
+
+def test_setpoint_power_s4_carries_the_drag_residual():
+    """On the power form s4 = s3dot = -mr z5 s2 + dr (z4 - spow(z4, a2)) ((3.24) plus the drag residual)."""
+    from nhgen.symbolic.functions import spow
+    ctl, L = setpoint_law("usv_setpoint_power")
+    z1, z2, z3, z4, z5, z6 = ctl.states
+    dr, mr = (next(a for a in ctl.abbreviations if str(a) == n) for n in ("dr", "mr"))
+    a2 = ctl.model.parameters["a2"].symbol
+    expected = -mr * z5 * ctl.surfaces["s2"] + dr * (z4 - spow(z4, a2))
+    assert sp.simplify(L.surfaces["s4"] - expected) == 0

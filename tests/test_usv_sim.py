@@ -222,3 +222,14 @@ def test_nonfinite_law_output_stops_with_report():
 def test_reach_time_helper():
     t = np.linspace(0, 1, 11)
     assert reach_time(t, np.r_[np.ones(5), np.zeros(6)], 0.5) == pytest.approx(0.5)
+
+
+def test_setpoint_default_plant_is_the_law_model():
+    """usv-setpoint defaults to linear drag, the PFL form (3.9)-(3.17) its law is derived on."""
+    import argparse
+    from nhgen.sim.usv_scenarios import register_scenarios
+    p = argparse.ArgumentParser()
+    register_scenarios(p.add_subparsers())
+    a = p.parse_args(["usv-setpoint", "--case", "1"])
+    assert a.drag == "linear" and a.law is None
+    assert p.parse_args(["usv-track"]).drag == "power"

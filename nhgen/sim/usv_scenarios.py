@@ -39,6 +39,9 @@ CASES = {
     "2": {"start": (1.78, 0.28, 0.0), "setpoint": (1.0, 2.5, math.radians(175.0)), "f_max": 1.8,
           "duration": 20.0},
 }
+#: setpoint laws: name -> (controller file, generated bundle).  "linear" is (3.20)-(3.29) on the
+#: linear-drag PFL form (3.9)-(3.17); "power" the same surfaces on the power-law drag form (3.8).
+SETPOINT_LAWS = {"linear": ("usv_setpoint", "setpoint_smc"), "power": ("usv_setpoint_power", "setpoint_smc_power")}
 REACH_BAND = 1e-3      # a surface counts as reached once |s| stays below this
 CONVERGED_WINDOW = 5.0  # s: a setpoint run has converged if the last 5 s stay inside 2 cm and 2 deg
 TRACK_ENTRY_BAND = 0.05  # m: tracking convergence time = last entry into this band ...
@@ -174,6 +177,9 @@ def register_scenarios(subparsers) -> None:
     p.add_argument("--start", default=None, metavar="X,Y,PSI_DEG", help="custom start pose (at rest)")
     p.add_argument("--setpoint", default=None, metavar="X,Y,PSI_DEG", help="custom setpoint")
     p.add_argument("--f-max", type=positive_float, default=None, metavar="N", help="surge force limit")
+    p.add_argument("--law", choices=tuple(SETPOINT_LAWS), default=None,
+                   help="setpoint law derived on the linear (default) or the power-law drag form (a study: "
+                        "the power form does not converge, docs/usv.md)")
     # default plant: linear drag, the model (3.9)-(3.17) the setpoint law (3.20)-(3.29) is derived on;
     # --drag power is the model-mismatch study (docs/usv.md)
     _common_arguments(p, drag_default="linear")
@@ -251,17 +257,24 @@ class SetpointController:
       and (3.26) only has a small position error left.
     """
 
-    def __init__(self, start, setpoint, f_lim=None, T_lim=None, gains=None, approach=False, dwell=0.0):
+    def __init__(self, start, setpoint, f_lim=None, T_lim=None, gains=None, approach=False, dwell=0.0,
+                 law="linear"):
         from ..symbolic.smc import load_controller
         from ..symbolic.smc_laws import setpoint_function
-        self.ctl = load_controller("usv_setpoint", gains)
+        if law not in SETPOINT_LAWS:
+            raise ArgumentError("--law", f"unknown setpoint law {law!r} ({', '.join(SETPOINT_LAWS)})")
+        path, bundle = SETPOINT_LAWS[law]
+        self.law = law
+        self.ctl = load_controller(path, gains)
         g = self.ctl.gains
         # unsaturated plant: the law still bounds its own surge force at the f_lim gain
         f_lim = g["f_lim"].value if f_lim is None else f_lim
         T_lim = g["T_lim"].value if T_lim is None else T_lim
-        self.fn = setpoint_function()
-        self.fn_surge = setpoint_function(mode="surge")
-        self.mod = generated("setpoint_smc")
+        self.fn = setpoint_function(path)
+        self.fn_surge = setpoint_function(path, mode="surge")
+        self.mod = generated(bundle)
+        self._main_law = getattr(self.mod, self.fn.name)
+        self._surge_law = getattr(self.mod, self.fn_surge.name)
         self.params = _param_vector(self.fn, self.ctl, {"f_lim": f_lim, "T_lim": T_lim})
         self.params_surge = _param_vector(self.fn_surge, self.ctl, {"f_lim": f_lim, "T_lim": T_lim})
         self.z5_switch = g["z5_switch"].value
@@ -332,7 +345,7 @@ class SetpointController:
         # heading error wrapped to (-pi, pi] before it enters z1 (3.11)
         psis = y[2] - wrap_angle(y[2] - sp_[2])
         args = (y, (sp_[0], sp_[1], psis))
-        u, s, piv, status = self.mod.setpoint_law(*args, self.params)
+        u, s, piv, status = self._main_law(*args, self.params)
         want = 0.0 if abs(piv[0]) < self.z5_switch else 1.0
         # minimum dwell time in each mode of the hybrid law, so that noise on a measured
         # omega near z5_switch does not chatter between the two surge solves
@@ -341,9 +354,9 @@ class SetpointController:
         mode = self.mode
         if mode == 0.0:
             # hybrid law: near z5 = 0 the surge input reaches s2 directly (surge mode)
-            u, s, piv, status = self.mod.surge_law(*args, self.params_surge)
+            u, s, piv, status = self._surge_law(*args, self.params_surge)
         if status == 2:
-            law = "surge_law (surge mode)" if mode == 0.0 else "setpoint_law ((3.21), (3.26))"
+            law = f"{self.fn_surge.name} (surge mode)" if mode == 0.0 else f"{self.fn.name} ((3.21), (3.26))"
             raise SimulationError(f"usv-setpoint: {law} returned non-finite values (status 2) at t = {t:.3f} s; "
                                   f"surfaces s1..s4 = {np.asarray(s).tolist()}, z5 = {piv[0]}; measured state "
                                   f"{format_state(y, STATE_NAMES)}")
@@ -355,13 +368,18 @@ class SetpointController:
 
 def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.0, duration=None, drag="linear",
                  mismatch=None, measure="state", pose_noise_=(0.002, 0.01), noise_seed=0, velocity_filter=0.05,
-                 gains=None, f_max=None, progress=True, approach=None):
+                 gains=None, f_max=None, progress=True, approach=None, law=None):
     from ..symbolic.smc import load_controller
     setup = setpoint_setup(case, start, setpoint, duration, f_max)
+    # default law: (3.20)-(3.29) on the linear-drag PFL form; "power" (derived on the power-law form) does
+    # not converge on either plant (docs/usv.md, open problems)
+    law = "linear" if law is None else law
+    if law not in SETPOINT_LAWS:
+        raise ArgumentError("--law", f"unknown setpoint law {law!r} ({', '.join(SETPOINT_LAWS)})")
     if saturate:
         # slower heading and (3.26) gains under the propeller limits ([hybrid.saturated_gains]);
         # --gain still overrides them
-        gains = {**load_controller("usv_setpoint").hybrid.get("saturated_gains", {}), **(gains or {})}
+        gains = {**load_controller(SETPOINT_LAWS[law][0]).hybrid.get("saturated_gains", {}), **(gains or {})}
         if duration is None:
             setup.duration = max(setup.duration, 40.0)
     args = argparse.Namespace(mismatch=mismatch, drag=drag, saturate=saturate, f_max=setup.f_max,
@@ -375,7 +393,8 @@ def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.
     lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (None, None)
     ctl = SetpointController(setup.start, setup.setpoint, lim_f, lim_T, gains,
                              approach=saturate if approach is None else approach,
-                             dwell=load_controller("usv_setpoint").hybrid.get("dwell", 0.0) if measure == "pose" else 0.0)
+                             dwell=load_controller(SETPOINT_LAWS[law][0]).hybrid.get("dwell", 0.0) if measure == "pose" else 0.0,
+                             law=law)
     x0 = np.array([*setup.start, 0.0, 0.0, 0.0])
     res = run_zoh(plant.rhs, ctl, x0, setup.duration, dt, measure=meas, actuator=plant.actuator,
                   state_names=STATE_NAMES, label=setup.label, progress=progress)
@@ -403,7 +422,7 @@ def setpoint_report(setup, ctl, plant, res: SimResult) -> dict:
     return {
         "scenario": setup.label, "start": list(setup.start), "setpoint": list(setup.setpoint),
         "saturate": plant.saturate, "f_max": plant.f_max if plant.saturate else None,
-        "T_max": plant.T_max if plant.saturate else None, "drag": plant.drag,
+        "T_max": plant.T_max if plant.saturate else None, "drag": plant.drag, "law": ctl.law,
         "rate_hz": 1.0 / (t[1] - t[0]), "duration": float(t[-1]),
         "tau1": tau1, "tau2": tau2, "reach_band": REACH_BAND, "tau1_first_pass": tau1_first, "main_start": t0,
         "tau1_analytic": t0 + s1_0 ** (1 - gam) / (beta * (1 - gam)),
@@ -460,7 +479,7 @@ def cmd_setpoint(args) -> int:
     _, _, _, res, report = run_setpoint(args.case, args.start, args.setpoint, args.saturate, args.rate,
                                         args.duration, args.drag, args.mismatch, args.measure, args.pose_noise,
                                         args.noise_seed, args.velocity_filter, _parse_gains(args.gain),
-                                        args.f_max, progress=not args.quiet)
+                                        args.f_max, progress=not args.quiet, law=args.law)
     if args.json:
         write_json_result(args.json, report)
     if args.plot:

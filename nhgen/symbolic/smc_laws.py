@@ -2,6 +2,9 @@
 
 * ``usv/setpoint_smc``  (3.20)-(3.29) from ``models/controllers/usv_setpoint.toml``,
   derived on the PFL form (:func:`nhgen.symbolic.pfl.derive_pfl`).
+* ``usv/setpoint_smc_power``  the same surfaces and reaching laws from
+  ``models/controllers/usv_setpoint_power.toml``, derived on the power-law drag
+  form ``[transforms.pfl_power]`` ((3.9)-(3.17) with the drag of (3.8)).
 * ``usv/tracking_smc``  (3.33)-(3.56) from ``models/controllers/usv_tracking.toml``,
   derived on the model itself (power-law drag).
 
@@ -66,6 +69,11 @@ def setpoint_function(path: str = "usv_setpoint", mode: str | None = None) -> Fu
     inputs = [phys(L.physical[f]), phys(L.physical[T])]
     surf_names = ["s1", "s2", "s3", "s4"]
     main = setpoint_law(path)[1]
+    # function names carry the controller's suffix (setpoint_smc_power -> _power): the per-model
+    # C amalgamation holds every bundle, so the names must differ between bundles
+    suffix = ctl.name[len("setpoint_smc"):] if ctl.name.startswith("setpoint_smc") else f"_{ctl.name}"
+    drag = (" on the power-law drag form (3.8) (s4 = s3dot carries dr (z4 - spow(z4, a2)))"
+            if ctl.model.variant == "power" else "")
     surfaces = [phys(main.surfaces[n]) for n in surf_names]
     z5 = phys(ctl.states[4])
     outs = [*inputs, *surfaces, z5]
@@ -76,11 +84,12 @@ def setpoint_function(path: str = "usv_setpoint", mode: str | None = None) -> Fu
     xs, ys, psis = ctl.reference
     ranges.update({xs: (-2.5, 2.5), ys: (-2.5, 2.5), psis: (-3.1, 3.1),
                    m.symbol("omega"): (0.05, 1.5)})           # away from the guarded z5 = 0
-    name, what = (("setpoint_law", "USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) "
-                   "and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)")
+    name, what = (("setpoint_law" + suffix, "USV setpoint sliding-mode law (3.20)-(3.29)" + drag + ": finite-time "
+                   "reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by "
+                   "guard(z5, eps_z5)")
                   if mode is None else
-                  ("surge_law", "USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and "
-                   "s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)"))
+                  ("surge_law" + suffix, "USV setpoint law" + drag + ", surge mode of the hybrid law near z5 = 0: "
+                   "(3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)"))
     return FunctionSpec(
         name, (state, setp, _params_argument(m, ctl, outs)),
         (Output("input", tuple(inputs), ("f", "T"),
@@ -136,6 +145,13 @@ def tracking_function(path: str = "usv_tracking") -> FunctionSpec:
 def usv_setpoint_smc() -> Bundle:
     return Bundle("usv", "setpoint_smc", (setpoint_function(), setpoint_function(mode="surge")),
                   "USV setpoint sliding-mode control, Section 3.3")
+
+
+@law("usv", "setpoint_smc_power")
+def usv_setpoint_smc_power() -> Bundle:
+    path = "usv_setpoint_power"
+    return Bundle("usv", "setpoint_smc_power", (setpoint_function(path), setpoint_function(path, mode="surge")),
+                  "USV setpoint sliding-mode control, Section 3.3, derived on the power-law drag form (3.8)")
 
 
 @law("usv", "tracking_smc")
