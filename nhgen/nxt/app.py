@@ -501,8 +501,9 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         # the main one while |pivot| < z5_switch, with a minimum dwell time in each mode.  The
         # threshold is a gain of the controller file and the dwell its [hybrid] table's, read here.
         for k in hy:
-            if k not in ("controller", "main", "surge", "pivot", "mode_var"):
-                raise ModelError(file, f"hybrid.{k}", "unknown key (allowed: controller, main, surge, pivot, mode_var)")
+            if k not in ("controller", "main", "surge", "pivot", "mode_var", "heading"):
+                raise ModelError(file, f"hybrid.{k}", "unknown key (allowed: controller, main, surge, pivot, "
+                                 "mode_var, heading)")
         cname = _req(hy, "controller", str, file, "hybrid.")
         try:
             ctl = _controller(cname)
@@ -518,8 +519,11 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         if main_c.outputs != surge_c.outputs or main_c.modes != surge_c.modes:
             raise ModelError(file, "hybrid", "the main and surge calls need the same outputs and modes")
         _vars([_req(hy, "pivot", str, file, "hybrid."), _req(hy, "mode_var", str, file, "hybrid.")], "hybrid")
+        heading = hy.get("heading")
+        if heading is not None and (len(_vars(heading, "hybrid.heading")) != 2):
+            raise ModelError(file, "hybrid.heading", "expected [heading, setpoint heading]")
         hybrid = {"controller": cname, "main": main_c.name, "surge": surge_c.name, "pivot": hy["pivot"],
-                  "mode_var": hy["mode_var"], "switch": float(ctl.gains["z5_switch"].value),
+                  "mode_var": hy["mode_var"], "heading": heading, "switch": float(ctl.gains["z5_switch"].value),
                   "dwell": float(ctl.hybrid["dwell"])}
         if not hybrid["dwell"] >= 0.0 or not hybrid["switch"] > 0.0:
             raise ModelError(file, "hybrid.controller", f"{cname}: z5_switch must be > 0 and dwell >= 0")
