@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import subprocess
@@ -320,3 +321,32 @@ def test_failed_build_preconditions_write_nothing(tmp_path, monkeypatch, capsys)
 def test_link_numeric_options_are_validated(capsys, argv, words):
     err = _err(capsys, ["link", "--port", "/dev/nhgen-no-such-port", "--app", str(FIX_APPS / "robot.toml"), *argv])
     assert words in err and "cannot open" not in err
+
+
+def test_onboard_heading_wrap_matches_the_simulation(tmp_path):
+    """nh_wrap_pi of the USV app (the setpoint heading brought within pi of the heading, as
+    nhgen/sim/usv_scenarios.py does before z1 (3.11)), compiled for the host."""
+    import re
+    import shutil
+    import numpy as np
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.fail("no host C compiler")
+    src = render_app(load_app("usv"))["nh_app.c"]
+    fin = re.search(r"static int nh_finite\(float x\)\n\{.*?\n\}\n", src, re.S).group(0)
+    wrap = re.search(r"static float nh_wrap_pi\(float a\)\n\{.*?\n\}\n", src, re.S).group(0)
+    vals = [0.0, 1.0, -1.0, 3.0, -3.0, 3.2, -3.2, 6.0, -6.0, 6.3, -6.3, 10.0, -10.0, 20.0, -25.0, 100.0]
+    c = tmp_path / "w.c"
+    c.write_text("#include <stdio.h>\n#define NH_PI_F 0x1.921fb6p+1F\n" + fin + wrap +
+                 "int main(void) { static const float v[] = {" + ", ".join(f"{x!r}F" for x in vals) + "};\n"
+                 "unsigned i; for (i = 0; i < sizeof v / sizeof v[0]; i++) printf(\"%.9g\\n\", (double)nh_wrap_pi(v[i]));"
+                 " return 0; }\n")
+    exe = tmp_path / "w"
+    subprocess.run([cc, "-std=gnu99", "-O2", "-Wall", "-Werror", "-o", str(exe), str(c)], check=True)
+    got = [float(x) for x in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()]
+    for x, w in zip(vals, got):
+        assert -math.pi - 1e-6 <= w <= math.pi + 1e-6, (x, w)
+        k = round((x - w) / (2 * math.pi))
+        assert abs(x - w - 2 * math.pi * k) < 1e-5, (x, w)        # the same angle
+        ref = float(np.mod(x + np.pi, 2 * np.pi) - np.pi)         # nhgen.sim.common.wrap_angle
+        assert abs(abs(w - ref) % (2 * math.pi)) < 1e-5 or abs(abs(w - ref) - 2 * math.pi) < 1e-5
