@@ -4,7 +4,8 @@ Both run the generated control laws (``generated/usv/numpy/setpoint_smc.py``,
 ``tracking_smc.py``) at a fixed sample rate with zero-order hold on the full
 nonlinear plant (:mod:`nhgen.sim.usv`), using :func:`nhgen.sim.common.run_zoh`.
 
-* ``usv-setpoint --case 1|2`` -- Section 3.3.5, Figs. 3.3-3.10.
+* ``usv-setpoint --case 1|2`` -- Section 3.3.5, Figs. 3.3-3.10; ``--law power`` runs the same
+  surfaces derived on the power-law drag form (``usv/setpoint_smc_power``, a study).
 * ``usv-track --target line|circle`` -- Section 3.4, Figs. 3.11-3.12.
 
 Options common to both: ``--saturate`` (propeller limits in the plant *and*
