@@ -29,3 +29,19 @@ def require_tool(name: str) -> None:
 @pytest.fixture
 def tool():
     return require_tool
+
+
+@pytest.fixture(scope="session")
+def toy_root(tmp_path_factory):
+    """The sample bundle (every special function) rendered with the shared C headers, in a temp tree."""
+    from nhgen.codegen.render import common_files, render_bundle
+    from nhgen.codegen.sample import sample_bundle
+
+    root = tmp_path_factory.mktemp("sample_bundle")
+    files = dict(render_bundle(sample_bundle()).files)
+    files.update(common_files())
+    for rel, text in files.items():
+        p = root / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    return root

@@ -9,24 +9,12 @@ import numpy as np
 import pytest
 
 from conftest import require_tool
-from nhgen.codegen.render import common_files, render_bundle
 from nhgen.codegen.sample import sample_bundle
 from nhgen.verify import arm
 from nhgen.verify.compare import build_c, format_report, verify_bundle
 
 pytestmark = pytest.mark.arm
 
-
-@pytest.fixture(scope="module")
-def toy_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("gen_arm")
-    files = dict(render_bundle(sample_bundle()).files)
-    files.update(common_files())
-    for rel, text in files.items():
-        p = root / rel
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(text)
-    return root
 
 
 def test_qemu_armv4t_bit_exact(toy_root):

@@ -16,17 +16,6 @@ from nhgen.verify.compare import eval_batch, eval_casadi, eval_scalar, format_re
 NOM = [2.0, 0.5, 0.6, 1.5]
 
 
-@pytest.fixture(scope="module")
-def toy_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("gen")
-    files = dict(render_bundle(sample_bundle()).files)
-    files.update(common_files())
-    for rel, text in files.items():
-        p = root / rel
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(text)
-    return root
-
 
 def test_toy_bundle_all_backends_1000_points(toy_root):
     require_tool("gcc")
