@@ -9,7 +9,7 @@ import pytest
 from conftest import require_tool
 from nhgen import GENERATED_DIR
 from nhgen.codegen import load_casadi, load_mirror, load_numpy
-from nhgen.codegen.render import common_files, render_bundle
+from nhgen.codegen.render import render_bundle
 from nhgen.codegen.sample import sample_bundle
 from nhgen.verify.compare import eval_batch, eval_casadi, eval_scalar, format_report, run_c, build_c, verify_bundle
 
