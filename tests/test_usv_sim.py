@@ -233,3 +233,117 @@ def test_setpoint_default_plant_is_the_law_model():
     a = p.parse_args(["usv-setpoint", "--case", "1"])
     assert a.drag == "linear" and a.law is None
     assert p.parse_args(["usv-track"]).drag == "power"
+
+
+# ----------------------------------------------------------------------------- tracking surfaces (3.38), (3.52)
+_LAYERS = {"s1": ("Phi1", "eta1", "k1", "m11"), "s2": ("Phi2", "eta2", "k2", "m22*m33")}
+
+
+def _scale(ctl, text):
+    P = {k: p.value for k, p in ctl.model.parameters.items()}
+    return P["m11"] if text == "m11" else P["m22"] * P["m33"]
+
+
+def _check_boundary_layer(ctl, res, name, margin=1.1):
+    """Once |s| <= Phi it stays inside margin * Phi for the rest of the run (the reaching
+    condition s sdot <= -eta |s| outside the layer, (3.41), (3.54)).  The margin covers the
+    zero-order hold: the input of a sample is computed at its start."""
+    Phi = ctl.ctl.gains[_LAYERS[name][0]].value
+    a = np.abs(res.info[name])
+    inside = np.flatnonzero(a <= Phi)
+    assert inside.size, f"{name} never enters its boundary layer"
+    assert np.max(a[inside[0]:]) <= margin * Phi
+    return inside[0]
+
+
+def test_tracking_surfaces_stay_in_their_layers(track_run):
+    """Started on the surfaces (s1 = s2 = 0 at t = 0), both stay in their boundary layers."""
+    _, (ctl, _, res, _) = track_run
+    for name in ("s1", "s2"):
+        assert _check_boundary_layer(ctl, res, name) == 0
+
+
+@pytest.mark.parametrize("name,psi_deg", [("s1", 30.0), ("s2", 90.0)])
+def test_tracking_surfaces_obey_their_reaching_laws(name, psi_deg):
+    """Outside the layer, scale * sdot = -k sat(s/Phi) ((3.38) with scale m11, (3.52) with m22 m33),
+    and k = beta (H + scale eta) + (beta - 1)|h| >= scale eta (3.42), (3.55), so d|s|/dt <= -eta on the
+    nominal plant.  Zero initial integrals and a start on the target (speed 0.1 m/s) put s1 (heading
+    along the line) or s2 (heading across it) outside its layer; b stays clear of its guard.
+
+    ZOH tolerance: the input is held over a sample and the integrals are integrated by forward
+    Euler in the controller, so the per-sample rate differs from the continuous one by O(dt).  At
+    100 Hz the measured difference from -k/scale is at most 0.9e-3 (s1, first samples: 1.7 % of
+    eta1) and 4.9e-3 (s2: 4.8 % of k2/scale).  The tolerances are 5 % of eta for the rate bound and
+    10 % of k/scale for the law itself; the law's own margin over eta is only 1-2 % for s1, so a
+    reaching rate of eta/scale, or a k without the scale * eta term, fails."""
+    ctl, _, res, rep = run_track("line", speed=0.1, start=(0.5, 0.6, math.radians(psi_deg)), duration=6.0,
+                                 start_on_surface=False, progress=False)
+    assert rep["guard_samples"] == 0
+    Phi_name, eta_name, k_name, scale_text = _LAYERS[name]
+    Phi, eta = ctl.ctl.gains[Phi_name].value, ctl.ctl.gains[eta_name].value
+    scale = _scale(ctl.ctl, scale_text)
+    t, s = res.t, res.info[name]
+    a = np.abs(s)
+    out = (a[:-1] > Phi) & (a[1:] > Phi)                       # both ends of the sample outside the layer
+    assert abs(s[0]) > 2 * Phi and out.sum() > 50
+    rate = np.diff(a) / np.diff(t)
+    assert np.max(rate[out]) <= -eta + 0.05 * eta              # reaching condition (3.41), (3.54)
+    k = res.info[k_name][:-1][out]
+    assert np.max(np.abs(np.diff(s)[out] / np.diff(t)[out] + np.sign(s[:-1][out]) * k / scale)) <= 0.1 * np.min(k / scale)
+    enter = _check_boundary_layer(ctl, res, name)
+    assert t[enter] < 4.0                                       # entered, and the rest of the run is checked
+
+
+# ----------------------------------------------------------------------------- (3.26): finite-time argument
+def _ft2_field():
+    """The (s3, s4) closed loop of (3.26), default form and the file's gains, from the derivation API."""
+    import sympy as sp
+    from nhgen.symbolic.smc import finite_time_2, load_controller
+    ctl = load_controller("usv_setpoint")
+    r = next(r for r in ctl.reaching if r.surface == "s3")
+    G = {k: ctl.gains[k].value for k in ("beta2", "beta3", "gamma2")}
+    s3, s4 = sp.symbols("s3 s4", real=True)
+    w = finite_time_2(r.args["form"], s3, s4, G["beta2"], G["beta3"], G["gamma2"])
+    w = w.replace(lambda e: e.func.__name__ == "spow", lambda e: sp.sign(e.args[0]) * sp.Abs(e.args[0]) ** e.args[1])
+    fw = sp.lambdify((s3, s4), w, "math")
+    return (lambda t, s: [s[1], fw(s[0], s[1])]), G["gamma2"]
+
+
+def _homogeneous_norm(s, g):
+    return abs(s[0]) ** (1 / (2 - g)) + abs(s[1])
+
+
+def test_3_26_finite_time_from_the_unit_sphere(case1_linear):
+    """Bhat & Bernstein (2005, Th. 7.1): homogeneous of negative degree g - 1 (test_smc) and
+    asymptotically stable implies finite-time stable.  Every sampled point of the homogeneous unit
+    sphere |s3|^(1/(2-g)) + |s4| = 1 enters the sphere of radius 1/2 within T_half; by the scaling
+    s(t) -> (l^(2-g) s3, l s4)(l^(g-1) t), from norm r the radius r/2 is reached within
+    T_half r^(1-g), and the geometric series bounds the settling time by
+    T_half r^(1-g) / (1 - 2^-(1-g)).  The bound is checked against case 1's (s3, s4) at t = 0."""
+    from scipy.integrate import solve_ivp
+    field, g = _ft2_field()
+
+    def reach(s0, radius, t_max=60.0):
+        ev = lambda t, s: _homogeneous_norm(s, g) - radius          # noqa: E731
+        ev.terminal, ev.direction = True, -1
+        sol = solve_ivp(field, (0.0, t_max), s0, events=ev, method="DOP853", rtol=1e-10, atol=1e-13)
+        return sol.t_events[0][0] if sol.t_events[0].size else math.inf
+
+    M = 200
+    times = []
+    for k in range(M):                                   # the sphere's perimeter in (sgn(s3)|s3|^(1/(2-g)), s4)
+        q, r = divmod(4.0 * k / M, 1.0)
+        a, c = ((r, 1 - r), (1 - r, -r), (-r, -(1 - r)), (-(1 - r), r))[int(q)]
+        s0 = [math.copysign(abs(a) ** (2 - g), a), c]
+        assert _homogeneous_norm(s0, g) == pytest.approx(1.0, abs=1e-12)
+        times.append(reach(s0, 0.5))
+    T_half = max(times)
+    assert math.isfinite(T_half) and T_half < 2.0                 # measured 1.714 s (docs/usv.md)
+    _, _, _, res, _ = case1_linear
+    s0 = [res.info["s3"][0], res.info["s4"][0]]                   # s3 = dr z3 = -9.32, s4 = -mr z5 s2 = 0 at rest
+    r0 = _homogeneous_norm(s0, g)
+    bound = T_half * r0 ** (1 - g) / (1 - 2 ** -(1 - g))
+    eps = 1e-6 * r0                                               # reach eps, plus the bound of the rest from eps
+    t_reach = reach(s0, eps) + T_half * eps ** (1 - g) / (1 - 2 ** -(1 - g))
+    assert t_reach <= bound                                      # measured 5.84 s against 12.3 s
+    assert t_reach > 0.3 * bound                                  # the bound is not vacuous
