@@ -68,8 +68,19 @@ def test_setpoint_s1_law_is_3_21():
     u1 = ctl.inputs[0]
     lam, beta1, gamma1 = (ctl.gains[k].symbol for k in ("lam", "beta1", "gamma1"))
     s1 = lam * z1 + z5
-    from nhgen.symbolic.functions import spow
-    assert sp.simplify(unguard(L.raw_inputs[u1]) - (-beta1 * spow(s1, gamma1) - lam * z5)) == 0
+    from nhgen.symbolic.smc import capped_spow
+    Ts = ctl.gains["Ts"].symbol
+    law = unguard(L.raw_inputs[u1])
+    # (3.21) with its slope capped at the sample time: u1 = -beta1 capped_spow(s1, gamma1, beta1 Ts) - lam z5
+    assert sp.simplify(law - (-beta1 * capped_spow(s1, gamma1, beta1 * Ts) - lam * z5)) == 0
+    gains = {lam: 1, beta1: 1, gamma1: sp.Rational(1, 2), Ts: sp.Rational(1, 100)}
+    # where |s1|^(1-gamma1) >= beta1 Ts it is (3.21) itself ...
+    at = {z1: sp.Rational(1, 2), z5: sp.Rational(1, 10)}             # s1 = 0.6
+    s1v = float(s1.subs(gains).subs(at))
+    assert abs(float(law.subs(gains).subs(at)) - (-np.sign(s1v) * abs(s1v) ** 0.5 - 0.1)) < 1e-12
+    # ... and below it the law reaches s1 = 0 in one sample: s1dot = -s1/Ts
+    at = {z1: sp.Rational(1, 10 ** 5), z5: 0}                            # s1 = 1e-5
+    assert abs(float(law.subs(gains).subs(at)) - (-1e-5 / 0.01)) < 1e-12
     # s4 = s3dot = -mr z5 s2 (3.24)
     mr = [a for a in ctl.abbreviations if str(a) == "mr"][0]
     assert sp.simplify(L.surfaces["s4"] + mr * z5 * ctl.surfaces["s2"]) == 0

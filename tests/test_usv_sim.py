@@ -54,9 +54,14 @@ def test_s3_s4_pair_obeys_its_reaching_law(case1_linear):
     k = (t > 1.0) & (t < 3.0) & (mode > 0.5)
     assert k.sum() > 50
     assert np.max(np.abs(ds3[k] - s4[k])) < 0.05 * np.max(np.abs(s4[k])) + 1e-3
-    g = 0.5
+    g, a, Ts = 0.5, 0.5 / 1.5, 0.01          # thesis gains, 100 Hz
     phi = s3 + np.sign(s4) * np.abs(s4) ** (2 - g) / (2 - g)
-    w = -2.0 * np.sign(phi) * np.abs(phi) ** (g / (2 - g)) - 1.1 * np.sign(s4) * np.abs(s4) ** g
+
+    def capped(q, p, c):  # sgn(q)|q|^p where |q|^(1-p) >= c, the line q/c below (slope cap at the sample time)
+        return np.sign(q) * np.abs(q) ** p * np.minimum(np.abs(q) ** (1 - p) / c, 1.0)
+
+    rho = np.abs(s4) ** (1 - g)
+    w = -2.0 * capped(phi, a, 2.0 * Ts * (16 * Ts + 2 * rho)) - 1.1 * capped(s4, g, 2 * 1.1 * Ts)
     ds4 = np.gradient(s4, t)
     kk = k & (np.abs(s4) > 0.05)
     # a percentile bound over the samples, not a median: a systematic deviation on a quarter of them fails

@@ -244,13 +244,18 @@ def _controller_cached(path: str, mtime: int):
     return load_controller(path)
 
 
-def _derived_value(text: str, model, raw: dict, file: Path, key: str) -> float:
+def _derived_value(text: str, model, raw: dict, file: Path, key: str, period_ms: int | None = None) -> float:
     """An app value derived from the model file at deploy time:
     ``limits.NAME`` is a limit of the model; ``thrust_table`` is the symmetric
     surge force both propellers can give in either direction, 2 min(max thrust,
     -min thrust) of the model's [actuators.thrust_table] (reverse thrust is the
     smaller one), so that the law's force limit never asks for more than the
-    table can give (docs/nxt.md)."""
+    table can give (docs/nxt.md); ``period`` is the app's control period in
+    seconds (the sample time ``Ts`` of the sampled finite-time law (3.26))."""
+    if text == "period":
+        if period_ms is None:
+            raise ModelError(file, key, "'period' needs the app's period_ms")
+        return period_ms / 1000.0
     if model is None:
         raise ModelError(file, key, f"{text!r} needs the block's model")
     if text.startswith("limits."):
@@ -263,7 +268,7 @@ def _derived_value(text: str, model, raw: dict, file: Path, key: str) -> float:
         if not t:
             raise ModelError(file, key, f"models/{model.name}.toml declares no [actuators.thrust_table]")
         return 2.0 * min(max(t["thrust"]), -min(t["thrust"]))
-    raise ModelError(file, key, f"{text!r}: expected a number, 'limits.NAME' or 'thrust_table'")
+    raise ModelError(file, key, f"{text!r}: expected a number, 'limits.NAME', 'thrust_table' or 'period'")
 
 
 def display_path(p: Path) -> str:
@@ -352,7 +357,7 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         for f, v in vals.items():
             _ident(f, file, f"params.{var}.values.{f}")
             if isinstance(v, str):
-                v = _derived_value(v, model, raw, file, f"params.{var}.values.{f}")
+                v = _derived_value(v, model, raw, file, f"params.{var}.values.{f}", per)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
                 raise ModelError(file, f"params.{var}.values.{f}", "must be a finite number")
             available[f], origin[f] = float(v), "app"

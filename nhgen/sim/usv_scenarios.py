@@ -392,6 +392,9 @@ def run_setpoint(case=None, start=None, setpoint=None, saturate=False, rate=100.
     # the law's surge bound: the plant limit with --saturate (case 2: its own 1.8 N), else the f_lim gain.
     # Case 2's 1.8 N as the law limit without --saturate does not converge with the thesis gains (docs/usv.md).
     lim_f, lim_T = (plant.f_max, plant.T_max) if saturate else (None, None)
+    if "Ts" in load_controller(SETPOINT_LAWS[law][0]).gains:
+        # the sample time of the sampled finite-time law (3.26) is the control period; --gain Ts=... wins
+        gains = {"Ts": dt, **(gains or {})}
     ctl = SetpointController(setup.start, setup.setpoint, lim_f, lim_T, gains,
                              approach=saturate if approach is None else approach,
                              dwell=load_controller(SETPOINT_LAWS[law][0]).hybrid.get("dwell", 0.0) if measure == "pose" else 0.0,

@@ -26,7 +26,7 @@ class sat(sp.Function):
 
     @classmethod
     def eval(cls, z):
-        if z.is_Number:
+        if z.is_number and z.is_extended_real:   # numeric constants, sqrt(15) included
             return sp.Max(-1, sp.Min(1, z))
         return None
 

@@ -14,8 +14,13 @@ declares, as data:
   the model, which must be input-free);
 * **surfaces** ``s_i(x)`` and one **reaching law** per actuated surface:
 
-  ``power``          ``sdot = -beta sgn(s)|s|^gamma``                   (3.21)-(3.22)
-  ``finite_time_2``  ``sddot = w(s, sdot)``, Bhat-Bernstein finite-time (3.26)
+  ``power``          ``sdot = -beta sgn(s)|s|^gamma``                   (3.21)-(3.22);
+                     with the optional sample time ``Ts``: (3.21) where
+                     ``|s|^(1-gamma) >= beta Ts`` and ``-s/Ts`` below it
+  ``finite_time_2``  ``sddot = w(s, sdot)``, Bhat-Bernstein finite-time (3.26);
+                     with the optional sample time ``Ts`` each fractional
+                     power of ``w`` has its slope capped near the origin so
+                     that the sampled loop does not alternate
   ``boundary_layer`` ``scale sdot = -k sat(s/Phi)`` with ``k`` given or
                      ``"auto"``: derived from the parameter bounds
                      (3.42), (3.55)-(3.56)
@@ -59,8 +64,8 @@ CONTROLLER_KEYS = {"name", "model", "variant", "system", "source", "description"
 GAIN_KEYS = {"value", "interval", "unit", "description"}
 SOLVE_KEYS = {"inputs", "singular", "limits"}
 LAWS = {
-    "power": {"beta", "gamma"},
-    "finite_time_2": {"form", "beta_phi", "beta_rate", "gamma", "derivative"},
+    "power": {"beta", "gamma", "Ts"},
+    "finite_time_2": {"form", "beta_phi", "beta_rate", "gamma", "derivative", "Ts"},
     "boundary_layer": {"k", "phi", "scale", "eta"},
 }
 FORMS_2 = ("homogeneous", "bhat_bernstein", "bhat_bernstein_scaled")
@@ -409,6 +414,8 @@ def _validate_law(ctl, sname, kind, args, file, key):
         g = _gain_value(ctl, need("gamma"))
         if g is not None and not 0 <= g < 1:
             raise ModelError(file, f"{key}.gamma", f"gamma = {g:g} is not in [0, 1) (3.21)")
+        if "Ts" in args:
+            positive("Ts")
     elif kind == "finite_time_2":
         form = args.get("form", "homogeneous")
         if form not in FORMS_2:
@@ -418,6 +425,8 @@ def _validate_law(ctl, sname, kind, args, file, key):
         g = _gain_value(ctl, need("gamma"))
         if g is not None and not 0 < g < 1:
             raise ModelError(file, f"{key}.gamma", f"gamma = {g:g} is not in (0, 1) (3.26)")
+        if "Ts" in args:
+            positive("Ts")
     elif kind == "boundary_layer":
         positive("phi")
         if args.get("k", "auto") != "auto":
@@ -449,10 +458,18 @@ def time_derivative(ctl: Controller, expr, file=None, key=None):
     return out
 
 
-def finite_time_2(form, s, sd, beta_phi, beta_rate, gamma):
+def capped_spow(q, p, c):
+    """``sgn(q)|q|^p sat(|q|^(1-p)/c)``, ``0 < p < 1``, ``c > 0``: ``spow(q, p)`` where
+    ``|q|^(1-p) >= c`` and the line ``q/c`` below, so its slope is at most ``1/c``
+    (``d/dq spow(q, p) = p|q|^(p-1)`` is unbounded at 0).  Continuous, odd, and built
+    from ``spow``, ``sat`` and ``Abs`` only, so every backend prints it."""
+    return spow(q, p) * sat(sp.Abs(q) ** (1 - p) / c)
+
+
+def finite_time_2(form, s, sd, beta_phi, beta_rate, gamma, Ts=None):
     """Second-order finite-time reaching law w = sddot for the pair (s, sdot) (3.26).
 
-    ``homogeneous`` (the default; Bhat & Bernstein, SIAM J. Control Optim. 2000,
+    ``homogeneous`` (Bhat & Bernstein, SIAM J. Control Optim. 2000,
     and Hong et al.): ``w = -beta_phi sgn(s)|s|^(gamma/(2-gamma)) - beta_rate
     sgn(sdot)|sdot|^gamma``.  Globally finite-time stable for *every*
     ``beta_phi, beta_rate > 0`` and ``0 < gamma < 1``: the Lyapunov function
@@ -463,17 +480,44 @@ def finite_time_2(form, s, sd, beta_phi, beta_rate, gamma):
     ``bhat_bernstein`` (IEEE TAC 1998): ``phi = s + sgn(sdot)|sdot|^(2-gamma)/(2-gamma)``,
     ``w = -beta_phi sgn(phi)|phi|^(gamma/(2-gamma)) - beta_rate sgn(sdot)|sdot|^gamma``;
     proved finite-time for ``beta_phi = beta_rate = 1``; kept for comparison.
+
+    **Sample time ``Ts``** (a zero-order hold of period ``Ts``).  The slopes
+    ``dw/dsdot = -beta_rate gamma|sdot|^(gamma-1)`` and ``dw/dphi = -beta_phi a|phi|^(a-1)``
+    are unbounded at 0, so the sampled loop gain ``Ts|dw/dsdot|`` exceeds 2 near the
+    origin and the held input alternates every sample.  Each fractional power is
+    replaced by :func:`capped_spow`, which is (3.26) where its slope is below the cap
+    and linear with the cap's slope inside:
+
+    1. rate term, cap ``K_r = 1/(2 Ts)``: ``sdot_{k+1} - sdot_k = -Ts K_r sdot_k`` has
+       gain ``1 - Ts K_r = 1/2`` per sample (monotone, no sign change); ``c_r = 2 beta_rate Ts``.
+    2. phi term, cap ``K_phi``.  Near the origin, with both terms linear, the Euler
+       model of ``sddot = w`` is ``z^2 - (2 - Ts K_r) z + 1 - Ts K_r + Ts^2 K_phi`` with
+       ``Ts K_r = 1/2``; its roots are real (no sampled oscillation, double root 3/4)
+       for ``Ts^2 K_phi <= 1/16``.  Along ``phi = 0`` the first-order loop
+       ``phidot = sdot + rho w`` (``rho = dphi/dsdot = |sdot|^(1-gamma)``, over ``beta_rate``
+       for the scaled form, 0 for ``homogeneous``) has gain ``Ts rho K_phi`` per sample,
+       kept ``<= 1/2`` like the rate term.  ``K_phi = 1/(Ts (16 Ts + 2 rho))`` meets both,
+       so ``c_phi = beta_phi Ts (16 Ts + 2 rho)``; and the phi term's share of ``dw/dsdot``,
+       ``rho K_phi <= 1/(2 Ts)``, keeps ``Ts|dw/dsdot| <= 1`` in total.
+
+    Away from the origin (``|sdot|^(1-gamma) >= c_r``, ``|phi|^(1-a) >= c_phi``) the law is
+    (3.26) unchanged; ``Ts -> 0`` recovers it everywhere.
     """
     a = gamma / (2 - gamma)
     if form == "homogeneous":
-        return -beta_phi * spow(s, a) - beta_rate * spow(sd, gamma)
-    if form == "bhat_bernstein_scaled":
+        phi, k_phi, rho = s, beta_phi, sp.Integer(0)
+    elif form == "bhat_bernstein_scaled":
         # the unit-gain 1998 law in the time scale tau = t / T with T = beta_rate^(1/(gamma-2)):
         # phi = s + sgn(sdot)|sdot|^(2-gamma) / (beta_rate (2-gamma)), beta_phi = beta_rate^(2/(2-gamma))
         phi = s + spow(sd, 2 - gamma) / (beta_rate * (2 - gamma))
-        return -beta_rate ** (2 / (2 - gamma)) * spow(phi, a) - beta_rate * spow(sd, gamma)
-    phi = s + spow(sd, 2 - gamma) / (2 - gamma)
-    return -beta_phi * spow(phi, a) - beta_rate * spow(sd, gamma)
+        k_phi, rho = beta_rate ** (2 / (2 - gamma)), sp.Abs(sd) ** (1 - gamma) / beta_rate
+    else:
+        phi = s + spow(sd, 2 - gamma) / (2 - gamma)
+        k_phi, rho = beta_phi, sp.Abs(sd) ** (1 - gamma)
+    if Ts is None:
+        return -k_phi * spow(phi, a) - beta_rate * spow(sd, gamma)
+    return (-k_phi * capped_spow(phi, a, k_phi * Ts * (16 * Ts + 2 * rho))
+            - beta_rate * capped_spow(sd, gamma, 2 * beta_rate * Ts))
 
 
 @dataclass
@@ -532,6 +576,12 @@ def derive_smc(ctl: Controller) -> SMCLaw:
             equations[r.surface] = sd
             if r.law == "power":
                 values[r.surface] = -a["beta"] * spow(s, a["gamma"])          # (3.21)
+                if "Ts" in a:
+                    # sampled (3.21): the slope beta gamma|s|^(gamma-1) is unbounded at s = 0, so with
+                    # a zero-order hold of period Ts the rate overshoots s = 0 once |s|^(1-gamma) < beta Ts
+                    # and the input alternates (in the setpoint law u1 enters the surge solve (3.26)
+                    # through -s2 u1/z5).  capped_spow keeps (3.21) above that and sdot = -s/Ts below.
+                    values[r.surface] = -a["beta"] * capped_spow(s, a["gamma"], a["beta"] * a["Ts"])
             else:
                 values[r.surface] = None                                     # robust: below
         else:
@@ -546,7 +596,8 @@ def derive_smc(ctl: Controller) -> SMCLaw:
                 raise ModelError(file, r.key, f"d2{r.surface}/dt2 contains no input: relative degree > 2")
             equations[r.surface] = sdd
             values[r.surface] = finite_time_2(a.get("form", "homogeneous"), s, sd,
-                                              a["beta_phi"], a["beta_rate"], a["gamma"])   # (3.26)
+                                              a["beta_phi"], a["beta_rate"], a["gamma"],
+                                              a.get("Ts"))                                  # (3.26)
 
     # Triangular order: repeatedly pick an equation with exactly one unsolved input.
     affine = {n: _affine(e, inputs, file, f"reaching.{n}") for n, e in equations.items()}

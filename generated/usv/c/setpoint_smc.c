@@ -14,7 +14,7 @@
 #include "setpoint_smc.h"
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
- * Total ops: 79
+ * Total ops: 110
  */
 int nh_usv_setpoint_law(
     const float state[6],
@@ -48,6 +48,7 @@ int nh_usv_setpoint_law(
     const float gamma2 = params->gamma2;
     const float eps_z5 = params->eps_z5;
     const float f_lim = params->f_lim;
+    const float Ts = params->Ts;
     const float T_lim = params->T_lim;
     const float _tmp0 = nh_sinf(psi);
     const float _tmp1 = x - xs;
@@ -57,34 +58,41 @@ int nh_usv_setpoint_law(
     const float _tmp5 = _tmp0*_tmp1 - _tmp4;
     const float _tmp6 = -_tmp5;
     const float _tmp7 = (1.0F/m22);
-    const float _tmp8 = _tmp7*omega;
+    const float _tmp8 = _tmp7*d2;
     const float _tmp9 = m11*vx;
     const float _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2);
     const float _tmp11 = _tmp10 + _tmp9;
-    const float _tmp12 = -_tmp11*_tmp8;
-    const float _tmp13 = _tmp7*d2;
-    const float _tmp14 = 2.0F - gamma2;
-    const float _tmp15 = (1.0F/_tmp14);
-    const float _tmp16 = d3*omega;
-    const float _tmp17 = _tmp9*vy;
-    const float _tmp18 = m22*vx*vy;
-    const float _tmp19 = lam*(psi - psis) + omega;
-    const float _tmp20 = nh_satf((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*nh_spowf(_tmp19, gamma1) + lam*omega))/T_lim);
+    const float _tmp12 = _tmp11*omega;
+    const float _tmp13 = -_tmp12*_tmp7;
+    const float _tmp14 = nh_powf(_tmp7*nh_fabsf(_tmp12), 1.0F - gamma2);
+    const float _tmp15 = (1.0F/Ts);
+    const float _tmp16 = (0.5F)*_tmp15;
+    const float _tmp17 = d3*omega;
+    const float _tmp18 = _tmp9*vy;
+    const float _tmp19 = m22*vx*vy;
+    const float _tmp20 = lam*(psi - psis) + omega;
+    const float _tmp21 = nh_satf((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*nh_satf(_tmp15*nh_powf(nh_fabsf(_tmp20), 1.0F - gamma1)/beta1)*nh_spowf(_tmp20, gamma1) + lam*omega))/T_lim);
+    const float _tmp22 = gamma2 - 2.0F;
+    const float _tmp23 = -_tmp22;
+    const float _tmp24 = (1.0F/_tmp23);
+    const float _tmp25 = nh_spowf(_tmp13, _tmp23);
+    const float _tmp26 = _tmp24*gamma2;
+    const float _tmp27 = _tmp5*_tmp8 - vy;
     const float _g0 = nh_guardf(omega, eps_z5, &status);
-    input[0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*nh_spowf(_tmp13*_tmp6 + _tmp15*nh_spowf(_tmp12, _tmp14) + vy, _tmp15*gamma2) - beta3*nh_spowf(_tmp12, gamma2))/_g0))/f_lim));
-    input[1] = T_lim*nh_satf(_tmp20);
-    surfaces[0] = _tmp19;
+    input[0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*nh_satf(_tmp16*nh_powf(nh_fabsf(_tmp27 + _tmp25/_tmp22), 1.0F - _tmp26)/(beta2*(8.0F*Ts + _tmp14)))*nh_spowf(_tmp24*_tmp25 + _tmp6*_tmp8 + vy, _tmp26) - beta3*nh_satf(_tmp14*_tmp16/beta3)*nh_spowf(_tmp13, gamma2))/_g0))/f_lim));
+    input[1] = T_lim*nh_satf(_tmp21);
+    surfaces[0] = _tmp20;
     surfaces[1] = _tmp10/m11 + vx;
-    surfaces[2] = -_tmp13*_tmp5 + vy;
-    surfaces[3] = _tmp12;
+    surfaces[2] = -_tmp27;
+    surfaces[3] = _tmp13;
     pivot[0] = omega;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
             nh_isfinitef(omega) & nh_isfinitef(xs) & nh_isfinitef(ys) & nh_isfinitef(psis) &
             nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) &
             nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(lam) & nh_isfinitef(beta1) &
             nh_isfinitef(gamma1) & nh_isfinitef(beta2) & nh_isfinitef(beta3) &
-            nh_isfinitef(gamma2) & nh_isfinitef(eps_z5) & nh_isfinitef(f_lim) &
-            nh_isfinitef(T_lim) & nh_isfinitef(input[0]) & nh_isfinitef(input[1]) &
+            nh_isfinitef(gamma2) & nh_isfinitef(eps_z5) & nh_isfinitef(f_lim) & nh_isfinitef(Ts)
+            & nh_isfinitef(T_lim) & nh_isfinitef(input[0]) & nh_isfinitef(input[1]) &
             nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) & nh_isfinitef(surfaces[2]) &
             nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {
         input[0] = 0.0F;

@@ -36,6 +36,7 @@ typedef struct {
     float gamma2;  /* gamma2 */
     float eps_z5;  /* eps_z5 */
     float f_lim;  /* f_lim */
+    float Ts;  /* Ts */
     float T_lim;  /* T_lim */
     float beta_s2;  /* beta_s2 */
 } nh_usv_setpoint_smc_params_t;
@@ -43,7 +44,7 @@ typedef struct {
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega
  *   in  setpoint: xs, ys, psis
- *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim
+ *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim
  *   out input: f, T (safe value 0.0, 0.0)
  *   out surfaces: s1, s2, s3, s4 (safe value 0.0, 0.0, 0.0, 0.0)
  *   out pivot: z5 (safe value 0.0)

@@ -281,7 +281,7 @@ def setpoint_law(state, setpoint, params):
     """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)  (float32 mirror of nh_usv_setpoint_law)"""
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
-    _a2 = _as_arg(params, 15, "params")
+    _a2 = _as_arg(params, 16, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -308,7 +308,8 @@ def setpoint_law(state, setpoint, params):
         gamma2 = _a2[..., 11]
         eps_z5 = _a2[..., 12]
         f_lim = _a2[..., 13]
-        T_lim = _a2[..., 14]
+        Ts = _a2[..., 14]
+        T_lim = _a2[..., 15]
         _tmp0 = nh_sinf(psi)
         _tmp1 = x - xs
         _tmp2 = nh_cosf(psi)
@@ -317,29 +318,36 @@ def setpoint_law(state, setpoint, params):
         _tmp5 = _tmp0*_tmp1 - _tmp4
         _tmp6 = -_tmp5
         _tmp7 = (_h("0x1.0000000000000p+0")/m22)
-        _tmp8 = _tmp7*omega
+        _tmp8 = _tmp7*d2
         _tmp9 = m11*vx
         _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2)
         _tmp11 = _tmp10 + _tmp9
-        _tmp12 = -_tmp11*_tmp8
-        _tmp13 = _tmp7*d2
-        _tmp14 = _h("0x1.0000000000000p+1") - gamma2
-        _tmp15 = (_h("0x1.0000000000000p+0")/_tmp14)
-        _tmp16 = d3*omega
-        _tmp17 = _tmp9*vy
-        _tmp18 = m22*vx*vy
-        _tmp19 = lam*(psi - psis) + omega
-        _tmp20 = nh_satf((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*nh_spowf(_tmp19, gamma1) + lam*omega))/T_lim)
+        _tmp12 = _tmp11*omega
+        _tmp13 = -_tmp12*_tmp7
+        _tmp14 = nh_powf(_tmp7*nh_fabsf(_tmp12), _h("0x1.0000000000000p+0") - gamma2)
+        _tmp15 = (_h("0x1.0000000000000p+0")/Ts)
+        _tmp16 = (_h("0x1.0000000000000p-1"))*_tmp15
+        _tmp17 = d3*omega
+        _tmp18 = _tmp9*vy
+        _tmp19 = m22*vx*vy
+        _tmp20 = lam*(psi - psis) + omega
+        _tmp21 = nh_satf((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*nh_satf(_tmp15*nh_powf(nh_fabsf(_tmp20), _h("0x1.0000000000000p+0") - gamma1)/beta1)*nh_spowf(_tmp20, gamma1) + lam*omega))/T_lim)
+        _tmp22 = gamma2 + _h("-0x1.0000000000000p+1")
+        _tmp23 = -_tmp22
+        _tmp24 = (_h("0x1.0000000000000p+0")/_tmp23)
+        _tmp25 = nh_spowf(_tmp13, _tmp23)
+        _tmp26 = _tmp24*gamma2
+        _tmp27 = _tmp5*_tmp8 - vy
         _g0, _m = nh_guardf(omega, eps_z5)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*nh_spowf(_tmp13*_tmp6 + _tmp15*nh_spowf(_tmp12, _tmp14) + vy, _tmp15*gamma2) - beta3*nh_spowf(_tmp12, gamma2))/_g0))/f_lim))
-        _o0[..., 1] = T_lim*nh_satf(_tmp20)
+        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*nh_satf(_tmp16*nh_powf(nh_fabsf(_tmp27 + _tmp25/_tmp22), _h("0x1.0000000000000p+0") - _tmp26)/(beta2*(_h("0x1.0000000000000p+3")*Ts + _tmp14)))*nh_spowf(_tmp24*_tmp25 + _tmp6*_tmp8 + vy, _tmp26) - beta3*nh_satf(_tmp14*_tmp16/beta3)*nh_spowf(_tmp13, gamma2))/_g0))/f_lim))
+        _o0[..., 1] = T_lim*nh_satf(_tmp21)
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
-        _o1[..., 0] = _tmp19
+        _o1[..., 0] = _tmp20
         _o1[..., 1] = _tmp10/m11 + vx
-        _o1[..., 2] = -_tmp13*_tmp5 + vy
-        _o1[..., 3] = _tmp12
+        _o1[..., 2] = -_tmp27
+        _o1[..., 3] = _tmp13
         _o2 = numpy.empty(lead + (1,), dtype=numpy.float32)
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)

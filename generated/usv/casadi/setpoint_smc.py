@@ -61,16 +61,16 @@ def build_setpoint_law():
 
     input state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     input setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
-    input params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    input params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim) -- model parameters (nominal) and controller gains
     output input: (f, T)
     output surfaces: (s1, s2, s3, s4)
     output pivot: (z5)
     output status
-    Total ops: 79
+    Total ops: 110
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("setpoint", 3)
-    _a2 = ca.SX.sym("params", 15)
+    _a2 = ca.SX.sym("params", 16)
     x = _a0[0]
     y = _a0[1]
     psi = _a0[2]
@@ -94,7 +94,8 @@ def build_setpoint_law():
     gamma2 = _a2[11]
     eps_z5 = _a2[12]
     f_lim = _a2[13]
-    T_lim = _a2[14]
+    Ts = _a2[14]
+    T_lim = _a2[15]
     _singular = 0
     _tmp0 = ca.sin(psi)
     _tmp1 = x - xs
@@ -104,25 +105,32 @@ def build_setpoint_law():
     _tmp5 = _tmp0*_tmp1 - _tmp4
     _tmp6 = -_tmp5
     _tmp7 = (1.0/m22)
-    _tmp8 = _tmp7*omega
+    _tmp8 = _tmp7*d2
     _tmp9 = m11*vx
     _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2)
     _tmp11 = _tmp10 + _tmp9
-    _tmp12 = -_tmp11*_tmp8
-    _tmp13 = _tmp7*d2
-    _tmp14 = 2.0 - gamma2
-    _tmp15 = (1.0/_tmp14)
-    _tmp16 = d3*omega
-    _tmp17 = _tmp9*vy
-    _tmp18 = m22*vx*vy
-    _tmp19 = lam*(psi - psis) + omega
-    _tmp20 = _sat((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*_spow(_tmp19, gamma1) + lam*omega))/T_lim)
+    _tmp12 = _tmp11*omega
+    _tmp13 = -_tmp12*_tmp7
+    _tmp14 = ca.power(_tmp7*ca.fabs(_tmp12), 1.0 - gamma2)
+    _tmp15 = (1.0/Ts)
+    _tmp16 = (0.5)*_tmp15
+    _tmp17 = d3*omega
+    _tmp18 = _tmp9*vy
+    _tmp19 = m22*vx*vy
+    _tmp20 = lam*(psi - psis) + omega
+    _tmp21 = _sat((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*_sat(_tmp15*ca.power(ca.fabs(_tmp20), 1.0 - gamma1)/beta1)*_spow(_tmp20, gamma1) + lam*omega))/T_lim)
+    _tmp22 = gamma2 - 2.0
+    _tmp23 = -_tmp22
+    _tmp24 = (1.0/_tmp23)
+    _tmp25 = _spow(_tmp13, _tmp23)
+    _tmp26 = _tmp24*gamma2
+    _tmp27 = _tmp5*_tmp8 - vy
     _g0 = omega
     _c = ca.fabs(_g0) >= eps_z5  # guard: |d| >= eps
     _g0 = ca.if_else(_c, _g0, ca.if_else(_g0 >= 0.0, eps_z5, -eps_z5))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _o0 = ca.vertcat(f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*_spow(_tmp13*_tmp6 + _tmp15*_spow(_tmp12, _tmp14) + vy, _tmp15*gamma2) - beta3*_spow(_tmp12, gamma2))/_g0))/f_lim)), T_lim*_sat(_tmp20))
-    _o1 = ca.vertcat(_tmp19, _tmp10/m11 + vx, -_tmp13*_tmp5 + vy, _tmp12)
+    _o0 = ca.vertcat(f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*_sat(_tmp16*ca.power(ca.fabs(_tmp27 + _tmp25/_tmp22), 1.0 - _tmp26)/(beta2*(8.0*Ts + _tmp14)))*_spow(_tmp24*_tmp25 + _tmp6*_tmp8 + vy, _tmp26) - beta3*_sat(_tmp14*_tmp16/beta3)*_spow(_tmp13, gamma2))/_g0))/f_lim)), T_lim*_sat(_tmp21))
+    _o1 = ca.vertcat(_tmp20, _tmp10/m11 + vx, -_tmp27, _tmp13)
     _o2 = ca.vertcat(omega)
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))

@@ -51,15 +51,15 @@ def setpoint_law(state, setpoint, params):
 
     state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     setpoint: (xs, ys, psis) -- setpoint xs, ys, psis
-    params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    params: (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim) -- model parameters (nominal) and controller gains
     returns: input (f, T), surfaces (s1, s2, s3, s4), pivot (z5), status
     guard: |omega| >= eps_z5
-    Total ops: 79
+    Total ops: 110
     """
     x, y, psi, vx, vy, omega = state
     xs, ys, psis = setpoint
-    m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim = params
-    if 0.0*x + 0.0*y + 0.0*psi + 0.0*vx + 0.0*vy + 0.0*omega + 0.0*xs + 0.0*ys + 0.0*psis + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*lam + 0.0*beta1 + 0.0*gamma1 + 0.0*beta2 + 0.0*beta3 + 0.0*gamma2 + 0.0*eps_z5 + 0.0*f_lim + 0.0*T_lim != 0.0:
+    m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim = params
+    if 0.0*x + 0.0*y + 0.0*psi + 0.0*vx + 0.0*vy + 0.0*omega + 0.0*xs + 0.0*ys + 0.0*psis + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*lam + 0.0*beta1 + 0.0*gamma1 + 0.0*beta2 + 0.0*beta3 + 0.0*gamma2 + 0.0*eps_z5 + 0.0*f_lim + 0.0*Ts + 0.0*T_lim != 0.0:
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
     status = 0
     try:
@@ -71,29 +71,36 @@ def setpoint_law(state, setpoint, params):
         _tmp5 = _tmp0*_tmp1 - _tmp4
         _tmp6 = -_tmp5
         _tmp7 = (1.0/m22)
-        _tmp8 = _tmp7*omega
+        _tmp8 = _tmp7*d2
         _tmp9 = m11*vx
         _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2)
         _tmp11 = _tmp10 + _tmp9
-        _tmp12 = -_tmp11*_tmp8
-        _tmp13 = _tmp7*d2
-        _tmp14 = 2.0 - gamma2
-        _tmp15 = (1.0/_tmp14)
-        _tmp16 = d3*omega
-        _tmp17 = _tmp9*vy
-        _tmp18 = m22*vx*vy
-        _tmp19 = lam*(psi - psis) + omega
-        _tmp20 = _sat((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*_spow(_tmp19, gamma1) + lam*omega))/T_lim)
+        _tmp12 = _tmp11*omega
+        _tmp13 = -_tmp12*_tmp7
+        _tmp14 = math.pow(_tmp7*abs(_tmp12), 1.0 - gamma2)
+        _tmp15 = (1.0/Ts)
+        _tmp16 = (0.5)*_tmp15
+        _tmp17 = d3*omega
+        _tmp18 = _tmp9*vy
+        _tmp19 = m22*vx*vy
+        _tmp20 = lam*(psi - psis) + omega
+        _tmp21 = _sat((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*_sat(_tmp15*math.pow(abs(_tmp20), 1.0 - gamma1)/beta1)*_spow(_tmp20, gamma1) + lam*omega))/T_lim)
+        _tmp22 = gamma2 - 2.0
+        _tmp23 = -_tmp22
+        _tmp24 = (1.0/_tmp23)
+        _tmp25 = _spow(_tmp13, _tmp23)
+        _tmp26 = _tmp24*gamma2
+        _tmp27 = _tmp5*_tmp8 - vy
         _g0 = omega
         if not (abs(_g0) >= eps_z5):  # guard: |d| < eps
             _g0 = eps_z5 if _g0 >= 0.0 else -eps_z5
             status = 1
-        _o0_0 = f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*_spow(_tmp13*_tmp6 + _tmp15*_spow(_tmp12, _tmp14) + vy, _tmp15*gamma2) - beta3*_spow(_tmp12, gamma2))/_g0))/f_lim))
-        _o0_1 = T_lim*_sat(_tmp20)
-        _o1_0 = _tmp19
+        _o0_0 = f_lim*_sat(_sat((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*_sat(_tmp16*math.pow(abs(_tmp27 + _tmp25/_tmp22), 1.0 - _tmp26)/(beta2*(8.0*Ts + _tmp14)))*_spow(_tmp24*_tmp25 + _tmp6*_tmp8 + vy, _tmp26) - beta3*_sat(_tmp14*_tmp16/beta3)*_spow(_tmp13, gamma2))/_g0))/f_lim))
+        _o0_1 = T_lim*_sat(_tmp21)
+        _o1_0 = _tmp20
         _o1_1 = _tmp10/m11 + vx
-        _o1_2 = -_tmp13*_tmp5 + vy
-        _o1_3 = _tmp12
+        _o1_2 = -_tmp27
+        _o1_3 = _tmp13
         _o2_0 = omega
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)

@@ -68,13 +68,13 @@ def setpoint_law(state, setpoint, params):
 
     state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
-    params: (..., 15) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    params: (..., 16) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim) -- model parameters (nominal) and controller gains
     returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
-    Total ops: 79
+    Total ops: 110
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
-    _a2 = _as_arg(params, 15, "params")
+    _a2 = _as_arg(params, 16, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_setpoint_law_rows, 3, (_a0, _a1, _a2, ), lead[0])
@@ -111,7 +111,8 @@ def _setpoint_law_rows(_a0, _a1, _a2, ):
         gamma2 = _c2[11]
         eps_z5 = _c2[12]
         f_lim = _c2[13]
-        T_lim = _c2[14]
+        Ts = _c2[14]
+        T_lim = _c2[15]
         _tmp0 = numpy.sin(psi)
         _tmp1 = x - xs
         _tmp2 = numpy.cos(psi)
@@ -120,31 +121,38 @@ def _setpoint_law_rows(_a0, _a1, _a2, ):
         _tmp5 = _tmp0*_tmp1 - _tmp4
         _tmp6 = -_tmp5
         _tmp7 = (1.0/m22)
-        _tmp8 = _tmp7*omega
+        _tmp8 = _tmp7*d2
         _tmp9 = m11*vx
         _tmp10 = d2*(_tmp0*_tmp3 + _tmp1*_tmp2)
         _tmp11 = _tmp10 + _tmp9
-        _tmp12 = -_tmp11*_tmp8
-        _tmp13 = _tmp7*d2
-        _tmp14 = 2.0 - gamma2
-        _tmp15 = (1.0/_tmp14)
-        _tmp16 = d3*omega
-        _tmp17 = _tmp9*vy
-        _tmp18 = m22*vx*vy
-        _tmp19 = lam*(psi - psis) + omega
-        _tmp20 = numpy.clip((_tmp16 - _tmp17 + _tmp18 - m33*(beta1*(numpy.sign(_tmp19)*numpy.abs(_tmp19)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0)
+        _tmp12 = _tmp11*omega
+        _tmp13 = -_tmp12*_tmp7
+        _tmp14 = numpy.power(_tmp7*numpy.abs(_tmp12), 1.0 - gamma2)
+        _tmp15 = (1.0/Ts)
+        _tmp16 = (0.5)*_tmp15
+        _tmp17 = d3*omega
+        _tmp18 = _tmp9*vy
+        _tmp19 = m22*vx*vy
+        _tmp20 = lam*(psi - psis) + omega
+        _tmp21 = numpy.clip((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*numpy.clip(_tmp15*numpy.power(numpy.abs(_tmp20), 1.0 - gamma1)/beta1, -1.0, 1.0)*(numpy.sign(_tmp20)*numpy.abs(_tmp20)**(gamma1)) + lam*omega))/T_lim, -1.0, 1.0)
+        _tmp22 = gamma2 - 2.0
+        _tmp23 = -_tmp22
+        _tmp24 = (1.0/_tmp23)
+        _tmp25 = (numpy.sign(_tmp13)*numpy.abs(_tmp13)**(_tmp23))
+        _tmp26 = _tmp24*gamma2
+        _tmp27 = _tmp5*_tmp8 - vy
         _g0 = omega
         _m = ~(numpy.abs(_g0) >= eps_z5)  # guard: |d| < eps
         _g0 = numpy.where(_m, numpy.where(_g0 >= 0.0, eps_z5, -eps_z5), _g0)
         status |= _m
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = f_lim*numpy.clip(numpy.clip((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp20 - _tmp16 + _tmp17 - _tmp18)/m33 + _tmp8*d2*(_tmp6*omega + vx) - beta2*(numpy.sign(_tmp13*_tmp6 + _tmp15*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(_tmp14)) + vy)*numpy.abs(_tmp13*_tmp6 + _tmp15*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(_tmp14)) + vy)**(_tmp15*gamma2)) - beta3*(numpy.sign(_tmp12)*numpy.abs(_tmp12)**(gamma2)))/_g0))/f_lim, -1.0, 1.0), -1.0, 1.0)
-        _o0[..., 1] = T_lim*numpy.clip(_tmp20, -1.0, 1.0)
+        _o0[..., 0] = f_lim*numpy.clip(numpy.clip((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*numpy.clip(_tmp16*numpy.power(numpy.abs(_tmp27 + _tmp25/_tmp22), 1.0 - _tmp26)/(beta2*(8.0*Ts + _tmp14)), -1.0, 1.0)*(numpy.sign(_tmp24*_tmp25 + _tmp6*_tmp8 + vy)*numpy.abs(_tmp24*_tmp25 + _tmp6*_tmp8 + vy)**(_tmp26)) - beta3*numpy.clip(_tmp14*_tmp16/beta3, -1.0, 1.0)*(numpy.sign(_tmp13)*numpy.abs(_tmp13)**(gamma2)))/_g0))/f_lim, -1.0, 1.0), -1.0, 1.0)
+        _o0[..., 1] = T_lim*numpy.clip(_tmp21, -1.0, 1.0)
         _o1 = numpy.empty(lead + (4,))
-        _o1[..., 0] = _tmp19
+        _o1[..., 0] = _tmp20
         _o1[..., 1] = _tmp10/m11 + vx
-        _o1[..., 2] = -_tmp13*_tmp5 + vy
-        _o1[..., 3] = _tmp12
+        _o1[..., 2] = -_tmp27
+        _o1[..., 3] = _tmp13
         _o2 = numpy.empty(lead + (1,))
         _o2[..., 0] = omega
         ok = numpy.ones(lead, dtype=bool)
