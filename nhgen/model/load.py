@@ -15,12 +15,13 @@ from typing import Any, Mapping
 
 import sympy as sp
 
-from .. import MODELS_DIR
+from .. import project as _project
 from ..errors import ModelError
 from .expr import CONSTANTS, FUNCTIONS, parse_expr
 
 TOP_KEYS = {"model", "states", "inputs", "parameters", "limits", "definitions", "equations",
-            "variants", "transforms", "actuators", "checks"}
+            "variants", "transforms", "actuators", "checks",
+            "camera"}   # [camera.leds]: read and validated by nhgen.model.leds
 MODEL_KEYS = {"name", "title", "source", "description", "default_variant"}
 VAR_KEYS = {"unit", "description", "range", "angle"}
 PARAM_KEYS = {"value", "uncertainty", "unit", "source", "description", "positive"}
@@ -286,11 +287,12 @@ def resolve_model_path(name_or_path: str | Path, argument="MODEL") -> Path:
         if not p.exists():
             raise ModelError(p, None, "no such model file")
         return p
-    candidate = MODELS_DIR / f"{s}.toml"
-    if not MODELS_DIR.is_dir():
+    models_dir = _project.current().models
+    candidate = models_dir / f"{s}.toml"
+    if not models_dir.is_dir():
         from ..errors import ArgumentError
-        raise ArgumentError(argument, f"no models directory at {MODELS_DIR}: run nhgen from a checkout "
-                                      "(pip install -e .) or set NHGEN_ROOT to the project root")
+        raise ArgumentError(argument, f"no models directory at {models_dir} (paths.models in "
+                                      f"{_project.current().file})")
     if not candidate.exists():
         known = ", ".join(available_models()) or "none"
         from ..errors import ArgumentError
@@ -299,7 +301,7 @@ def resolve_model_path(name_or_path: str | Path, argument="MODEL") -> Path:
 
 
 def available_models() -> list[str]:
-    return sorted(p.stem for p in MODELS_DIR.glob("*.toml"))
+    return sorted(p.stem for p in _project.current().models.glob("*.toml"))
 
 
 def load_model(name_or_path: str | Path, variant: str | None = "default") -> Model:
