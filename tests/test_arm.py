@@ -10,7 +10,8 @@ import pytest
 
 from conftest import require_tool
 from nhgen.codegen.sample import sample_bundle
-from nhgen.verify import arm
+from nhgen.toolchain import elf, gcc, qemu
+from nhgen.toolchain import unicorn
 from nhgen.verify.compare import build_c, format_report, verify_bundle
 
 pytestmark = pytest.mark.arm
@@ -18,7 +19,7 @@ pytestmark = pytest.mark.arm
 
 
 def test_qemu_armv4t_bit_exact(toy_root):
-    for t in (arm.ARM_CC, arm.QEMU, "gcc", "py:unicorn", "py:elftools"):
+    for t in (gcc.ARM_CC, qemu.QEMU, "gcc", "py:unicorn", "py:elftools"):
         require_tool(t)
     b = sample_bundle()
     rep = verify_bundle(b, root=toy_root, points=1000, arm=True, host_c=False)
@@ -35,10 +36,11 @@ def test_qemu_armv4t_bit_exact(toy_root):
 @pytest.fixture(scope="module")
 def registered_arm(tmp_path_factory):
     """{(model, bundle): (Bundle, linked ARM ELF of the committed C + harness)}, built once."""
-    from nhgen import GENERATED_DIR
+    from nhgen import project
+    GENERATED_DIR = project.current().generated
     from nhgen.laws import registry
 
-    for t in (arm.ARM_CC, arm.QEMU):
+    for t in (gcc.ARM_CC, qemu.QEMU):
         require_tool(t)
     work = tmp_path_factory.mktemp("arm_registered")
     out = {}
@@ -61,7 +63,7 @@ def test_registered_laws_on_armv4t_bit_exact_with_mirror(registered_arm):
         for f in b.functions:
             X = sample(f, 1000, rng)
             samples[f.name] = np.vstack([X, special_points(f, X)])
-        assert arm.cpu_arch(exe) == "v4T"
+        assert elf.cpu_arch(exe) == "v4T"
         got = run_c(exe, b, samples, "arm")
         mir = load_mirror(model, name)
         for f in b.functions:
@@ -89,18 +91,18 @@ def test_registered_laws_unicorn_aligned_and_counted(registered_arm):
             assert r.fault is None, (model, name, f.name, r.fault)
             assert r.ok and r.bit_mismatch == 0, (model, name, f.name)
             assert len(r.instructions) == UNICORN_RANDOM_POINTS + 1
-            assert all(0 < n < arm.UnicornCaller.LIMIT for n in r.instructions), (model, name, f.name)
+            assert all(0 < n < unicorn.UnicornCaller.LIMIT for n in r.instructions), (model, name, f.name)
             checked += 1
     assert checked >= 20
 
 
 def test_unicorn_instruction_count_and_alignment(toy_root, tmp_path):
-    require_tool(arm.ARM_CC)
+    require_tool(gcc.ARM_CC)
     require_tool("py:unicorn")
     require_tool("py:elftools")
     b = sample_bundle()
     exe = build_c(b, toy_root, tmp_path, "arm")
-    uc = arm.UnicornCaller(exe)
+    uc = unicorn.UnicornCaller(exe)
     state = struct.pack("<4f", 0.3, 0.2, 0.1, 0.5)
     params = struct.pack("<4f", 2.0, 0.5, 0.6, 1.5)
     ref = struct.pack("<f", 0.1)
@@ -117,15 +119,15 @@ def test_unicorn_instruction_count_and_alignment(toy_root, tmp_path):
 def test_unicorn_detects_unaligned_access(toy_root, tmp_path):
     """A deliberately misaligned state pointer (2 bytes past a word boundary): the ARM7TDMI
     would silently rotate the loaded word; the caller must stop and raise instead."""
-    require_tool(arm.ARM_CC)
+    require_tool(gcc.ARM_CC)
     require_tool("py:unicorn")
     require_tool("py:elftools")
     exe = build_c(sample_bundle(), toy_root, tmp_path, "arm")
-    uc = arm.UnicornCaller(exe)
+    uc = unicorn.UnicornCaller(exe)
     state = struct.pack("<4f", 0.3, 0.2, 0.1, 0.5)
     params = struct.pack("<4f", 2.0, 0.5, 0.6, 1.5)
     ref = struct.pack("<f", 0.1)
-    with pytest.raises(arm.UnalignedAccess, match="unaligned 4-byte access"):
+    with pytest.raises(unicorn.UnalignedAccess, match="unaligned 4-byte access"):
         uc.call("nh_demo_toy_law", [b"\0\0" + state, params, ref], [8, 4], offsets=[2, 0, 0])
     assert uc.unaligned and all(a % s for a, s in uc.unaligned)
     # the same caller still works with aligned pointers afterwards
@@ -134,13 +136,13 @@ def test_unicorn_detects_unaligned_access(toy_root, tmp_path):
 
 
 def test_unicorn_instruction_limit_raises(toy_root, tmp_path):
-    require_tool(arm.ARM_CC)
+    require_tool(gcc.ARM_CC)
     require_tool("py:unicorn")
     require_tool("py:elftools")
     exe = build_c(sample_bundle(), toy_root, tmp_path, "arm")
-    uc = arm.UnicornCaller(exe)
+    uc = unicorn.UnicornCaller(exe)
     uc.LIMIT = 100
     state = struct.pack("<4f", 0.3, 0.2, 0.1, 0.5)
     params = struct.pack("<4f", 2.0, 0.5, 0.6, 1.5)
-    with pytest.raises(arm.InstructionLimit, match="limit 100"):
+    with pytest.raises(unicorn.InstructionLimit, match="limit 100"):
         uc.call("nh_demo_toy_law", [state, params, struct.pack("<f", 0.1)], [8, 4])

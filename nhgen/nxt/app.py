@@ -21,11 +21,11 @@ from pathlib import Path
 
 import jinja2
 
-from .. import GENERATED_DIR, MODELS_DIR, TEMPLATES_DIR
+from .. import project as _project
+from ..resources import templates_dir
 from ..errors import ArgumentError, ModelError, NhgenError
 
-APPS_DIR = MODELS_DIR / "nxt"
-NXT_TEMPLATES = TEMPLATES_DIR / "nxt"
+NXT_TEMPLATES = templates_dir("nxt")   # package data: found in a wheel as in a checkout
 STUB_INCLUDE = NXT_TEMPLATES / "stub"
 HOST_DIR = NXT_TEMPLATES / "host"
 
@@ -185,9 +185,10 @@ def app_path(app: str | Path) -> Path:
         return p
     if not _IDENT.match(str(app)):
         raise ArgumentError("--app", f"unknown app {app!r}")
-    p = APPS_DIR / f"{app}.toml"
+    apps_dir = _project.current().apps
+    p = apps_dir / f"{app}.toml"
     if not p.is_file():
-        known = ", ".join(sorted(q.stem for q in APPS_DIR.glob("*.toml"))) or "none"
+        known = ", ".join(sorted(q.stem for q in apps_dir.glob("*.toml"))) or "none"
         raise ArgumentError("--app", f"unknown app {app!r} (known: {known})")
     return p
 
@@ -274,8 +275,7 @@ def _derived_value(text: str, model, raw: dict, file: Path, key: str, period_ms:
 def display_path(p: Path) -> str:
     """A path as written into generated files: relative to the repository, so that
     the output does not depend on where the tree is checked out."""
-    from .. import MODELS_DIR as _m
-    root = Path(_m).resolve().parent
+    root = _project.current().root
     try:
         return Path(p).resolve().relative_to(root).as_posix()
     except ValueError:
@@ -317,11 +317,22 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
     stacks = a.get("stack_bytes", {})
     stacks = {k: int(stacks.get(k, d)) for k, d in (("control", 1024), ("comm", 768), ("background", 256))}
     timing = raw.get("timing", {})
+    if not isinstance(timing, dict):
+        raise ModelError(file, "timing", "expected a table")
+    if "cycles_per_instruction" in timing:
+        raise ModelError(file, "timing.cycles_per_instruction", "no longer used: the cycles are counted per "
+                         "instruction from the ARM7TDMI timings (docs/nxt.md); remove the key")
+    for k in timing:
+        if k not in ("cpu_hz", "max_utilisation", "code_in_flash"):
+            raise ModelError(file, f"timing.{k}", "unknown key (allowed: cpu_hz, max_utilisation, code_in_flash)")
     timing = {
         "cpu_hz": float(timing.get("cpu_hz", 48e6)),
-        "cycles_per_instruction": float(timing.get("cycles_per_instruction", 2.0)),
         "max_utilisation": float(timing.get("max_utilisation", 0.5)),
+        # an RXE image runs from SRAM; a ROM image would fetch its code from flash
+        "code_in_flash": bool(timing.get("code_in_flash", False)),
     }
+    if not (1e6 <= timing["cpu_hz"] <= 1e9 and 0.0 < timing["max_utilisation"] <= 1.0):
+        raise ModelError(file, "timing", "cpu_hz must be 1e6..1e9 and max_utilisation in (0, 1]")
 
     bundles = []
     for i, b in enumerate(raw.get("bundle", [])):
@@ -537,7 +548,7 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
                telemetry_period_ms=tele, link_timeout_ms=timeout, bt_pin=pin, stacks=stacks, timing=timing,
                bundles=bundles, params=params, vars=vars_, calls=calls, modes=modes, drive=drive,
                motors=motors, telemetry=tel, raw=raw)
-    gen = Path(generated) if generated is not None else GENERATED_DIR
+    gen = Path(generated) if generated is not None else _project.current().generated
     try:
         resolve_params(res, _c_headers(gen, res))
     except AppError:
@@ -670,7 +681,7 @@ def _env() -> jinja2.Environment:
 
 def render_app(app: App, generated: Path | None = None) -> dict[str, str]:
     """Every file of the app, rendered in memory: relative name -> text."""
-    gen = Path(generated) if generated is not None else GENERATED_DIR
+    gen = Path(generated) if generated is not None else _project.current().generated
     cfiles = _c_files(gen, app)
     _check_functions(app, cfiles)
     env = _env()

@@ -13,48 +13,23 @@
 """
 from __future__ import annotations
 
-import os
-import re
-import shutil
-import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import NhgenError
+from ..toolchain import ToolError, elf, gcc, qemu
+from ..toolchain.gcc import NXTOSEK_FLAGS, NXTOSEK_INLINE_FLAGS, STRICT_FLAGS
 from .app import HOST_DIR, STUB_INCLUDE
 
-#: nxtOSEK's own compiler flags (ecrobot/tool_gcc.mak)
-NXTOSEK_FLAGS = ["-ffreestanding", "-fsigned-char", "-mcpu=arm7tdmi", "-Os", "-mthumb", "-mthumb-interwork",
-                 "-ffunction-sections", "-fdata-sections", "-std=gnu99", "-Wall",
-                 "-Werror-implicit-function-declaration"]
-#: the project's stricter checks on top
-STRICT_FLAGS = ["-Wextra", "-Wcast-align=strict", "-Wdouble-promotion", "-Werror", "-ffp-contract=off",
-                "-mfloat-abi=soft"]
-HOST_FLAGS = ["-std=gnu99", "-O2", "-Wall", "-Wextra", "-Wdouble-promotion", "-Werror", "-ffp-contract=off",
-              "-fno-fast-math", "-fsigned-char"]
+__all__ = ["NXTOSEK_FLAGS", "NXTOSEK_INLINE_FLAGS", "STRICT_FLAGS", "ToolError", "CrossReport", "cross_compile",
+           "build_host", "build_replay_arm", "run_qemu", "RXE_LIMIT"]
+
 RXE_LIMIT = 64 * 1024
 
 
-class ToolError(NhgenError):
-    """A needed tool is missing or failed."""
-
-
-def tool(name: str) -> str:
-    path = shutil.which(name)
-    if path is None:
-        raise ToolError(f"{name} not found on PATH (Debian: apt-get install gcc-arm-none-eabi "
-                        "libnewlib-arm-none-eabi qemu-user)")
-    return path
-
-
 def _run(cmd: list[str], what: str, cwd: Path | None = None) -> str:
-    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        msg = (proc.stderr or proc.stdout).strip().splitlines()
-        first = next((l for l in msg if "error" in l or "warning" in l), msg[0] if msg else "")
-        raise ToolError(f"{what} failed: {first}")
-    return proc.stdout + proc.stderr
+    res = gcc.run(cmd, what, cwd=cwd)
+    return res.stdout + res.stderr
 
 
 @dataclass
@@ -120,41 +95,31 @@ void nh_footprint_entry(void)
 def cross_compile(app_dir: Path, work: Path | None = None) -> CrossReport:
     """Compile the app in ``app_dir`` for the NXT; raise ToolError on any warning."""
     app_dir = Path(app_dir)
-    cc = tool("arm-none-eabi-gcc")
+    cc = gcc.arm_cc()
     work = Path(work or tempfile.mkdtemp(prefix="nhgen-nxt-"))
     work.mkdir(parents=True, exist_ok=True)
     objs: dict[str, Path] = {}
     warnings = ""
     for c in sorted(app_dir.glob("*.c")):
         obj = work / (c.stem + ".o")
-        warnings += _run([cc, *NXTOSEK_FLAGS, *STRICT_FLAGS, "-I", str(app_dir), "-I", str(STUB_INCLUDE),
-                          "-c", str(c), "-o", str(obj)], f"arm-none-eabi-gcc {c.name}")
+        warnings += _run([cc, *NXTOSEK_FLAGS, *NXTOSEK_INLINE_FLAGS, *STRICT_FLAGS, "-fstack-usage",
+                          "-I", str(app_dir), "-I", str(STUB_INCLUDE), "-c", str(c), "-o", str(obj)],
+                         f"arm-none-eabi-gcc {c.name}")
         objs[c.name] = obj
     stub = work / "nh_footprint_stub.c"
     stub.write_text(_STUB_DEFS)
     stub_o = work / "nh_footprint_stub.o"
     _run([cc, *NXTOSEK_FLAGS, "-Wno-unused-parameter", "-mfloat-abi=soft", "-I", str(STUB_INCLUDE), "-c", str(stub),
           "-o", str(stub_o)], "footprint stub")
-    elf = work / "footprint.elf"
+    elf_path = work / "footprint.elf"
     _run([cc, "-mcpu=arm7tdmi", "-mthumb", "-mthumb-interwork", "-mfloat-abi=soft", "-nostartfiles",
           "--specs=nosys.specs", "-Wl,--gc-sections", "-Wl,-e,nh_footprint_entry", "-Wl,-u,nh_footprint_entry",
-          *map(str, objs.values()), str(stub_o), "-lm", "-lgcc", "-o", str(elf)], "footprint link")
-    size = _run([tool("arm-none-eabi-size"), "-A", str(elf)], "arm-none-eabi-size")
-    text = data = bss = 0
-    for line in size.splitlines():
-        parts = line.split()
-        if len(parts) >= 2 and parts[1].isdigit():
-            sec, n = parts[0], int(parts[1])
-            if sec.startswith((".text", ".rodata", ".init", ".fini", ".ARM.ex")):
-                text += n
-            elif sec.startswith(".data"):
-                data += n
-            elif sec.startswith(".bss"):
-                bss += n
-    attrs = _run([tool("arm-none-eabi-readelf"), "-A", str(elf)], "arm-none-eabi-readelf")
-    m = re.search(r"Tag_CPU_arch:\s*(\S+)", attrs)
-    arch = m.group(1) if m else "?"
-    return CrossReport(objects=objs, elf=elf, text=text, data=data, bss=bss, cpu_arch=arch, warnings=warnings)
+          f"-Wl,-Map,{work / 'footprint.map'}",
+          *map(str, objs.values()), str(stub_o), "-lm", "-lgcc", "-o", str(elf_path)], "footprint link")
+    sizes = elf.section_sizes(elf_path)
+    text, data, bss = sizes["text"], sizes["data"], sizes["bss"]
+    arch = elf.cpu_arch(elf_path)
+    return CrossReport(objects=objs, elf=elf_path, text=text, data=data, bss=bss, cpu_arch=arch, warnings=warnings)
 
 
 def _logic_sources(app_dir: Path) -> list[Path]:
@@ -164,17 +129,17 @@ def _logic_sources(app_dir: Path) -> list[Path]:
 
 def build_host(app_dir: Path, kind: str, out: Path) -> Path:
     """Build the host ``sim`` or ``replay`` binary of an app with the system cc."""
-    cc = shutil.which("cc") or tool("gcc")
+    cc = gcc.host_cc()
     harness = HOST_DIR / ("ecrobot_sim.c" if kind == "sim" else "replay.c")
     extra = ["-DNH_HOST_SIM"] if kind == "sim" else []
-    _run([cc, *HOST_FLAGS, *extra, "-I", str(app_dir), "-I", str(HOST_DIR), "-I", str(STUB_INCLUDE),
+    _run([cc, *gcc.NXT_HOST_FLAGS, *extra, "-I", str(app_dir), "-I", str(HOST_DIR), "-I", str(STUB_INCLUDE),
           *map(str, _logic_sources(app_dir)), str(harness), "-lm", "-o", str(out)], f"host build ({kind})")
     return Path(out)
 
 
 def build_replay_arm(app_dir: Path, out: Path) -> Path:
     """The replay harness cross-compiled for ARMv4T (qemu-arm -cpu ti925t)."""
-    cc = tool("arm-none-eabi-gcc")
+    cc = gcc.arm_cc()
     flags = [f for f in NXTOSEK_FLAGS if f != "-ffreestanding"] + [f for f in STRICT_FLAGS]
     _run([cc, *flags, "-I", str(app_dir), "-I", str(HOST_DIR), "-I", str(STUB_INCLUDE),
           *map(str, _logic_sources(app_dir)), str(HOST_DIR / "replay.c"), "--specs=rdimon.specs",
@@ -182,18 +147,5 @@ def build_replay_arm(app_dir: Path, out: Path) -> Path:
     return Path(out)
 
 
-def run_qemu(elf: Path, stdin: str, timeout: float = 60.0) -> str:
-    qemu = tool("qemu-arm")
-    proc = subprocess.run([qemu, "-cpu", "ti925t", str(elf)], input=stdin, capture_output=True, text=True,
-                          timeout=timeout)
-    if proc.returncode != 0:
-        raise ToolError(f"qemu-arm exited with {proc.returncode}: {proc.stderr.strip()[:200]}")
-    return proc.stdout
-
-
-def have_tools(*names: str) -> bool:
-    return all(shutil.which(n) for n in names)
-
-
-def env_ci() -> bool:
-    return os.environ.get("CI", "").lower() == "true"
+def run_qemu(elf_path: Path, stdin: str, timeout: float = 60.0) -> str:
+    return qemu.run(elf_path, stdin, timeout)

@@ -16,9 +16,11 @@ def _deploy_nxt(args) -> int:
     print(f"wrote nxtOSEK app {res.app.name} to {res.out} ({len(res.files)} files: {', '.join(res.files)})")
     if res.timing:
         t = res.timing
-        print(f"control step: up to {t['worst_instructions']} instructions (mode {t['worst_mode']}), "
-              f"{t['step_time_us']:.0f} us at {t['cycles_per_instruction']:g} CPI, "
-              f"{t['utilisation']:.1%} of the {res.app.period_ms} ms period")
+        print(f"control step ({t['memory']}, ARM7TDMI cycle timings, {t['cpu_hz'] / 1e6:g} MHz):")
+        for mode, c in t["cycles"].items():
+            print(f"  mode {mode:10s} {t['instructions'][mode]['max']:7d} instructions {c['max']:7d} cycles "
+                  f"{c['time_us']:8.1f} us = {c['utilisation']:6.2%} of {res.app.period_ms} ms, "
+                  f"stack {t['stack_bytes'][mode]} B")
     else:
         print("control step timing not measured (needs arm-none-eabi-gcc, unicorn, pyelftools)")
     if res.built:

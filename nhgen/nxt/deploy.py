@@ -19,6 +19,7 @@ from pathlib import Path
 from ..errors import ArgumentError, NhgenError
 from ..fileio import atomic_write_tree
 from .app import App, load_app, render_app
+from ..toolchain import have_tools
 from . import build, cycles
 
 
@@ -46,13 +47,9 @@ def check_out_dir(out: Path) -> None:
 
 
 def measure_timing(app: App, files: dict[str, str]) -> dict | None:
-    """Instructions per control step on the emulated ARM7TDMI; None if the toolchain is missing."""
-    if not build.have_tools("arm-none-eabi-gcc"):
-        return None
-    try:
-        import unicorn  # noqa: F401
-        import elftools  # noqa: F401
-    except ImportError:
+    """Instructions, ARM7TDMI cycles and stack bytes per control step on the emulated
+    ARM7TDMI; None if the toolchain is missing."""
+    if not have_tools("arm-none-eabi-gcc", "py:unicorn", "py:elftools"):
         return None
     with tempfile.TemporaryDirectory(prefix="nhgen-nxt-timing-") as tmp:
         d = Path(tmp) / "app"
@@ -60,19 +57,27 @@ def measure_timing(app: App, files: dict[str, str]) -> dict | None:
         for name, text in files.items():
             (d / name).write_text(text)
         elf = build.build_replay_arm(d, Path(tmp) / "replay.elf")
-        counts = cycles.count_control_step(elf, app.manifest())
-    worst = max(counts, key=lambda c: c.max)
-    t = cycles.step_time_s(worst.max, app.timing)
-    budget = app.period_ms / 1000.0 * app.timing["max_utilisation"]
+        counts = cycles.count_control_step(elf, app.manifest(), code_in_flash=app.timing["code_in_flash"])
+    worst = max(counts, key=lambda c: c.cycles_max)
+    t = cycles.step_time_s(worst.cycles_max, app.timing)
+    period = app.period_ms / 1000.0
+    budget = period * app.timing["max_utilisation"]
     return {
         "instructions": {c.mode: {"mean": round(c.mean, 1), "max": c.max} for c in counts},
+        "cycles": {c.mode: {"mean": round(c.cycles_mean, 1), "max": c.cycles_max,
+                            "time_us": round(cycles.step_time_s(c.cycles_max, app.timing) * 1e6, 1),
+                            "utilisation": round(cycles.step_time_s(c.cycles_max, app.timing) / period, 4)}
+                   for c in counts},
+        "stack_bytes": {c.mode: c.stack_max for c in counts},
         "worst_mode": worst.mode,
         "worst_instructions": worst.max,
-        "cycles_per_instruction": app.timing["cycles_per_instruction"],
+        "worst_cycles": worst.cycles_max,
+        "cycles_per_instruction": round(worst.cycles_max / worst.max, 3),
+        "memory": "flash (1 wait state) for code" if app.timing["code_in_flash"] else "SRAM (no wait state)",
         "cpu_hz": app.timing["cpu_hz"],
         "step_time_us": round(t * 1e6, 1),
         "budget_us": round(budget * 1e6, 1),
-        "utilisation": round(t / (app.period_ms / 1000.0), 4),
+        "utilisation": round(t / period, 4),
     }
 
 
@@ -108,9 +113,9 @@ def deploy_nxt(app_name: str, out: str | Path, *, dry_run: bool = False, upload:
         raise ArgumentError(
             "--period",
             f"{app.period_ms} ms is too short for app {app.name}: the control step takes up to "
-            f"{timing['worst_instructions']} instructions (mode {timing['worst_mode']}) = "
-            f"{timing['step_time_us']:.0f} us at {timing['cycles_per_instruction']:g} cycles/instruction and "
-            f"{timing['cpu_hz'] / 1e6:g} MHz, over the {timing['budget_us']:.0f} us budget "
+            f"{timing['worst_instructions']} instructions, {timing['worst_cycles']} ARM7TDMI cycles "
+            f"(mode {timing['worst_mode']}) = {timing['step_time_us']:.0f} us at {timing['cpu_hz'] / 1e6:g} MHz, "
+            f"over the {timing['budget_us']:.0f} us budget "
             f"({app.timing['max_utilisation']:.0%} of the period)")
     atomic_write_tree({out / name: text for name, text in files.items()}, argument="--out")
     res = DeployResult(app=app, out=out, files=sorted(files), timing=timing)

@@ -38,11 +38,14 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from .. import GENERATED_DIR
+from .. import project as _project
 from ..codegen import load_casadi, load_mirror, load_numpy
-from ..codegen.spec import STATUS_NONFINITE, STATUS_SINGULAR, Bundle, FunctionSpec
-from ..symbolic.functions import guards_in
+from ..spec.ir import STATUS_NONFINITE, STATUS_SINGULAR, Bundle, FunctionSpec
+from ..spec.functions import guards_in
 from ..codegen.expr import fallback_values
+from ..errors import ArgumentError
+from ..toolchain import elf, gcc, need, need_module, qemu
+from ..toolchain.unicorn import ArmFault, UnicornCaller
 
 DEFAULT_RANGE = (-1.0, 1.0)
 PARAM_SPREAD = 0.05
@@ -239,7 +242,6 @@ def build_c(bundle: Bundle, root: Path, work: Path, target: str) -> Path:
     """Compile the bundle's generated C and the harness for ``target`` ('host' or 'arm')."""
     from ..codegen.backends.c.render import c_names, param_fields
     from ..codegen.render import jinja_env
-    from . import arm
 
     # the harness needs names and shapes only (no CSE: the generated C is already on disk)
     names = c_names(bundle)
@@ -264,18 +266,17 @@ def build_c(bundle: Bundle, root: Path, work: Path, target: str) -> Path:
     h.write_text(text)
     cdir = root / bundle.model / "c"
     inc = [str(cdir), str(root / "c_common")]
-    objs = arm.compile_objects([cdir / f"{bundle.name}.c", h], inc, work, target)
+    objs = gcc.compile_objects([cdir / f"{bundle.name}.c", h], inc, work, target)
     exe = work / f"harness_{bundle.model}_{bundle.name}.{target}"
-    return arm.link(objs, exe, target)
+    return gcc.link(objs, exe, target)
 
 
 def run_c(exe: Path, bundle: Bundle, samples: dict, target: str) -> dict:
-    from . import arm
-
     lines = []
     for i, f in enumerate(bundle.functions):
         lines += harness_lines(i, f, samples[f.name])
-    out = arm.run(exe, "\n".join(lines) + "\n", target)
+    stdin = "\n".join(lines) + "\n"
+    out = gcc.run_host(exe, stdin) if target == "host" else qemu.run_lines(exe, stdin)
     res, c = {}, 0
     for f in bundle.functions:
         n = samples[f.name].shape[0]
@@ -286,11 +287,9 @@ def run_c(exe: Path, bundle: Bundle, samples: dict, target: str) -> dict:
 
 def build_shared(bundle: Bundle, root: Path, work: Path) -> Path:
     """The bundle's generated C as a host shared library (for :func:`run_ctypes`)."""
-    from . import arm
-
     cdir = root / bundle.model / "c"
     work.mkdir(parents=True, exist_ok=True)
-    return arm.shared_library([cdir / f"{bundle.name}.c"], [cdir, root / "c_common"],
+    return gcc.shared_library([cdir / f"{bundle.name}.c"], [cdir, root / "c_common"],
                               work / f"lib_{bundle.model}_{bundle.name}.so")
 
 
@@ -384,9 +383,8 @@ def unicorn_check(bundle: Bundle, exe: Path, X_by_fn: dict, mirror=None) -> dict
     ``UnicornCaller.LIMIT`` instructions, or any other emulation fault sets ``fault`` (fails).
     The outputs must also be bit-identical to the float32 mirror (``mirror``, when given)."""
     from ..codegen.backends.c.render import c_names
-    from . import arm
 
-    uc = arm.UnicornCaller(exe)
+    uc = UnicornCaller(exe)
     names = c_names(bundle)["functions"]
     out = {}
     for f in bundle.functions:
@@ -399,7 +397,7 @@ def unicorn_check(bundle: Bundle, exe: Path, X_by_fn: dict, mirror=None) -> dict
         for i in range(X.shape[0]):
             try:
                 st, bufs, n = uc.call(names[f.name], [a[i].tobytes() for a in ins], [4 * w for w in widths])
-            except arm.ArmFault as exc:
+            except ArmFault as exc:
                 res.fault = str(exc)
                 break
             res.instructions.append(n)
@@ -419,7 +417,8 @@ def verify_bundle(bundle: Bundle, root: Path | None = None, points: int = 1000, 
                   seed: int = 0, work: Path | None = None, host_c: bool = True,
                   extra: dict | None = None) -> dict:
     """{function: {backend: BackendResult}} for one bundle whose code is under ``root``."""
-    root = Path(root) if root else GENERATED_DIR
+    check_verify_args(points, seed)
+    root = Path(root) if root else _project.current().generated
     rng = np.random.default_rng(seed)
     samples = {}
     for f in bundle.functions:
@@ -465,8 +464,7 @@ def verify_bundle(bundle: Bundle, root: Path | None = None, points: int = 1000, 
                 res.bit_mismatch = bits_equal(got[f.name][0], mirror_out[f.name][0])
                 res.bit_mismatch += int((got[f.name][1] != mirror_out[f.name][1]).sum())
                 if t == "arm":
-                    from . import arm as armmod
-                    res.notes.append(f"Tag_CPU_arch {armmod.cpu_arch(exe)}")
+                    res.notes.append(f"Tag_CPU_arch {elf.cpu_arch(exe)}")
                 report[f.name][name] = res
             if t == "arm":
                 pts = {f.name: np.vstack([samples[f.name][:UNICORN_RANDOM_POINTS], nominal_point(f)])
@@ -496,18 +494,33 @@ def format_report(bundle: Bundle, report: dict, n: int) -> list[str]:
     return lines
 
 
+#: bounds of the verification arguments: a seed numpy's generator accepts, and a sample size
+#: whose work stays bounded (every backend evaluates every point)
+MAX_SEED = 2**63 - 1
+MAX_POINTS = 1_000_000
+
+
+def check_verify_args(points, seed) -> None:
+    """``--points`` a whole number in 1..MAX_POINTS, ``--seed`` in 0..MAX_SEED (one-line errors)."""
+    if isinstance(points, bool) or not isinstance(points, int) or not 1 <= points <= MAX_POINTS:
+        raise ArgumentError("--points", f"{points!r}: must be a whole number from 1 to {MAX_POINTS}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ArgumentError("--seed", f"{seed!r}: must be a whole number from 0 to {MAX_SEED}")
+
+
 def verify_cli(models, all_models=False, points=1000, arm=True, seed=0) -> int:
-    from ..codegen.derive import resolve_models
+    from ..derive import resolve_models
     from ..laws import registry
+
+    check_verify_args(points, seed)
 
     names = resolve_models(list(models), all_models)
     reg = registry()
     if arm:
-        from . import arm as armmod
-        for tool in (armmod.ARM_CC, armmod.QEMU):
-            armmod.need(tool)
-        armmod.need_module("unicorn")
-        armmod.need_module("elftools")
+        for tool in (gcc.ARM_CC, qemu.QEMU):
+            need(tool)
+        need_module("unicorn")
+        need_module("elftools")
     failed = 0
     for m in names:
         for bname, fn in reg[m].items():
