@@ -34,7 +34,9 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from nhgen import GENERATED_DIR
+from nhgen import project
+
+GENERATED_DIR = project.current().generated
 from nhgen.codegen import load_casadi, load_numpy
 from nhgen.laws import registry
 from nhgen.verify import arm

@@ -6,10 +6,10 @@ import sys
 import time
 from pathlib import Path
 
-from .. import GENERATED_DIR
-from ..errors import ArgumentError, NhgenError
-from ..fileio import atomic_write_tree
-from .render import BACKENDS, common_files, model_files, render_bundle
+from . import project as _project
+from .errors import ArgumentError, NhgenError
+from .fileio import atomic_write_tree
+from .codegen.render import BACKENDS, common_files, model_files, render_bundle
 
 #: files in generated/ never considered stale
 _IGNORED_DIRS = {"__pycache__"}
@@ -17,7 +17,7 @@ _IGNORED_SUFFIXES = (".pyc", ".tmp")
 
 
 def resolve_models(models, all_models: bool) -> list[str]:
-    from ..laws import registry
+    from .laws import registry
 
     reg = registry()
     if all_models or not models:
@@ -31,7 +31,7 @@ def resolve_models(models, all_models: bool) -> list[str]:
 
 def render_models(models: list[str], progress=True) -> dict[str, str]:
     """All files (relative to generated/) for ``models``; raises before anything is written."""
-    from ..laws import registry
+    from .laws import registry
 
     reg = registry()
     files: dict[str, str] = {}
@@ -89,7 +89,7 @@ def diff(files: dict[str, str], models: list[str], root: Path) -> dict[str, list
 
 
 def derive(models=(), all_models=False, check=False, root: Path | None = None, progress=True) -> int:
-    root = Path(root) if root else GENERATED_DIR
+    root = Path(root) if root else _project.current().generated
     names = resolve_models(list(models), all_models)
     files = render_models(names, progress=progress)
     d = diff(files, names, root)
@@ -101,6 +101,8 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
             print(f"nhgen derive --check: {len(bad)} file(s) differ; run `nhgen derive "
                   f"{' '.join(names) if not all_models else '--all'}`", file=sys.stderr)
             return 1
+        print(f"nhgen derive --check: up to date: {len(files)} file(s) of {', '.join(names) or 'no model'} "
+              f"in {root}", file=sys.stderr)
         return 0
     changed = {root / rel: files[rel] for rel in d["stale"] + d["missing"]}
     atomic_write_tree(changed, argument="generated/")
@@ -110,6 +112,8 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
         print(f"nhgen derive: wrote generated/{rel}", file=sys.stderr)
     for rel in d["extra"]:
         print(f"nhgen derive: removed stale generated/{rel}", file=sys.stderr)
+    if not (d["stale"] or d["missing"] or d["extra"]):
+        print(f"nhgen derive: up to date: {len(files)} file(s) in {root}", file=sys.stderr)
     return 0
 
 

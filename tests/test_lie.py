@@ -105,7 +105,8 @@ def test_check_all_json(capsys):
 
 
 def test_check_fails_when_an_expectation_fails(tmp_path, capsys):
-    from nhgen import MODELS_DIR
+    from nhgen import project
+    MODELS_DIR = project.current().models
     text = (MODELS_DIR / "diffdrive.toml").read_text().replace("bracket_depth = 2", "bracket_depth = 1")
     p = tmp_path / "shallow.toml"
     p.write_text(text)

@@ -6,7 +6,9 @@ import sys
 
 import pytest
 
-from nhgen import MODELS_DIR
+from nhgen import project
+
+MODELS_DIR = project.current().models
 from nhgen.cli import main
 
 USV = (MODELS_DIR / "usv.toml").read_text()

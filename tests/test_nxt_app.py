@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 from conftest import require_tool
-from nhgen import GENERATED_DIR
+from nhgen import project
+
+GENERATED_DIR = project.current().generated
 from nhgen.cli import main
 from nhgen.errors import NhgenError
 from nhgen.nxt import protocol as P
@@ -177,7 +179,7 @@ def test_period_too_short_for_instruction_count(tmp_path, capsys):
     out = tmp_path / "app"
     err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(out), "--dry-run",
                         "--generated", str(FIX_GEN), "--period", "1"])
-    assert "too short" in err and "instructions" in err and "cycles/instruction" in err
+    assert "too short" in err and "instructions" in err and "ARM7TDMI cycles" in err
     assert not out.exists()
 
 
@@ -276,7 +278,8 @@ def test_output_is_byte_identical_across_checkouts(tmp_path):
     """No file of a generated app depends on where the tree is checked out."""
     import shutil
     import sys
-    from nhgen import ROOT
+    from nhgen import project
+    ROOT = project.current().root
     from nhgen.nxt.deploy import deploy_nxt
     root = tmp_path / "elsewhere" / "nhgen-tree"
     for d in ("nhgen", "models", "templates", "generated"):

@@ -9,7 +9,9 @@ from __future__ import annotations
 import time
 import pytest
 
-from nhgen import GENERATED_DIR
+from nhgen import project
+
+GENERATED_DIR = project.current().generated
 from nhgen.nxt.app import load_app
 from nxt_harness import (TX_DROP_EVERY, SimRun, applied_seqs, check_arm_replay_matches_host,
                          check_fault_outcomes, check_link_loss_stop_and_resume, check_no_command_applied_twice,

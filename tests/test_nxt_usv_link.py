@@ -25,7 +25,9 @@ import time
 import numpy as np
 import pytest
 
-from nhgen import GENERATED_DIR
+from nhgen import project
+
+GENERATED_DIR = project.current().generated
 from nhgen.codegen import load_mirror, load_numpy
 from nhgen.nxt.app import load_app
 from nxt_harness import (TX_DROP_EVERY, SimRun, check_arm_replay_matches_host, check_fault_outcomes,

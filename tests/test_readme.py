@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import re
 
-from nhgen import ROOT
+from nhgen import project
+
+ROOT = project.current().root
 
 
 def quick_start_commands():

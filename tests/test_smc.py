@@ -4,7 +4,7 @@ import pytest
 import sympy as sp
 
 from nhgen.errors import ModelError
-from nhgen.symbolic.functions import unguard
+from nhgen.spec.functions import unguard
 from nhgen.symbolic.smc import load_controller
 from nhgen.symbolic.smc_laws import setpoint_law, tracking_law
 
@@ -111,7 +111,7 @@ def test_malformed_controller_file(tmp_path):
 def test_pfl_power_form_keeps_the_power_law_sway_drag():
     """[transforms.pfl_power]: (3.9)-(3.17) with the sway drag of (3.8), z4dot = -dr spow(z4, a2) - mr z5 z6."""
     from nhgen.model import load_model
-    from nhgen.symbolic.functions import spow
+    from nhgen.spec.functions import spow
     from nhgen.symbolic.pfl import derive_pfl
     f = derive_pfl(load_model("usv"), "pfl_power")
     z1, z2, z3, z4, z5, z6 = f.z
@@ -123,7 +123,7 @@ def test_pfl_power_form_keeps_the_power_law_sway_drag():
 
 def test_setpoint_power_s4_carries_the_drag_residual():
     """On the power form s4 = s3dot = -mr z5 s2 + dr (z4 - spow(z4, a2)) ((3.24) plus the drag residual)."""
-    from nhgen.symbolic.functions import spow
+    from nhgen.spec.functions import spow
     ctl, L = setpoint_law("usv_setpoint_power")
     z1, z2, z3, z4, z5, z6 = ctl.states
     dr, mr = (next(a for a in ctl.abbreviations if str(a) == n) for n in ("dr", "mr"))
@@ -217,7 +217,7 @@ def test_finite_time_2_default_is_homogeneous():
     """The closed loop s3dot = s4, s4dot = w(s3, s4) of (3.26), default form and the file's gains, is
     homogeneous of degree g - 1 for the weights (2 - g, 1): w(l^(2-g) s3, l s4) = l^g w(s3, s4)
     (and s4 -> l s4 = l^((g - 1) + (2 - g)) s4)."""
-    from nhgen.symbolic.functions import spow
+    from nhgen.spec.functions import spow
     from nhgen.symbolic.smc import finite_time_2
     ctl = load_controller("usv_setpoint")
     r = next(r for r in ctl.reaching if r.surface == "s3")

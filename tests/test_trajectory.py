@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from nhgen.cli import main
 from nhgen.errors import ModelError
 from nhgen.symbolic import trajectory as T
-from nhgen.symbolic.functions import unguard
+from nhgen.spec.functions import unguard
 from nhgen.sim.robot import law
 
 

@@ -2,12 +2,16 @@
 
 Verbs and the modules that own them:
 
+* ``init``      nhgen.cli.init           (scaffold a project)
 * ``check``     nhgen.analysis_cli       (accessibility rank, Brockett)
-* ``derive``    nhgen.codegen.cli        (write generated/, ``--check`` for freshness)
-* ``verify``    nhgen.codegen.cli        (every backend against SymPy, C on emulated ARMv4T)
-* ``simulate``  nhgen.sim.usv_scenarios, nhgen.sim.robot_scenarios
+* ``derive``    nhgen.cli.derive         (write generated/, ``--check`` for freshness, ``--out DIR``)
+* ``verify``    nhgen.cli.derive         (every backend against SymPy, C on emulated ARMv4T)
+* ``simulate``  the scenario modules in ``SCENARIO_MODULES``; ``nhgen simulate FILE.toml``
+  runs a scenario file (nhgen.sim.generic)
 * ``deploy``    nhgen.nxt.cli            (nxtOSEK apps)
 * ``link``      nhgen.nxt.cli            (Bluetooth host tool)
+
+``--project DIR`` (before the verb) selects the project; see nhgen.project.
 
 Each owning module has ``register(subparsers)``; ``simulate`` scenarios
 register into the ``simulate`` sub-parser via ``register_scenarios(subparsers)``.
@@ -19,10 +23,10 @@ import argparse
 import importlib
 import sys
 
-from .errors import NhgenError
+from ..errors import NhgenError
 
-VERB_MODULES = ["nhgen.analysis_cli", "nhgen.codegen.cli", "nhgen.nxt.cli"]
-SCENARIO_MODULES = ["nhgen.sim.usv_scenarios", "nhgen.sim.robot_scenarios"]
+VERB_MODULES = ["nhgen.cli.init", "nhgen.analysis_cli", "nhgen.cli.derive", "nhgen.nxt.cli"]
+SCENARIO_MODULES = ["nhgen.sim.usv_scenarios", "nhgen.sim.robot_scenarios", "nhgen.mpc.cli"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,6 +40,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="nhgen", description="Symbolic model generation for nonholonomic vehicles.")
     parser.add_argument("--version", action="version", version="nhgen " + __import__("nhgen").__version__)
+    parser.add_argument("--project", metavar="DIR", default=None,
+                        help="the project folder (holds nhgen.toml); default: $NHGEN_PROJECT, else the first "
+                             "folder with an nhgen.toml from the working directory up")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
     for name in VERB_MODULES:
@@ -51,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .. import project
+    project.use(args.project)
     try:
         code = args.func(args)
     except NhgenError as exc:

@@ -1,15 +1,17 @@
-"""``nhgen derive`` and ``nhgen verify``."""
+"""``nhgen derive`` and ``nhgen verify``: thin verbs over nhgen.derive and nhgen.verify."""
 from __future__ import annotations
 
 from ..errors import ArgumentError
 
 
 def _derive(args) -> int:
-    from .derive import derive
+    from ..derive import derive
 
     if not args.models and not args.all and not args.check:
         raise ArgumentError("MODEL", "name at least one model, or use --all")
-    return derive(args.models, all_models=args.all, check=args.check)
+    if args.out is not None and not args.out.strip():
+        raise ArgumentError("--out", "empty path")
+    return derive(args.models, all_models=args.all, check=args.check, root=args.out)
 
 
 def _verify(args) -> int:
@@ -29,6 +31,8 @@ def register(subparsers) -> None:
     p.add_argument("--all", action="store_true", help="every registered model")
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 naming stale, missing or extra files in generated/")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="write (or check) this folder instead of the project's generated folder")
     p.set_defaults(func=_derive)
 
     v = subparsers.add_parser("verify", help="check every generated backend against SymPy (C also on ARMv4T: qemu, and Unicorn instructions per call; any unaligned access fails)")

@@ -1,6 +1,6 @@
 """Code generation: one simplified, CSE'd function description, one printer per backend.
 
-Pipeline: ``Bundle`` (nhgen.codegen.spec) -> :func:`nhgen.codegen.expr.flatten`
+Pipeline: ``Bundle`` (nhgen.spec.ir) -> :func:`nhgen.codegen.expr.flatten`
 (CSE and guard extraction, once) -> backends ``numpy``, ``casadi``, ``c``
 (nhgen/codegen/backends/<lang>/, templates under templates/<lang>/) ->
 files under ``generated/`` written by ``nhgen derive``.
@@ -39,7 +39,7 @@ Calling convention (every backend, every function ``fn`` of a bundle):
   status.  Include ``<bundle>.h`` with ``-I generated/c_common``.
 * **float32 mirror** (``load_mirror(model, bundle)``): as batched, float32.
 
-Status (``nhgen.codegen.spec``): ``0`` ok; ``1`` a guard fired
+Status (``nhgen.spec.ir``): ``0`` ok; ``1`` a guard fired
 (``|d| < eps``: the value used was ``+-eps``); ``2`` an input or an output was
 NaN/inf, in which case every output is its ``safe`` value (default 0) clamped
 to ``[lower, upper]``.  NONFINITE takes precedence over SINGULAR.
@@ -50,12 +50,12 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from .. import GENERATED_DIR
+from .. import project as _project
 from ..errors import ArgumentError
 
 
 def generated_path(model: str, backend: str, bundle: str, suffix: str = ".py") -> Path:
-    return GENERATED_DIR / model / backend / f"{bundle}{suffix}"
+    return _project.current().generated / model / backend / f"{bundle}{suffix}"
 
 
 def _load(path: Path, modname: str):
@@ -74,20 +74,20 @@ def _load(path: Path, modname: str):
 
 def load_numpy(model: str, bundle: str, batch: bool = False, root: Path | None = None):
     """Import ``generated/<model>/numpy/<bundle>[_batch].py`` as a module."""
-    base = Path(root) if root else GENERATED_DIR
+    base = Path(root) if root else _project.current().generated
     name = bundle + ("_batch" if batch else "")
     return _load(base / model / "numpy" / f"{name}.py", f"nhgen_generated.{model}.numpy.{name}")
 
 
 def load_casadi(model: str, bundle: str, root: Path | None = None):
     """Import ``generated/<model>/casadi/<bundle>.py`` as a module."""
-    base = Path(root) if root else GENERATED_DIR
+    base = Path(root) if root else _project.current().generated
     return _load(base / model / "casadi" / f"{bundle}.py", f"nhgen_generated.{model}.casadi.{bundle}")
 
 
 def load_mirror(model: str, bundle: str, root: Path | None = None):
     """Import the float32 mirror ``generated/<model>/c/<bundle>_f32.py`` of the C code."""
-    base = Path(root) if root else GENERATED_DIR
+    base = Path(root) if root else _project.current().generated
     return _load(base / model / "c" / f"{bundle}_f32.py", f"nhgen_generated.{model}.c.{bundle}_f32")
 
 

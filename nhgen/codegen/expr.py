@@ -1,6 +1,6 @@
 """One simplified, CSE'd description of a generated function, shared by every backend.
 
-A :class:`~nhgen.codegen.spec.FunctionSpec` is turned, once, into a
+A :class:`~nhgen.spec.ir.FunctionSpec` is turned, once, into a
 :class:`FlatFunction`: a straight-line list of assignments ``_tmpN = expr``
 followed by the output expressions, all in terms of the input symbols and
 earlier temporaries.  Every ``guard(d, eps)`` becomes a statement of its own
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from ..symbolic.functions import guard, guards_in, spow
-from .spec import Argument, FunctionSpec, Output
+from ..spec.functions import guard, guards_in, spow
+from ..spec.ir import Argument, FunctionSpec, Output
 
 #: Names no generated identifier may take (C and Python keywords, helper names).
 RESERVED = frozenset(

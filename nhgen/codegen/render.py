@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 
 import jinja2
 
-from .. import TEMPLATES_DIR
+from ..resources import templates_dir
 from .expr import FlatFunction, flatten
-from .spec import Bundle
+from ..spec.ir import Bundle
 
 BACKENDS = ("numpy", "casadi", "c")
 
@@ -17,7 +17,7 @@ BACKENDS = ("numpy", "casadi", "c")
 @functools.lru_cache(maxsize=1)
 def jinja_env() -> jinja2.Environment:
     return jinja2.Environment(
-        loader=jinja2.FileSystemLoader(str(TEMPLATES_DIR)),
+        loader=jinja2.FileSystemLoader(str(templates_dir())),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
         trim_blocks=True,
@@ -44,8 +44,10 @@ def header_lines(bundle: Bundle, flats: list[FlatFunction], what: str) -> list[s
 class RenderedBundle:
     bundle: Bundle
     flats: list[FlatFunction]
-    #: path relative to GENERATED_DIR -> text
+    #: path relative to the project's generated folder -> text
     files: dict[str, str] = field(default_factory=dict)
+    #: the manifest's core (nhgen.spec.manifest)
+    manifest: dict = field(default_factory=dict)
 
 
 def flatten_bundle(bundle: Bundle) -> list[FlatFunction]:
@@ -61,14 +63,25 @@ def render_bundle(bundle: Bundle, configs: dict | None = None, backends=BACKENDS
     from .backends import casadi as casadi_backend
     from .backends import numpy as numpy_backend
 
+    import json
+
+    from ..spec.manifest import core_sha256, manifest_path
+    from .manifest import build_core, manifest_file
+
     configs = configs or {}
     flats = flatten_bundle(bundle)
     out = RenderedBundle(bundle, flats)
+    core = build_core(bundle, flats)
+    manifest = {"path": manifest_path(bundle.model, bundle.name), "sha": core_sha256(core),
+                "literal": repr(json.dumps(core, sort_keys=True, separators=(",", ":"), ensure_ascii=True))}
     table = {"numpy": numpy_backend, "casadi": casadi_backend, "c": c_backend}
     for name in backends:
         mod = table[name]
         cfg = configs.get(name) or mod.default_config()
-        out.files.update(mod.render(bundle, flats, cfg))
+        out.files.update(mod.render(bundle, flats, cfg, manifest))
+    rel, text = manifest_file(core, out.files)
+    out.files[rel] = text
+    out.manifest = core
     return out
 
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ..symbolic.functions import guard, sat, spow
-from .spec import Argument, Bundle, FunctionSpec, Output
+from ..spec.functions import guard, sat, spow
+from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 
 
 def sample_bundle(model: str = "demo", name: str = "toy") -> Bundle:

@@ -32,9 +32,7 @@ HOST_DIR = NXT_TEMPLATES / "host"
 PORTS = {"A": "NXT_PORT_A", "B": "NXT_PORT_B", "C": "NXT_PORT_C"}
 #: task priorities: control preempts communication, which preempts background
 TASK_PRIORITY = {"Control": 3, "Comm": 2, "Background": 1}
-#: one COMMAND fits in a 126-byte packet: 8 bytes overhead + mode byte + floats
-MAX_COMMAND_FLOATS = (126 - 8 - 1) // 4
-MAX_TELEMETRY_FLOATS = (254 - 8 - 28 - 3) // 4
+from .protocol import MAX_COMMAND_FLOATS, MAX_TELEMETRY_FLOATS  # noqa: E402  (the packet limits)
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -80,6 +78,9 @@ class App:
     settable_vars: list[str] = field(default_factory=list)
     #: hybrid law (Section 3.3.4): {"main", "surge", "pivot", "switch", "dwell", "controller"} or None
     hybrid: dict | None = None
+    #: start-up: "run-button" (nxtOSEK's default: the tasks start when RUN is pressed) or
+    #: "auto" (NO_RUN_ENTER_STOP_EXIT: the tasks start at power-on)
+    start: str = "run-button"
     raw: dict = field(repr=False, default_factory=dict)
 
     @property
@@ -282,16 +283,27 @@ def display_path(p: Path) -> str:
         return Path(p).name
 
 
-def load_app(app: str | Path, period_ms: int | None = None, generated: Path | None = None) -> App:
+START_MODES = ("run-button", "auto")
+#: task stacks in bytes; Background 512 B as nxtOSEK's samples (its Bluetooth path needs about
+#: 250 to 300 B with the interrupt frames, docs/nxt.md); every one is proven at deploy time
+STACK_DEFAULTS = {"control": 1024, "comm": 768, "background": 512}
+
+
+def load_app(app: str | Path, period_ms: int | None = None, generated: Path | None = None,
+             start: str | None = None) -> App:
     """Parse and validate an app description; every error names the file and key.
     The parameter blocks are resolved against the controller headers of
     ``generated`` (default generated/) when they exist; render_app resolves them
     again against the tree it copies from."""
     file = app_path(app)
     try:
-        raw = tomllib.loads(file.read_text())
+        raw = tomllib.loads(file.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(file, None, f"invalid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ModelError(file, None, f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    except OSError as exc:
+        raise ModelError(file, None, f"cannot be read: {exc.strerror or exc}") from None
     a = raw.get("app")
     if not isinstance(a, dict):
         raise ModelError(file, "app", "missing [app] table")
@@ -311,11 +323,23 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         raise ModelError(file, "app.link_timeout_ms",
                          f"link timeout {timeout} ms + control period {per} ms + comm period {comm} ms "
                          "exceeds the 200 ms stop requirement")
+    start_mode = a.get("start", "run-button")
+    if start_mode not in START_MODES:
+        raise ModelError(file, "app.start", f"{start_mode!r}: expected one of {', '.join(START_MODES)}")
+    if start is not None:
+        if start not in START_MODES:
+            raise ArgumentError("--start", f"{start!r}: expected one of {', '.join(START_MODES)}")
+        start_mode = start
     pin = _req(a, "bt_pin", str, file, "app.")
     if not re.fullmatch(r"[0-9]{1,16}", pin):
         raise ModelError(file, "app.bt_pin", "must be 1 to 16 digits")
     stacks = a.get("stack_bytes", {})
-    stacks = {k: int(stacks.get(k, d)) for k, d in (("control", 1024), ("comm", 768), ("background", 256))}
+    if not isinstance(stacks, dict) or any(k not in STACK_DEFAULTS for k in stacks):
+        raise ModelError(file, "app.stack_bytes", f"expected a table with keys {', '.join(STACK_DEFAULTS)}")
+    stacks = {k: stacks.get(k, d) for k, d in STACK_DEFAULTS.items()}
+    for k, v in stacks.items():
+        if isinstance(v, bool) or not isinstance(v, int) or not 128 <= v <= 8192 or v % 8:
+            raise ModelError(file, f"app.stack_bytes.{k}", f"{v!r}: a multiple of 8 bytes in 128..8192")
     timing = raw.get("timing", {})
     if not isinstance(timing, dict):
         raise ModelError(file, "timing", "expected a table")
@@ -544,7 +568,7 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         if not hybrid["dwell"] >= 0.0 or not hybrid["switch"] > 0.0:
             raise ModelError(file, "hybrid.controller", f"{cname}: z5_switch must be > 0 and dwell >= 0")
 
-    res = App(name=name, settable_vars=settable, hybrid=hybrid, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
+    res = App(name=name, settable_vars=settable, hybrid=hybrid, start=start_mode, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
                telemetry_period_ms=tele, link_timeout_ms=timeout, bt_pin=pin, stacks=stacks, timing=timing,
                bundles=bundles, params=params, vars=vars_, calls=calls, modes=modes, drive=drive,
                motors=motors, telemetry=tel, raw=raw)

@@ -4,7 +4,7 @@ What runs here is what is deployed: the reference ODEs, the Kanayama law,
 the wheel inversion and the odometry are the *generated* numpy functions
 (``generated/<model>/numpy/<bundle>.py``, loaded with
 :func:`nhgen.codegen.load_numpy`).  If a bundle has not been generated yet
-the same :class:`~nhgen.codegen.spec.FunctionSpec` is lambdified instead
+the same :class:`~nhgen.spec.ir.FunctionSpec` is lambdified instead
 (same calling convention), and :data:`LAW_SOURCE` records which was used.
 
 The plant (own modelling choices, documented in ``docs/robot.md``):
@@ -32,7 +32,7 @@ import sympy as sp
 from ..errors import ArgumentError, SimulationError
 from .common import SimResult, format_state, run_zoh, wrap_angle
 
-#: status bit of the generated code: an input or output was NaN or infinite (nhgen.codegen.spec)
+#: status bit of the generated code: an input or output was NaN or infinite (nhgen.spec.ir)
 STATUS_NONFINITE = 2
 
 #: (model, bundle) -> "generated" or "lambdify"
@@ -72,7 +72,7 @@ class LawFunction:
 
 
 def _lambdified(spec):
-    from ..symbolic.functions import guard  # noqa: F401  (printed by its _numpycode)
+    from ..spec.functions import guard  # noqa: F401  (printed by its _numpycode)
     syms = [list(a.symbols) for a in spec.inputs]
     outs = [sp.Matrix(o.exprs) for o in spec.outputs]
     f = sp.lambdify(syms, outs, modules="numpy")

@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import ArgumentError
-from ..symbolic.robot_laws import KANAYAMA_FILE, load_kanayama
+from ..symbolic.robot_laws import load_kanayama
 from ..symbolic.trajectory import load_trajectory
 from .avoidance import AvoidanceSupervisor, Obstacle, assign_slots
 from .common import add_output_arguments, check_output_paths, new_figure, reach_time, save_figure, \
@@ -56,7 +56,7 @@ MIN_SAMPLES = 10        # a run shorter than this many control periods has no me
 def _common(p, default, scenario):
     p.add_argument("--trajectory", default=default, metavar="NAME|FILE",
                    help=f"trajectory declaration (default: models/trajectories/{default}.toml)")
-    p.add_argument("--controller", default=str(KANAYAMA_FILE), metavar="FILE", help="Kanayama gains file")
+    p.add_argument("--controller", default=None, metavar="FILE", help="Kanayama gains file (default: the project's controllers/kanayama.toml)")
     p.add_argument("--rate", default="100", metavar="HZ",
                    help="control and encoder rate, a multiple of the 20 Hz camera (default 100)")
     p.add_argument("--duration", default=None, metavar="S",

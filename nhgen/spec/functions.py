@@ -52,6 +52,10 @@ class spow(sp.Function):
             return sp.sign(z) * sp.Abs(z) ** p
         if p == 1:
             return z
+        if z.is_zero and p.is_positive:
+            # sgn(0)|0|^p = 0 for any p > 0, symbolic exponents included (the drag (3.8)
+            # at rest); the same value every backend computes.
+            return sp.Integer(0)
         return None
 
     def fdiff(self, argindex=1):

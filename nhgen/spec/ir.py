@@ -4,7 +4,7 @@ The symbolic layer hands codegen a :class:`Bundle` of :class:`FunctionSpec`;
 codegen never calls back into the model.  A function takes named vector
 arguments (state, input, reference, parameters, ...) and returns named vector
 outputs.  Divisions that can vanish are written with
-:func:`nhgen.symbolic.functions.guard`; the backends report a guard that fired
+:func:`nhgen.spec.functions.guard`; the backends report a guard that fired
 through the function's status code.
 
 Status codes (identical in every backend):
@@ -84,12 +84,67 @@ class FunctionSpec:
 
 @dataclass(frozen=True)
 class Bundle:
-    """The functions generated into one file per backend: generated/<model>/<backend>/<name>.*"""
+    """The functions generated into one file per backend: generated/<model>/<backend>/<name>.*
+
+    **One parameter layout per bundle.**  Every function that takes parameters
+    takes the same parameter vector: the union of the parameter symbols of all
+    functions, in order of first use, with their nominal values.  The C struct,
+    the numpy and CasADi argument and the manifest therefore agree, and one
+    parameter vector (or one struct) serves every function of the bundle.
+
+    ``metadata`` describes the symbols (unit, range, nominal, uncertainty,
+    source) and carries numeric model data (limits, tables) for the manifest:
+    plain JSON-able values only.
+    """
 
     model: str
     name: str
     functions: tuple[FunctionSpec, ...]
     doc: str = ""
+    metadata: Mapping = field(default_factory=dict)
 
     def __post_init__(self):
-        object.__setattr__(self, "functions", tuple(self.functions))
+        object.__setattr__(self, "functions", _unify_parameters(tuple(self.functions), f"{self.model}/{self.name}"))
+
+    @property
+    def parameters(self) -> Argument | None:
+        """The bundle's one parameter argument (None if no function takes parameters)."""
+        for f in self.functions:
+            for a in f.inputs:
+                if a.is_parameters:
+                    return a
+        return None
+
+
+def _unify_parameters(functions: tuple[FunctionSpec, ...], where: str) -> tuple[FunctionSpec, ...]:
+    syms: list[sp.Symbol] = []
+    values: dict[sp.Symbol, float | None] = {}
+    doc = ""
+    name = None
+    for f in functions:
+        pargs = [a for a in f.inputs if a.is_parameters]
+        if len(pargs) > 1:
+            raise ValueError(f"{where}/{f.name}: more than one parameter argument")
+        for a in pargs:
+            name = "params" if a.name == "params" else (name or a.name)
+            doc = doc or a.doc
+            nominal = a.nominal or (None,) * len(a.symbols)
+            for s, v in zip(a.symbols, nominal):
+                if s not in values:
+                    syms.append(s)
+                    values[s] = v
+                elif v is not None and values[s] is not None and float(v) != float(values[s]):
+                    raise ValueError(f"{where}: parameter {s} has nominal {values[s]} and {v} in different functions")
+                elif values[s] is None:
+                    values[s] = v
+    if not syms:
+        return functions
+    nominal = None if any(values[s] is None for s in syms) else tuple(values[s] for s in syms)
+    union = Argument(name, tuple(syms), doc, is_parameters=True, nominal=nominal)
+    out = []
+    for f in functions:
+        if any(a.is_parameters for a in f.inputs):
+            inputs = tuple(union if a.is_parameters else a for a in f.inputs)
+            f = FunctionSpec(f.name, inputs, f.outputs, f.doc, f.ranges)
+        out.append(f)
+    return tuple(out)

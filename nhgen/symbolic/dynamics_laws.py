@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ..codegen.spec import Argument, Bundle, FunctionSpec, Output
+from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..laws import law
 from ..model import load_model
+from .metadata import model_metadata
 from .pfl import derive_pfl
 
 
@@ -71,7 +72,7 @@ def usv_dynamics() -> Bundle:
                      (Output("input", tuple(fwd), tuple(u.name for u in m.inputs)),),
                      "surge force and yaw moment from the propeller forces (3.7)",
                      {**ranges, f1: (-0.9, 0.9), f2: (-0.9, 0.9)}),
-    ), "USV model, Chapter 3")
+    ), "USV model, Chapter 3", model_metadata(m))
 
 
 @law("usv", "pfl")
@@ -105,7 +106,7 @@ def usv_pfl() -> Bundle:
         FunctionSpec("input_transform", (state, varg, used_parameters(m, imap)),
                      (Output("input", tuple(imap), tuple(u.name for u in m.inputs)),),
                      "physical inputs from the new inputs (3.27)-(3.28), linear drag", ranges),
-    ), "USV partial feedback linearisation, (3.9)-(3.17), (3.27)-(3.28)")
+    ), "USV partial feedback linearisation, (3.9)-(3.17), (3.27)-(3.28)", model_metadata(m))
 
 
 @law("diffdrive", "kinematics")
@@ -132,4 +133,49 @@ def diffdrive_kinematics() -> Bundle:
         FunctionSpec("wheel_rates", (body, used_parameters(m, inv)),
                      (Output("wheels", tuple(inv), ("wR", "wL")),),
                      "wheel rates from body velocities (2.7)", ranges),
-    ), "differential-drive robot kinematics, Chapter 2")
+    ), "differential-drive robot kinematics, Chapter 2", model_metadata(m))
+
+
+def generic_dynamics(name: str) -> Bundle:
+    """``<model>/dynamics`` for any model file, with no Python written for it.
+
+    * ``rhs``: xdot = rhs(x, u), the model's equations as declared;
+    * ``drift`` and ``input_matrix``: the control-affine split xdot = f(x) + G(x) u
+      (only when the equations are affine in the inputs; G row-major, n x m);
+    * ``jacobians``: A = d rhs/dx and B = d rhs/du at (x, u), row-major, for
+      linearisation, EKF prediction and NMPC sensitivities.
+    """
+    m = load_model(name)
+    x, u = list(m.x), list(m.u)
+    rhs = sp.Matrix(m.rhs)
+    state = Argument("state", tuple(x), ", ".join(f"{v.name} ({v.unit})" if v.unit else v.name for v in m.states))
+    inp = Argument("input", tuple(u), ", ".join(f"{v.name} ({v.unit})" if v.unit else v.name for v in m.inputs))
+    ranges = {**ranges_of(m.states), **ranges_of(m.inputs), **parameter_ranges(m)}
+    n, k = len(x), len(u)
+    names = [s.name for s in m.states]
+    A = rhs.jacobian(x)
+    B = rhs.jacobian(u) if u else sp.zeros(n, 0)
+    all_exprs = [*rhs, *A, *B]
+    params = used_parameters(m, all_exprs)
+    fns = [FunctionSpec("rhs", (state, inp, params),
+                        (Output("xdot", tuple(rhs), tuple(f"d{s}" for s in names)),),
+                        f"{m.title or name}: the model's equations of motion", ranges)]
+    affine = all(sp.expand(sp.diff(e, a, b)) == 0 for e in rhs for a in u for b in u)
+    if affine and u:
+        zero = {a: 0 for a in u}
+        drift = rhs.subs(zero)
+        G = B   # affine: the Jacobian in u is G(x)
+        if not any(s in G.free_symbols for s in u):
+            fns.append(FunctionSpec("drift", (state, params),
+                                    (Output("f", tuple(drift), tuple(f"f_{s}" for s in names)),),
+                                    "drift vector field f(x) of xdot = f(x) + G(x) u", ranges))
+            fns.append(FunctionSpec("input_matrix", (state, params),
+                                    (Output("G", tuple(G), tuple(f"G_{s}_{a}" for s in names for a in map(str, u))),),
+                                    "input vector fields G(x) (row-major, states x inputs) of xdot = f(x) + G(x) u",
+                                    ranges))
+    fns.append(FunctionSpec("jacobians", (state, inp, params),
+                            (Output("A", tuple(A), tuple(f"d{s}_d{t}" for s in names for t in names)),
+                             Output("B", tuple(B), tuple(f"d{s}_d{a}" for s in names for a in map(str, u)))),
+                            "Jacobians A = d rhs/dx and B = d rhs/du (row-major)", ranges))
+    return Bundle(name, "dynamics", tuple(fns), f"{m.title or name}: dynamics generated from the model file",
+                  model_metadata(m))

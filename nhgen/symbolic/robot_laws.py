@@ -19,13 +19,18 @@ from pathlib import Path
 
 import sympy as sp
 
-from .. import MODELS_DIR
-from ..codegen.spec import Argument, Bundle, FunctionSpec, Output
+from .. import project as _project
+from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..errors import ModelError
 from ..laws import law
 from . import trajectory as T
+from .metadata import model_metadata
 
-KANAYAMA_FILE = MODELS_DIR / "controllers" / "kanayama.toml"
+
+
+def kanayama_file() -> Path:
+    """The project's Kanayama gains file, ``<controllers>/kanayama.toml``."""
+    return _project.current().controllers / "kanayama.toml"
 
 
 # --------------------------------------------------------------------------- gains file
@@ -38,11 +43,11 @@ class KanayamaGains:
     path: Path
 
 
-def load_kanayama(path: str | Path = KANAYAMA_FILE) -> KanayamaGains:
+def load_kanayama(path: str | Path | None = None) -> KanayamaGains:
     """Read ``models/controllers/kanayama.toml``; every gain and the period must be positive."""
     from ..model.expr import parse_expr
     from ..model.load import read_toml
-    path = Path(path)
+    path = Path(path) if path is not None else kanayama_file()
     data = read_toml(path)
     for sec in data:
         if sec not in ("controller", "gains", "sampling"):
@@ -154,7 +159,7 @@ def diffdrive_odometry() -> Bundle:
          _robot_params(m)),
         (Output("pose_next", nxt, ("x", "y", "theta")),),
         "encoder odometry (2.4) with the midpoint heading; v_k, omega_k from (2.3)", ranges)
-    return Bundle("diffdrive", "odometry", (fn,), "encoder odometry, thesis (2.4)")
+    return Bundle("diffdrive", "odometry", (fn,), "encoder odometry, thesis (2.4)", model_metadata(m))
 
 
 def _kanayama_symbols():
@@ -164,7 +169,7 @@ def _kanayama_symbols():
     return m, ref, gains
 
 
-@law("diffdrive", "kanayama")
+@law("diffdrive", "kanayama", requires=(("models", "diffdrive.toml"), ("controllers", "kanayama.toml")))
 def diffdrive_kanayama() -> Bundle:
     m, ref, gains = _kanayama_symbols()
     g = load_kanayama()
@@ -193,7 +198,10 @@ def diffdrive_kanayama() -> Bundle:
                      (Output("wheels", (wR, wL), ("wR_s", "wL_s")),),
                      "Kanayama law (2.6) composed with the wheel-speed inversion (2.7)", ranges),
     )
-    return Bundle("diffdrive", "kanayama", fns, "Kanayama tracking law, thesis (2.5)-(2.7)")
+    meta = model_metadata(m)
+    meta["data"]["controller"] = {"name": "kanayama", "gains": {"kx": g.kx, "ky": g.ky, "ktheta": g.ktheta},
+                                  "period": g.period}
+    return Bundle("diffdrive", "kanayama", fns, "Kanayama tracking law, thesis (2.5)-(2.7)", meta)
 
 
 # --------------------------------------------------------------------------- reference laws
@@ -253,7 +261,7 @@ def _reference_functions(ode: T.ReferenceODE, order: int, nominal: dict, prefix:
     return out
 
 
-@law("reference", "ramp")
+@law("reference", "ramp", requires=(("trajectories", "limit_cycle.toml"),))
 def reference_ramp() -> Bundle:
     tt = T.t
     t0, period, final, floor = sp.symbols("t0 period final floor", real=True)
@@ -268,7 +276,7 @@ def reference_ramp() -> Bundle:
     return Bundle("reference", "ramp", (fn,), "gain and orbit-rate ramps")
 
 
-@law("reference", "target_tracking")
+@law("reference", "target_tracking", requires=(("trajectories", "target_tracking.toml"),))
 def reference_target_tracking() -> Bundle:
     ode = T.target_tracking(moving=True)
     fns = _reference_functions(ode, 3, {}, "target_tracking")
@@ -282,7 +290,7 @@ def _cycle_nominal():
             sp.Symbol("kappa", positive=True): 0.5}
 
 
-@law("reference", "limit_cycle")
+@law("reference", "limit_cycle", requires=(("trajectories", "limit_cycle.toml"),))
 def reference_limit_cycle() -> Bundle:
     ode = T.limit_cycle()
     nominal = _cycle_nominal()
@@ -296,7 +304,7 @@ def reference_limit_cycle() -> Bundle:
     return Bundle("reference", "limit_cycle", tuple(fns), "elliptical limit cycle trajectory (2.16)-(2.24)")
 
 
-@law("reference", "coordination")
+@law("reference", "coordination", requires=(("trajectories", "coordination.toml"),))
 def reference_coordination() -> Bundle:
     ode = T.limit_cycle(coordinated=True)
     fns = _reference_functions(ode, 2, _cycle_nominal(), "coordinated_cycle")

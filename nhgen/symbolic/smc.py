@@ -32,7 +32,7 @@ declares, as data:
 derivative plus the exogenous derivative chain), checks that each equation
 ``L^r s = law`` is affine in the inputs, orders the equations so that the
 solve is triangular, solves each for its pivot input, guards the pivots that
-can vanish with :func:`nhgen.symbolic.functions.guard` (a pivot must be a
+can vanish with :func:`nhgen.spec.functions.guard` (a pivot must be a
 state-free multiple of a declared singular quantity), and applies the input
 limits in sequence so that later equations see the *applied* (saturated)
 earlier inputs.  No law is typed in: the long ``h`` and ``b`` of
@@ -49,14 +49,13 @@ from typing import Mapping
 
 import sympy as sp
 
-from .. import MODELS_DIR
+from .. import project as _project
 from ..errors import ModelError
 from ..model import load_model
 from ..model.expr import parse_expr
 from ..model.load import check_keys as _check_keys, read_toml
-from .functions import guard, sat, spow
+from ..spec.functions import guard, sat, spow
 
-CONTROLLERS_DIR = MODELS_DIR / "controllers"
 
 TOP_KEYS = {"controller", "gains", "definitions", "derivatives", "integrals", "exogenous",
             "surfaces", "reaching", "solve", "uncertainty", "hybrid", "outputs", "modes"}
@@ -151,7 +150,7 @@ def resolve_controller_path(name_or_path) -> Path:
     p = Path(str(name_or_path))
     if p.suffix == ".toml" or "/" in str(name_or_path):
         return p
-    return CONTROLLERS_DIR / f"{name_or_path}.toml"
+    return _project.current().controllers / f"{name_or_path}.toml"
 
 
 def _spow_form(expr):

@@ -15,11 +15,13 @@ values from the controller file), so one generated law serves every gain set.
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 
 import sympy as sp
 
-from ..codegen.spec import Argument, Bundle, FunctionSpec, Output
+from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..laws import law
+from .metadata import model_metadata
 from .smc import derive_smc, load_controller
 
 
@@ -141,20 +143,69 @@ def tracking_function(path: str = "usv_tracking") -> FunctionSpec:
         ranges)
 
 
-@law("usv", "setpoint_smc")
+@law("usv", "setpoint_smc", requires=(("models", "usv.toml"), ("controllers", "usv_setpoint.toml")))
 def usv_setpoint_smc() -> Bundle:
+    ctl = setpoint_law()[0]
     return Bundle("usv", "setpoint_smc", (setpoint_function(), setpoint_function(mode="surge")),
-                  "USV setpoint sliding-mode control, Section 3.3")
+                  "USV setpoint sliding-mode control, Section 3.3", model_metadata(ctl.model, ctl))
 
 
-@law("usv", "setpoint_smc_power")
-def usv_setpoint_smc_power() -> Bundle:
-    path = "usv_setpoint_power"
-    return Bundle("usv", "setpoint_smc_power", (setpoint_function(path), setpoint_function(path, mode="surge")),
-                  "USV setpoint sliding-mode control, Section 3.3, derived on the power-law drag form (3.8)")
-
-
-@law("usv", "tracking_smc")
+@law("usv", "tracking_smc", requires=(("models", "usv.toml"), ("controllers", "usv_tracking.toml")))
 def usv_tracking_smc() -> Bundle:
+    ctl = tracking_law()[0]
     return Bundle("usv", "tracking_smc", (tracking_function(),),
-                  "USV trajectory-tracking sliding-mode control, Section 3.4")
+                  "USV trajectory-tracking sliding-mode control, Section 3.4", model_metadata(ctl.model, ctl))
+
+
+def controller_bundle(path) -> Bundle:
+    """The sliding-mode law of any controller file, with no Python written for it.
+
+    One function ``<bundle>_law(state, [integrals], [target], [setpoint], params)``
+    with the outputs ``input`` (the model's inputs, limited as the file's
+    ``[solve] limits`` declare), ``surfaces`` (every surface, in file order) and,
+    when the file declares ``[integrals]``, ``integrands`` (their time
+    derivatives, for the caller to integrate).  The law is derived by
+    :func:`nhgen.symbolic.smc.derive_smc` from the surfaces and reaching laws;
+    divisions by a pivot that can vanish are guarded as the file's
+    ``singular`` table declares.
+    """
+    ctl = load_controller(path)
+    L = derive_smc(ctl)
+    m = ctl.model
+    phys = L.to_physical
+    inputs = [phys(L.physical[u]) for u in m.u]
+    snames = list(ctl.surfaces)
+    surfaces = [phys(L.surfaces[n]) for n in snames]
+    integ_syms = tuple(ctl.states[len(m.states):])
+    integrands = [phys(ctl.integrals[s]) for s in integ_syms]
+    outs = [*inputs, *surfaces, *integrands]
+    args = [Argument("state", tuple(m.x), ", ".join(v.name for v in m.states))]
+    if integ_syms:
+        args.append(Argument("integrals", integ_syms, "integral states of the surfaces"))
+    jets = tuple(s for jet in ctl.exogenous.values() for s in jet)
+    if jets:
+        args.append(Argument("target", jets, "exogenous signals and their time derivatives"))
+    if ctl.reference:
+        args.append(Argument("setpoint", tuple(ctl.reference), "setpoint"))
+    args.append(_params_argument(m, ctl, outs))
+    ranges = _ranges(m, ctl)
+    for s in jets + tuple(ctl.reference):
+        ranges.setdefault(s, (-1.0, 1.0))
+    for s in integ_syms:
+        ranges.setdefault(s, (-0.2, 0.2))
+    lower = upper = None
+    lim = [ctl.limits.get(u) for u in m.u]
+    if all(v is not None for v in lim):
+        vals = [float(sp.sympify(v).subs(ctl.gain_values()).subs(m.nominal())) for v in lim]
+        lower, upper = tuple(-v for v in vals), tuple(vals)
+    outputs = [Output("input", tuple(inputs), tuple(u.name for u in m.inputs), "the model's inputs",
+                      lower=lower, upper=upper, safe=(0.0,) * len(inputs)),
+               Output("surfaces", tuple(surfaces), tuple(snames), "sliding surfaces", safe=(0.0,) * len(surfaces))]
+    if integ_syms:
+        outputs.append(Output("integrands", tuple(integrands), tuple(f"d{s}" for s in integ_syms),
+                              "time derivatives of the integral states", safe=(0.0,) * len(integrands)))
+    fn = FunctionSpec(f"{ctl.name}_law", tuple(args), tuple(outputs),
+                      f"sliding-mode law of {Path(str(ctl.file)).name}: " + (ctl.description or ctl.source or ""),
+                      ranges)
+    return Bundle(m.name, ctl.name, (fn,), ctl.description or f"sliding-mode control of {m.name}",
+                  model_metadata(m, ctl))

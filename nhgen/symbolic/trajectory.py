@@ -64,12 +64,12 @@ from typing import Iterable, Mapping, Sequence
 
 import sympy as sp
 
-from .functions import guard
+from ..spec.functions import guard
 
 __all__ = [
     "t", "ReferenceODE", "signal", "target_tracking", "limit_cycle", "reference_posture",
     "posture_rates", "ramp_polynomial", "gain_ramp", "ellipse_level", "TrajectorySpec",
-    "load_trajectory", "TRAJECTORIES_DIR", "V_EPS",
+    "load_trajectory", "V_EPS",
 ]
 
 #: explicit time
@@ -152,12 +152,12 @@ class ReferenceODE:
 
     # -- generated-code arguments -------------------------------------------
     def arguments(self, exprs: Iterable[sp.Expr], parameter_values: Mapping[sp.Symbol, float] | None = None):
-        """Codegen :class:`~nhgen.codegen.spec.Argument` list covering the free symbols of ``exprs``.
+        """Codegen :class:`~nhgen.spec.ir.Argument` list covering the free symbols of ``exprs``.
 
         Order: ``state``, then each group with the derivative orders that occur
         (always from order 0), then ``time`` if used, then ``params``.
         """
-        from ..codegen.spec import Argument
+        from ..spec.ir import Argument
         free = set().union(*(sp.sympify(e).free_symbols for e in exprs))
         args = [Argument("state", self.state, "reference position x_r, y_r (m)")]
         covered = set(self.state)
@@ -343,9 +343,8 @@ def cycle_phase(ode: ReferenceODE):
 
 
 # --------------------------------------------------------------------------- declarations
-from .. import MODELS_DIR  # noqa: E402
+from .. import project as _project  # noqa: E402
 
-TRAJECTORIES_DIR = MODELS_DIR / "trajectories"
 
 
 @dataclass(frozen=True)
@@ -451,9 +450,9 @@ def load_trajectory(name_or_path: str | Path) -> TrajectorySpec:
     s = str(name_or_path)
     path = Path(s)
     if not (s.endswith(".toml") or "/" in s):
-        path = TRAJECTORIES_DIR / f"{s}.toml"
+        path = _project.current().trajectories / f"{s}.toml"
         if not path.exists():
-            known = ", ".join(sorted(p.stem for p in TRAJECTORIES_DIR.glob("*.toml")))
+            known = ", ".join(sorted(p.stem for p in _project.current().trajectories.glob("*.toml")))
             raise ArgumentError("trajectory", f"unknown trajectory {s!r} (known: {known})")
     data = read_toml(path)
     meta = data.get("trajectory")

@@ -52,7 +52,7 @@ int nh_diffdrive_tracking_error(
 int nh_diffdrive_kanayama_law(
     const float pose[3],
     const float reference[5],
-    const nh_diffdrive_kanayama_params_t *gains,
+    const nh_diffdrive_kanayama_params_t *params,
     float command[2])
 {
     int status = NH_STATUS_OK;
@@ -64,9 +64,11 @@ int nh_diffdrive_kanayama_law(
     const float theta_r = reference[2];
     const float v_r = reference[3];
     const float omega_r = reference[4];
-    const float kx = gains->kx;
-    const float ky = gains->ky;
-    const float ktheta = gains->ktheta;
+    const float kx = params->kx;
+    const float ky = params->ky;
+    const float ktheta = params->ktheta;
+    const float r = params->r;
+    const float l = params->l;
     const float _tmp0 = theta - theta_r;
     const float _tmp1 = nh_cosf(theta);
     const float _tmp2 = x - x_r;
@@ -76,8 +78,8 @@ int nh_diffdrive_kanayama_law(
     command[1] = omega_r - v_r*(ktheta*nh_sinf(_tmp0) + ky*(_tmp1*_tmp4 - _tmp2*_tmp3));
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(x_r) & nh_isfinitef(y_r)
             & nh_isfinitef(theta_r) & nh_isfinitef(v_r) & nh_isfinitef(omega_r) &
-            nh_isfinitef(kx) & nh_isfinitef(ky) & nh_isfinitef(ktheta) &
-            nh_isfinitef(command[0]) & nh_isfinitef(command[1]))) {
+            nh_isfinitef(kx) & nh_isfinitef(ky) & nh_isfinitef(ktheta) & nh_isfinitef(r) &
+            nh_isfinitef(l) & nh_isfinitef(command[0]) & nh_isfinitef(command[1]))) {
         command[0] = 0.0F;
         command[1] = 0.0F;
         return NH_STATUS_NONFINITE;

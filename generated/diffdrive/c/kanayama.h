@@ -28,6 +28,18 @@ typedef struct {
     float l;  /* l */
 } nh_diffdrive_kanayama_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_diffdrive_kanayama_params_t nh_diffdrive_kanayama_params_default = {
+    10.0F,  /* kx */
+    64.0F,  /* ky */
+    16.0F,  /* ktheta */
+    0.028F,  /* r */
+    0.12F,  /* l */
+};
+
+/* SHA-256 of the core of this bundle's manifest (diffdrive/kanayama.manifest.json). */
+#define NH_DIFFDRIVE_KANAYAMA_MANIFEST_SHA256 "a8192d71b11e7c19762734eed81ac15cc45f0218b8fa727778ff8746f3e6a097"
+
 /* robot-frame tracking error (2.5); etheta wrapped to (-pi, pi]
  *   in  pose: x, y, theta
  *   in  reference: x_r, y_r, theta_r
@@ -41,13 +53,13 @@ int nh_diffdrive_tracking_error(
 /* Kanayama tracking law (2.6) on the error (2.5)
  *   in  pose: x, y, theta
  *   in  reference: x_r, y_r, theta_r, v_r, omega_r
- *   in  gains: kx, ky, ktheta
+ *   in  params: kx, ky, ktheta, r, l
  *   out command: v_s, omega_s (safe value 0.0, 0.0)
  */
 int nh_diffdrive_kanayama_law(
     const float pose[3],
     const float reference[5],
-    const nh_diffdrive_kanayama_params_t *gains,
+    const nh_diffdrive_kanayama_params_t *params,
     float command[2]);
 
 /* Kanayama law (2.6) composed with the wheel-speed inversion (2.7)

@@ -24,6 +24,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("tracking_error", "kanayama_law", "kanayama_wheels", )
 
+#: SHA-256 of the core of this bundle's manifest (diffdrive/kanayama.manifest.json).
+MANIFEST_SHA256 = "a8192d71b11e7c19762734eed81ac15cc45f0218b8fa727778ff8746f3e6a097"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 
@@ -308,11 +311,11 @@ def tracking_error(pose, reference):
     return _o0, status
 
 
-def kanayama_law(pose, reference, gains):
+def kanayama_law(pose, reference, params):
     """Kanayama tracking law (2.6) on the error (2.5)  (float32 mirror of nh_diffdrive_kanayama_law)"""
     _a0 = _as_arg(pose, 3, "pose")
     _a1 = _as_arg(reference, 5, "reference")
-    _a2 = _as_arg(gains, 3, "gains")
+    _a2 = _as_arg(params, 5, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -327,6 +330,8 @@ def kanayama_law(pose, reference, gains):
         kx = _a2[..., 0]
         ky = _a2[..., 1]
         ktheta = _a2[..., 2]
+        r = _a2[..., 3]
+        l = _a2[..., 4]
         _tmp0 = theta - theta_r
         _tmp1 = nh_cosf(theta)
         _tmp2 = x - x_r

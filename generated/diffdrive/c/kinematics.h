@@ -25,6 +25,15 @@ typedef struct {
     float l;  /* l */
 } nh_diffdrive_kinematics_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_diffdrive_kinematics_params_t nh_diffdrive_kinematics_params_default = {
+    0.028F,  /* r */
+    0.12F,  /* l */
+};
+
+/* SHA-256 of the core of this bundle's manifest (diffdrive/kinematics.manifest.json). */
+#define NH_DIFFDRIVE_KINEMATICS_MANIFEST_SHA256 "eefce66fde2c5449531b5df4c1d1e011ce2406cc3cf4b7475e159273eedd94e6"
+
 /* differential-drive kinematics (2.2) with wheel rates (2.3)
  *   in  pose: x, y, theta
  *   in  wheels: wR, wL

@@ -24,6 +24,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("rhs", "body_velocity", "wheel_rates", )
 
+#: SHA-256 of the core of this bundle's manifest (diffdrive/kinematics.manifest.json).
+MANIFEST_SHA256 = "eefce66fde2c5449531b5df4c1d1e011ce2406cc3cf4b7475e159273eedd94e6"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 

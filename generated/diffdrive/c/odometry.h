@@ -21,6 +21,15 @@ typedef struct {
     float l;  /* l */
 } nh_diffdrive_odometry_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_diffdrive_odometry_params_t nh_diffdrive_odometry_params_default = {
+    0.028F,  /* r */
+    0.12F,  /* l */
+};
+
+/* SHA-256 of the core of this bundle's manifest (diffdrive/odometry.manifest.json). */
+#define NH_DIFFDRIVE_ODOMETRY_MANIFEST_SHA256 "4638651348613f08a1b3c8a2803e653caa7c4c77849acb130175ce3036f73eca"
+
 /* encoder odometry (2.4) with the midpoint heading; v_k, omega_k from (2.3)
  *   in  pose: x, y, theta
  *   in  increments: dphiR, dphiL

@@ -20,6 +20,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("odometry_update", )
 
+#: SHA-256 of the core of this bundle's manifest (diffdrive/odometry.manifest.json).
+MANIFEST_SHA256 = "4638651348613f08a1b3c8a2803e653caa7c4c77849acb130175ce3036f73eca"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 

@@ -25,6 +25,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("tracking_error", "kanayama_law", "kanayama_wheels", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: diffdrive/kanayama.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "a8192d71b11e7c19762734eed81ac15cc45f0218b8fa727778ff8746f3e6a097"
+MANIFEST_JSON = '{"bundle":"kanayama","data":{"controller":{"gains":{"ktheta":16.0,"kx":10.0,"ky":64.0},"name":"kanayama","period":0.01},"limits":{},"model":{"angles":["theta"],"inputs":["wR","wL"],"name":"diffdrive","states":["x","y","theta"],"title":"kinematic differential-drive robot (LEGO NXT)","variant":null}},"doc":"Kanayama tracking law, thesis (2.5)-(2.7)","format":"nhgen-bundle/1","functions":[{"doc":"robot-frame tracking error (2.5); etheta wrapped to (-pi, pi]","guards":[],"inputs":[{"doc":"robot pose x, y (m), theta (rad)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"reference posture x_r, y_r, theta_r","is_parameters":false,"name":"reference","symbols":["x_r","y_r","theta_r"]}],"name":"tracking_error","ops":16,"outputs":[{"doc":"","lower":null,"name":"error","names":["ex","ey","etheta"],"safe":[0.0,0.0,0.0],"upper":null}]},{"doc":"Kanayama tracking law (2.6) on the error (2.5)","guards":[],"inputs":[{"doc":"robot pose x, y (m), theta (rad)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"reference posture and velocity (2.10), (2.11)","is_parameters":false,"name":"reference","symbols":["x_r","y_r","theta_r","v_r","omega_r"]},{"doc":"Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)","is_parameters":true,"name":"params","symbols":["kx","ky","ktheta","r","l"]}],"name":"kanayama_law","ops":21,"outputs":[{"doc":"","lower":null,"name":"command","names":["v_s","omega_s"],"safe":[0.0,0.0],"upper":null}]},{"doc":"Kanayama law (2.6) composed with the wheel-speed inversion (2.7)","guards":[],"inputs":[{"doc":"robot pose x, y (m), theta (rad)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"reference posture and velocity (2.10), (2.11)","is_parameters":false,"name":"reference","symbols":["x_r","y_r","theta_r","v_r","omega_r"]},{"doc":"Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)","is_parameters":true,"name":"params","symbols":["kx","ky","ktheta","r","l"]}],"name":"kanayama_wheels","ops":30,"outputs":[{"doc":"","lower":null,"name":"wheels","names":["wR_s","wL_s"],"safe":[0.0,0.0],"upper":null}]}],"model":"diffdrive","parameters":{"argument":"params","names":["kx","ky","ktheta","r","l"],"nominal":[10.0,64.0,16.0,0.028,0.12]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"ktheta":{"nominal":16.0,"range":[5.0,30.0]},"kx":{"nominal":10.0,"range":[1.0,20.0]},"ky":{"nominal":64.0,"range":[10.0,100.0]},"l":{"doc":"track width (wheel separation)","kind":"parameter","nominal":0.12,"range":[0.118,0.122],"source":"NXT chassis track","uncertainty":0.002,"unit":"m"},"omega_r":{"range":[-2.0,2.0]},"r":{"doc":"wheel radius","kind":"parameter","nominal":0.028,"range":[0.0275,0.0285],"source":"NXT 56 mm wheel","uncertainty":0.0005,"unit":"m"},"theta":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"theta_r":{"range":[-3.14,3.14]},"v_r":{"range":[0.0,0.4]},"wL":{"doc":"left wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"wR":{"doc":"right wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"x":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"x_r":{"range":[-2.0,2.0]},"y":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"y_r":{"range":[-2.0,2.0]}}}'
+
 
 def _sign(z):
     return ca.if_else(z > 0.0, 1.0, ca.if_else(z < 0.0, -1.0, z))
@@ -100,14 +105,14 @@ def build_kanayama_law():
 
     input pose: (x, y, theta) -- robot pose x, y (m), theta (rad)
     input reference: (x_r, y_r, theta_r, v_r, omega_r) -- reference posture and velocity (2.10), (2.11)
-    input gains: (kx, ky, ktheta) -- Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)
+    input params: (kx, ky, ktheta, r, l) -- Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)
     output command: (v_s, omega_s)
     output status
     Total ops: 21
     """
     _a0 = ca.SX.sym("pose", 3)
     _a1 = ca.SX.sym("reference", 5)
-    _a2 = ca.SX.sym("gains", 3)
+    _a2 = ca.SX.sym("params", 5)
     x = _a0[0]
     y = _a0[1]
     theta = _a0[2]
@@ -119,6 +124,8 @@ def build_kanayama_law():
     kx = _a2[0]
     ky = _a2[1]
     ktheta = _a2[2]
+    r = _a2[3]
+    l = _a2[4]
     _singular = 0
     _tmp0 = theta - theta_r
     _tmp1 = ca.cos(theta)
@@ -133,7 +140,7 @@ def build_kanayama_law():
         "kanayama_law",
         [_a0, _a1, _a2, ],
         [_o0, _status],
-        ["pose", "reference", "gains", ],
+        ["pose", "reference", "params", ],
         ["command", "status"],
         {"allow_duplicate_io_names": True},
     )
@@ -147,7 +154,7 @@ def build_kanayama_wheels():
 
     input pose: (x, y, theta) -- robot pose x, y (m), theta (rad)
     input reference: (x_r, y_r, theta_r, v_r, omega_r) -- reference posture and velocity (2.10), (2.11)
-    input params: (kx, ky, ktheta, r, l) -- Kanayama gains kx, ky, ktheta; wheel radius r, track l
+    input params: (kx, ky, ktheta, r, l) -- Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)
     output wheels: (wR_s, wL_s)
     output status
     Total ops: 30

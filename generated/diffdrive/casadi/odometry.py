@@ -21,6 +21,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("odometry_update", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: diffdrive/odometry.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "4638651348613f08a1b3c8a2803e653caa7c4c77849acb130175ce3036f73eca"
+MANIFEST_JSON = '{"bundle":"odometry","data":{"limits":{},"model":{"angles":["theta"],"inputs":["wR","wL"],"name":"diffdrive","states":["x","y","theta"],"title":"kinematic differential-drive robot (LEGO NXT)","variant":null}},"doc":"encoder odometry, thesis (2.4)","format":"nhgen-bundle/1","functions":[{"doc":"encoder odometry (2.4) with the midpoint heading; v_k, omega_k from (2.3)","guards":[],"inputs":[{"doc":"previous pose x, y (m), theta (rad, not wrapped)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"encoder angle increments over one sample, rad","is_parameters":false,"name":"increments","symbols":["dphiR","dphiL"]},{"doc":"wheel radius r, track width l (m)","is_parameters":true,"name":"params","symbols":["r","l"]}],"name":"odometry_update","ops":18,"outputs":[{"doc":"","lower":null,"name":"pose_next","names":["x","y","theta"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"diffdrive","parameters":{"argument":"params","names":["r","l"],"nominal":[0.028,0.12]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"dphiL":{"range":[-0.3,0.3]},"dphiR":{"range":[-0.3,0.3]},"l":{"doc":"track width (wheel separation)","kind":"parameter","nominal":0.12,"range":[0.118,0.122],"source":"NXT chassis track","uncertainty":0.002,"unit":"m"},"r":{"doc":"wheel radius","kind":"parameter","nominal":0.028,"range":[0.0275,0.0285],"source":"NXT 56 mm wheel","uncertainty":0.0005,"unit":"m"},"theta":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"wL":{"doc":"left wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"wR":{"doc":"right wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"x":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"y":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"}}}'
+
 
 def _sign(z):
     return ca.if_else(z > 0.0, 1.0, ca.if_else(z < 0.0, -1.0, z))

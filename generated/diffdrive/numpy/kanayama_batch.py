@@ -25,6 +25,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("tracking_error", "kanayama_law", "kanayama_wheels", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: diffdrive/kanayama.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "a8192d71b11e7c19762734eed81ac15cc45f0218b8fa727778ff8746f3e6a097"
+MANIFEST_JSON = '{"bundle":"kanayama","data":{"controller":{"gains":{"ktheta":16.0,"kx":10.0,"ky":64.0},"name":"kanayama","period":0.01},"limits":{},"model":{"angles":["theta"],"inputs":["wR","wL"],"name":"diffdrive","states":["x","y","theta"],"title":"kinematic differential-drive robot (LEGO NXT)","variant":null}},"doc":"Kanayama tracking law, thesis (2.5)-(2.7)","format":"nhgen-bundle/1","functions":[{"doc":"robot-frame tracking error (2.5); etheta wrapped to (-pi, pi]","guards":[],"inputs":[{"doc":"robot pose x, y (m), theta (rad)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"reference posture x_r, y_r, theta_r","is_parameters":false,"name":"reference","symbols":["x_r","y_r","theta_r"]}],"name":"tracking_error","ops":16,"outputs":[{"doc":"","lower":null,"name":"error","names":["ex","ey","etheta"],"safe":[0.0,0.0,0.0],"upper":null}]},{"doc":"Kanayama tracking law (2.6) on the error (2.5)","guards":[],"inputs":[{"doc":"robot pose x, y (m), theta (rad)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"reference posture and velocity (2.10), (2.11)","is_parameters":false,"name":"reference","symbols":["x_r","y_r","theta_r","v_r","omega_r"]},{"doc":"Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)","is_parameters":true,"name":"params","symbols":["kx","ky","ktheta","r","l"]}],"name":"kanayama_law","ops":21,"outputs":[{"doc":"","lower":null,"name":"command","names":["v_s","omega_s"],"safe":[0.0,0.0],"upper":null}]},{"doc":"Kanayama law (2.6) composed with the wheel-speed inversion (2.7)","guards":[],"inputs":[{"doc":"robot pose x, y (m), theta (rad)","is_parameters":false,"name":"pose","symbols":["x","y","theta"]},{"doc":"reference posture and velocity (2.10), (2.11)","is_parameters":false,"name":"reference","symbols":["x_r","y_r","theta_r","v_r","omega_r"]},{"doc":"Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)","is_parameters":true,"name":"params","symbols":["kx","ky","ktheta","r","l"]}],"name":"kanayama_wheels","ops":30,"outputs":[{"doc":"","lower":null,"name":"wheels","names":["wR_s","wL_s"],"safe":[0.0,0.0],"upper":null}]}],"model":"diffdrive","parameters":{"argument":"params","names":["kx","ky","ktheta","r","l"],"nominal":[10.0,64.0,16.0,0.028,0.12]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"ktheta":{"nominal":16.0,"range":[5.0,30.0]},"kx":{"nominal":10.0,"range":[1.0,20.0]},"ky":{"nominal":64.0,"range":[10.0,100.0]},"l":{"doc":"track width (wheel separation)","kind":"parameter","nominal":0.12,"range":[0.118,0.122],"source":"NXT chassis track","uncertainty":0.002,"unit":"m"},"omega_r":{"range":[-2.0,2.0]},"r":{"doc":"wheel radius","kind":"parameter","nominal":0.028,"range":[0.0275,0.0285],"source":"NXT 56 mm wheel","uncertainty":0.0005,"unit":"m"},"theta":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"theta_r":{"range":[-3.14,3.14]},"v_r":{"range":[0.0,0.4]},"wL":{"doc":"left wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"wR":{"doc":"right wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"x":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"x_r":{"range":[-2.0,2.0]},"y":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"y_r":{"range":[-2.0,2.0]}}}'
+
 #: rows per block: large batches are evaluated block by block so that every temporary
 #: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
 CHUNK = 4096
@@ -109,18 +114,18 @@ def _tracking_error_rows(_a0, _a1, ):
     return _o0, status
 
 
-def kanayama_law(pose, reference, gains):
+def kanayama_law(pose, reference, params):
     """Kanayama tracking law (2.6) on the error (2.5)
 
     pose: (..., 3) = (x, y, theta) -- robot pose x, y (m), theta (rad)
     reference: (..., 5) = (x_r, y_r, theta_r, v_r, omega_r) -- reference posture and velocity (2.10), (2.11)
-    gains: (..., 3) = (kx, ky, ktheta) -- Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)
+    params: (..., 5) = (kx, ky, ktheta, r, l) -- Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)
     returns: command (..., 2), status (...)
     Total ops: 21
     """
     _a0 = _as_arg(pose, 3, "pose")
     _a1 = _as_arg(reference, 5, "reference")
-    _a2 = _as_arg(gains, 3, "gains")
+    _a2 = _as_arg(params, 5, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_kanayama_law_rows, 1, (_a0, _a1, _a2, ), lead[0])
@@ -145,6 +150,8 @@ def _kanayama_law_rows(_a0, _a1, _a2, ):
         kx = _c2[0]
         ky = _c2[1]
         ktheta = _c2[2]
+        r = _c2[3]
+        l = _c2[4]
         _tmp0 = theta - theta_r
         _tmp1 = numpy.cos(theta)
         _tmp2 = x - x_r
@@ -169,7 +176,7 @@ def kanayama_wheels(pose, reference, params):
 
     pose: (..., 3) = (x, y, theta) -- robot pose x, y (m), theta (rad)
     reference: (..., 5) = (x_r, y_r, theta_r, v_r, omega_r) -- reference posture and velocity (2.10), (2.11)
-    params: (..., 5) = (kx, ky, ktheta, r, l) -- Kanayama gains kx, ky, ktheta; wheel radius r, track l
+    params: (..., 5) = (kx, ky, ktheta, r, l) -- Kanayama gains kx (1/s), ky (1/m^2), ktheta (1/m)
     returns: wheels (..., 2), status (...)
     Total ops: 30
     """

@@ -28,6 +28,17 @@ typedef struct {
     float kappa;  /* kappa */
 } nh_reference_coordination_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_reference_coordination_params_t nh_reference_coordination_params_default = {
+    0.5F,  /* a */
+    0.3F,  /* b */
+    1.0F,  /* d */
+    0.5F,  /* kappa */
+};
+
+/* SHA-256 of the core of this bundle's manifest (reference/coordination.manifest.json). */
+#define NH_REFERENCE_COORDINATION_MANIFEST_SHA256 "b2d0ce46ae11ed4d332427cd385d3c08f73d318b908fe5ef4a798555898887e9"
+
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)
  *   in  state: x_r, y_r
  *   in  centre: xo, yo, xo_d1, yo_d1

@@ -25,6 +25,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("coordinated_cycle_rhs", "coordinated_cycle_posture", )
 
+#: SHA-256 of the core of this bundle's manifest (reference/coordination.manifest.json).
+MANIFEST_SHA256 = "b2d0ce46ae11ed4d332427cd385d3c08f73d318b908fe5ef4a798555898887e9"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 

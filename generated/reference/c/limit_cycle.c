@@ -795,6 +795,7 @@ int nh_reference_limit_cycle_level(
     const float phi = orientation[0];
     const float a = params->a;
     const float b = params->b;
+    const float d = params->d;
     const float _tmp0 = nh_cosf(phi);
     const float _tmp1 = x_r - xo;
     const float _tmp2 = nh_sinf(phi);
@@ -804,7 +805,7 @@ int nh_reference_limit_cycle_level(
     level[0] = (_tmp4*_tmp4)/(a*a) + (_tmp5*_tmp5)/(b*b) - 1.0F;
     level[1] = nh_atan2f(-_tmp5/b, _tmp4/a);
     if (!(nh_isfinitef(x_r) & nh_isfinitef(y_r) & nh_isfinitef(xo) & nh_isfinitef(yo) & nh_isfinitef(phi)
-            & nh_isfinitef(a) & nh_isfinitef(b) & nh_isfinitef(level[0]) &
+            & nh_isfinitef(a) & nh_isfinitef(b) & nh_isfinitef(d) & nh_isfinitef(level[0]) &
             nh_isfinitef(level[1]))) {
         level[0] = 0.0F;
         level[1] = 0.0F;

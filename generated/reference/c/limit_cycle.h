@@ -30,6 +30,16 @@ typedef struct {
     float d;  /* d */
 } nh_reference_limit_cycle_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_reference_limit_cycle_params_t nh_reference_limit_cycle_params_default = {
+    0.5F,  /* a */
+    0.3F,  /* b */
+    1.0F,  /* d */
+};
+
+/* SHA-256 of the core of this bundle's manifest (reference/limit_cycle.manifest.json). */
+#define NH_REFERENCE_LIMIT_CYCLE_MANIFEST_SHA256 "a4a12285f6d624b1c17bb876bef903b0483ef012c68bd9efd78264dd2e53ce79"
+
 /* elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)
  *   in  state: x_r, y_r
  *   in  centre: xo, yo, xo_d1, yo_d1
@@ -103,7 +113,7 @@ int nh_reference_limit_cycle_reference(
  *   in  state: x_r, y_r
  *   in  centre: xo, yo
  *   in  orientation: phi
- *   in  params: a, b
+ *   in  params: a, b, d
  *   out level: l, theta (safe value 0.0, 0.0)
  */
 int nh_reference_limit_cycle_level(

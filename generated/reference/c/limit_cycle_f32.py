@@ -28,6 +28,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("limit_cycle_rhs", "limit_cycle_posture", "limit_cycle_reference", "limit_cycle_level", )
 
+#: SHA-256 of the core of this bundle's manifest (reference/limit_cycle.manifest.json).
+MANIFEST_SHA256 = "a4a12285f6d624b1c17bb876bef903b0483ef012c68bd9efd78264dd2e53ce79"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 
@@ -1042,7 +1045,7 @@ def limit_cycle_level(state, centre, orientation, params):
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(centre, 2, "centre")
     _a2 = _as_arg(orientation, 1, "orientation")
-    _a3 = _as_arg(params, 2, "params")
+    _a3 = _as_arg(params, 3, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], _a3.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -1053,6 +1056,7 @@ def limit_cycle_level(state, centre, orientation, params):
         phi = _a2[..., 0]
         a = _a3[..., 0]
         b = _a3[..., 1]
+        d = _a3[..., 2]
         _tmp0 = nh_cosf(phi)
         _tmp1 = x_r - xo
         _tmp2 = nh_sinf(phi)

@@ -23,6 +23,17 @@ typedef struct {
     float floor;  /* floor */
 } nh_reference_ramp_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_reference_ramp_params_t nh_reference_ramp_params_default = {
+    0.0F,  /* t0 */
+    5.0F,  /* period */
+    0.8F,  /* final */
+    0.01F,  /* floor */
+};
+
+/* SHA-256 of the core of this bundle's manifest (reference/ramp.manifest.json). */
+#define NH_REFERENCE_RAMP_MANIFEST_SHA256 "df4ab2ce53d6bcc08d0cff6917d237939cb9dc942c4531a3bcb751648bbab844"
+
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
  *   in  time: t
  *   in  params: t0, period, final, floor

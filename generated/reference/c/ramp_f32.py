@@ -20,6 +20,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("gain_ramp", )
 
+#: SHA-256 of the core of this bundle's manifest (reference/ramp.manifest.json).
+MANIFEST_SHA256 = "df4ab2ce53d6bcc08d0cff6917d237939cb9dc942c4531a3bcb751648bbab844"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 

@@ -22,6 +22,9 @@
  * NH_STATUS_OK 0, NH_STATUS_SINGULAR 1 (a guard fired: |d| < eps),
  * NH_STATUS_NONFINITE 2 (an input or output was NaN/inf: outputs are the safe values). */
 
+/* SHA-256 of the core of this bundle's manifest (reference/target_tracking.manifest.json). */
+#define NH_REFERENCE_TARGET_TRACKING_MANIFEST_SHA256 "9e8695a83176b57f078e2e5b3ceb13432efbac0587de6413766e6a7864bfe6cb"
+
 /* target tracking (2.12), (2.13); moving target as error dynamics: right-hand side (2.8)
  *   in  state: x_r, y_r
  *   in  target: xt, yt, xt_d1, yt_d1

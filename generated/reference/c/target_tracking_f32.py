@@ -27,6 +27,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("target_tracking_rhs", "target_tracking_posture", "target_tracking_reference", )
 
+#: SHA-256 of the core of this bundle's manifest (reference/target_tracking.manifest.json).
+MANIFEST_SHA256 = "9e8695a83176b57f078e2e5b3ceb13432efbac0587de6413766e6a7864bfe6cb"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 

@@ -39,6 +39,7 @@ int nh_usv_rhs(
     const float a1 = params->a1;
     const float a2 = params->a2;
     const float a3 = params->a3;
+    const float B = params->B;
     const float _tmp0 = nh_cosf(psi);
     const float _tmp1 = nh_sinf(psi);
     xdot[0] = _tmp0*vx - _tmp1*vy;
@@ -51,8 +52,9 @@ int nh_usv_rhs(
             nh_isfinitef(omega) & nh_isfinitef(f) & nh_isfinitef(T) & nh_isfinitef(m11) &
             nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) & nh_isfinitef(d2) &
             nh_isfinitef(d3) & nh_isfinitef(a1) & nh_isfinitef(a2) & nh_isfinitef(a3) &
-            nh_isfinitef(xdot[0]) & nh_isfinitef(xdot[1]) & nh_isfinitef(xdot[2]) &
-            nh_isfinitef(xdot[3]) & nh_isfinitef(xdot[4]) & nh_isfinitef(xdot[5]))) {
+            nh_isfinitef(B) & nh_isfinitef(xdot[0]) & nh_isfinitef(xdot[1]) &
+            nh_isfinitef(xdot[2]) & nh_isfinitef(xdot[3]) & nh_isfinitef(xdot[4]) &
+            nh_isfinitef(xdot[5]))) {
         xdot[0] = 0.0F;
         xdot[1] = 0.0F;
         xdot[2] = 0.0F;
@@ -75,12 +77,23 @@ int nh_usv_propeller_forces(
     int status = NH_STATUS_OK;
     const float f = input[0];
     const float T = input[1];
+    const float m11 = params->m11;
+    const float m22 = params->m22;
+    const float m33 = params->m33;
+    const float d1 = params->d1;
+    const float d2 = params->d2;
+    const float d3 = params->d3;
+    const float a1 = params->a1;
+    const float a2 = params->a2;
+    const float a3 = params->a3;
     const float B = params->B;
     const float _tmp0 = (0.5F)*f;
     const float _tmp1 = T/B;
     forces[0] = _tmp0 - _tmp1;
     forces[1] = _tmp0 + _tmp1;
-    if (!(nh_isfinitef(f) & nh_isfinitef(T) & nh_isfinitef(B) & nh_isfinitef(forces[0]) &
+    if (!(nh_isfinitef(f) & nh_isfinitef(T) & nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33) &
+            nh_isfinitef(d1) & nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(a1) &
+            nh_isfinitef(a2) & nh_isfinitef(a3) & nh_isfinitef(B) & nh_isfinitef(forces[0]) &
             nh_isfinitef(forces[1]))) {
         forces[0] = 0.0F;
         forces[1] = 0.0F;
@@ -100,10 +113,21 @@ int nh_usv_body_inputs(
     int status = NH_STATUS_OK;
     const float f1 = forces[0];
     const float f2 = forces[1];
+    const float m11 = params->m11;
+    const float m22 = params->m22;
+    const float m33 = params->m33;
+    const float d1 = params->d1;
+    const float d2 = params->d2;
+    const float d3 = params->d3;
+    const float a1 = params->a1;
+    const float a2 = params->a2;
+    const float a3 = params->a3;
     const float B = params->B;
     input[0] = f1 + f2;
     input[1] = -0.5F*B*(f1 - f2);
-    if (!(nh_isfinitef(f1) & nh_isfinitef(f2) & nh_isfinitef(B) & nh_isfinitef(input[0]) &
+    if (!(nh_isfinitef(f1) & nh_isfinitef(f2) & nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33)
+            & nh_isfinitef(d1) & nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(a1) &
+            nh_isfinitef(a2) & nh_isfinitef(a3) & nh_isfinitef(B) & nh_isfinitef(input[0]) &
             nh_isfinitef(input[1]))) {
         input[0] = 0.0F;
         input[1] = 0.0F;

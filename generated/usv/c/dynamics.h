@@ -33,10 +33,27 @@ typedef struct {
     float B;  /* B */
 } nh_usv_dynamics_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_usv_dynamics_params_t nh_usv_dynamics_params_default = {
+    1.96F,  /* m11 */
+    2.4F,  /* m22 */
+    0.043F,  /* m33 */
+    2.44F,  /* d1 */
+    13.0F,  /* d2 */
+    0.0564F,  /* d3 */
+    1.51F,  /* a1 */
+    1.75F,  /* a2 */
+    1.59F,  /* a3 */
+    0.07F,  /* B */
+};
+
+/* SHA-256 of the core of this bundle's manifest (usv/dynamics.manifest.json). */
+#define NH_USV_DYNAMICS_MANIFEST_SHA256 "f06694f1d7bba8e764e2f4c845110322173084c053749d738ad313249c4b9472"
+
 /* USV equations of motion (3.1)-(3.6), power-law drag (3.8)
  *   in  state: x, y, psi, vx, vy, omega
  *   in  input: f, T
- *   in  params: m11, m22, m33, d1, d2, d3, a1, a2, a3
+ *   in  params: m11, m22, m33, d1, d2, d3, a1, a2, a3, B
  *   out xdot: dx, dy, dpsi, dvx, dvy, domega (safe value 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
  */
 int nh_usv_rhs(
@@ -47,7 +64,7 @@ int nh_usv_rhs(
 
 /* propeller forces from surge force and yaw moment (3.29)
  *   in  input: f, T
- *   in  params: B
+ *   in  params: m11, m22, m33, d1, d2, d3, a1, a2, a3, B
  *   out forces: f1, f2 (safe value 0.0, 0.0)
  */
 int nh_usv_propeller_forces(
@@ -57,7 +74,7 @@ int nh_usv_propeller_forces(
 
 /* surge force and yaw moment from the propeller forces (3.7)
  *   in  forces: f1, f2
- *   in  params: B
+ *   in  params: m11, m22, m33, d1, d2, d3, a1, a2, a3, B
  *   out input: f, T (safe value 0.0, 0.0)
  */
 int nh_usv_body_inputs(

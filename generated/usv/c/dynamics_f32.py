@@ -24,6 +24,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("rhs", "propeller_forces", "body_inputs", )
 
+#: SHA-256 of the core of this bundle's manifest (usv/dynamics.manifest.json).
+MANIFEST_SHA256 = "f06694f1d7bba8e764e2f4c845110322173084c053749d738ad313249c4b9472"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 
@@ -280,7 +283,7 @@ def rhs(state, input, params):
     """USV equations of motion (3.1)-(3.6), power-law drag (3.8)  (float32 mirror of nh_usv_rhs)"""
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(input, 2, "input")
-    _a2 = _as_arg(params, 9, "params")
+    _a2 = _as_arg(params, 10, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -301,6 +304,7 @@ def rhs(state, input, params):
         a1 = _a2[..., 6]
         a2 = _a2[..., 7]
         a3 = _a2[..., 8]
+        B = _a2[..., 9]
         _tmp0 = nh_cosf(psi)
         _tmp1 = nh_sinf(psi)
         _o0 = numpy.empty(lead + (6,), dtype=numpy.float32)
@@ -324,13 +328,22 @@ def rhs(state, input, params):
 def propeller_forces(input, params):
     """propeller forces from surge force and yaw moment (3.29)  (float32 mirror of nh_usv_propeller_forces)"""
     _a0 = _as_arg(input, 2, "input")
-    _a1 = _as_arg(params, 1, "params")
+    _a1 = _as_arg(params, 10, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
         f = _a0[..., 0]
         T = _a0[..., 1]
-        B = _a1[..., 0]
+        m11 = _a1[..., 0]
+        m22 = _a1[..., 1]
+        m33 = _a1[..., 2]
+        d1 = _a1[..., 3]
+        d2 = _a1[..., 4]
+        d3 = _a1[..., 5]
+        a1 = _a1[..., 6]
+        a2 = _a1[..., 7]
+        a3 = _a1[..., 8]
+        B = _a1[..., 9]
         _tmp0 = (_h("0x1.0000000000000p-1"))*f
         _tmp1 = T/B
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
@@ -349,13 +362,22 @@ def propeller_forces(input, params):
 def body_inputs(forces, params):
     """surge force and yaw moment from the propeller forces (3.7)  (float32 mirror of nh_usv_body_inputs)"""
     _a0 = _as_arg(forces, 2, "forces")
-    _a1 = _as_arg(params, 1, "params")
+    _a1 = _as_arg(params, 10, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
         f1 = _a0[..., 0]
         f2 = _a0[..., 1]
-        B = _a1[..., 0]
+        m11 = _a1[..., 0]
+        m22 = _a1[..., 1]
+        m33 = _a1[..., 2]
+        d1 = _a1[..., 3]
+        d2 = _a1[..., 4]
+        d3 = _a1[..., 5]
+        a1 = _a1[..., 6]
+        a2 = _a1[..., 7]
+        a3 = _a1[..., 8]
+        B = _a1[..., 9]
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o0[..., 0] = f1 + f2
         _o0[..., 1] = -_h("0x1.0000000000000p-1")*B*(f1 - f2)

@@ -32,6 +32,11 @@ int nh_usv_zdot(
     const float u2 = v[1];
     const float dr = params->dr;
     const float mr = params->mr;
+    const float m11 = params->m11;
+    const float m22 = params->m22;
+    const float m33 = params->m33;
+    const float d1 = params->d1;
+    const float d3 = params->d3;
     zdot[0] = z5;
     zdot[1] = z3*z5 + z6;
     zdot[2] = -z2*z5 + z4;
@@ -40,8 +45,9 @@ int nh_usv_zdot(
     zdot[5] = u2;
     if (!(nh_isfinitef(z1) & nh_isfinitef(z2) & nh_isfinitef(z3) & nh_isfinitef(z4) & nh_isfinitef(z5) &
             nh_isfinitef(z6) & nh_isfinitef(u1) & nh_isfinitef(u2) & nh_isfinitef(dr) &
-            nh_isfinitef(mr) & nh_isfinitef(zdot[0]) & nh_isfinitef(zdot[1]) &
-            nh_isfinitef(zdot[2]) & nh_isfinitef(zdot[3]) & nh_isfinitef(zdot[4]) &
+            nh_isfinitef(mr) & nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33) &
+            nh_isfinitef(d1) & nh_isfinitef(d3) & nh_isfinitef(zdot[0]) & nh_isfinitef(zdot[1])
+            & nh_isfinitef(zdot[2]) & nh_isfinitef(zdot[3]) & nh_isfinitef(zdot[4]) &
             nh_isfinitef(zdot[5]))) {
         zdot[0] = 0.0F;
         zdot[1] = 0.0F;
@@ -115,6 +121,8 @@ int nh_usv_input_transform(
     const float omega = state[5];
     const float u1 = v[0];
     const float u2 = v[1];
+    const float dr = params->dr;
+    const float mr = params->mr;
     const float m11 = params->m11;
     const float m22 = params->m22;
     const float m33 = params->m33;
@@ -124,9 +132,10 @@ int nh_usv_input_transform(
     input[0] = -_tmp0*omega + d1*vx + m11*u2;
     input[1] = d3*omega + m33*u1 + vx*(_tmp0 - m11*vy);
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
-            nh_isfinitef(omega) & nh_isfinitef(u1) & nh_isfinitef(u2) & nh_isfinitef(m11) &
-            nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) & nh_isfinitef(d3) &
-            nh_isfinitef(input[0]) & nh_isfinitef(input[1]))) {
+            nh_isfinitef(omega) & nh_isfinitef(u1) & nh_isfinitef(u2) & nh_isfinitef(dr) &
+            nh_isfinitef(mr) & nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33) &
+            nh_isfinitef(d1) & nh_isfinitef(d3) & nh_isfinitef(input[0]) &
+            nh_isfinitef(input[1]))) {
         input[0] = 0.0F;
         input[1] = 0.0F;
         return NH_STATUS_NONFINITE;

@@ -30,10 +30,24 @@ typedef struct {
     float d3;  /* d3 */
 } nh_usv_pfl_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_usv_pfl_params_t nh_usv_pfl_params_default = {
+    5.4166665F,  /* dr */
+    0.81666666F,  /* mr */
+    1.96F,  /* m11 */
+    2.4F,  /* m22 */
+    0.043F,  /* m33 */
+    2.44F,  /* d1 */
+    0.0564F,  /* d3 */
+};
+
+/* SHA-256 of the core of this bundle's manifest (usv/pfl.manifest.json). */
+#define NH_USV_PFL_MANIFEST_SHA256 "0a7b8cd35023080f49eea55f7cf092090e3dfafbf012ab43cceffe5f91359e40"
+
 /* PFL state equations (3.17), derived from (3.1)-(3.6) with linear drag
  *   in  z: z1, z2, z3, z4, z5, z6
  *   in  v: u1, u2
- *   in  params: dr, mr
+ *   in  params: dr, mr, m11, m22, m33, d1, d3
  *   out zdot: dz1, dz2, dz3, dz4, dz5, dz6 (safe value 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
  */
 int nh_usv_zdot(
@@ -55,7 +69,7 @@ int nh_usv_coordinates(
 /* physical inputs from the new inputs (3.27)-(3.28), linear drag
  *   in  state: x, y, psi, vx, vy, omega
  *   in  v: u1, u2
- *   in  params: m11, m22, m33, d1, d3
+ *   in  params: dr, mr, m11, m22, m33, d1, d3
  *   out input: f, T (safe value 0.0, 0.0)
  */
 int nh_usv_input_transform(

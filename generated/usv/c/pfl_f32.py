@@ -24,6 +24,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("zdot", "coordinates", "input_transform", )
 
+#: SHA-256 of the core of this bundle's manifest (usv/pfl.manifest.json).
+MANIFEST_SHA256 = "0a7b8cd35023080f49eea55f7cf092090e3dfafbf012ab43cceffe5f91359e40"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 
@@ -280,7 +283,7 @@ def zdot(z, v, params):
     """PFL state equations (3.17), derived from (3.1)-(3.6) with linear drag  (float32 mirror of nh_usv_zdot)"""
     _a0 = _as_arg(z, 6, "z")
     _a1 = _as_arg(v, 2, "v")
-    _a2 = _as_arg(params, 2, "params")
+    _a2 = _as_arg(params, 7, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -294,6 +297,11 @@ def zdot(z, v, params):
         u2 = _a1[..., 1]
         dr = _a2[..., 0]
         mr = _a2[..., 1]
+        m11 = _a2[..., 2]
+        m22 = _a2[..., 3]
+        m33 = _a2[..., 4]
+        d1 = _a2[..., 5]
+        d3 = _a2[..., 6]
         _o0 = numpy.empty(lead + (6,), dtype=numpy.float32)
         _o0[..., 0] = z5
         _o0[..., 1] = z3*z5 + z6
@@ -353,7 +361,7 @@ def input_transform(state, v, params):
     """physical inputs from the new inputs (3.27)-(3.28), linear drag  (float32 mirror of nh_usv_input_transform)"""
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(v, 2, "v")
-    _a2 = _as_arg(params, 5, "params")
+    _a2 = _as_arg(params, 7, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -365,11 +373,13 @@ def input_transform(state, v, params):
         omega = _a0[..., 5]
         u1 = _a1[..., 0]
         u2 = _a1[..., 1]
-        m11 = _a2[..., 0]
-        m22 = _a2[..., 1]
-        m33 = _a2[..., 2]
-        d1 = _a2[..., 3]
-        d3 = _a2[..., 4]
+        dr = _a2[..., 0]
+        mr = _a2[..., 1]
+        m11 = _a2[..., 2]
+        m22 = _a2[..., 3]
+        m33 = _a2[..., 4]
+        d1 = _a2[..., 5]
+        d3 = _a2[..., 6]
         _tmp0 = m22*vy
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o0[..., 0] = -_tmp0*omega + d1*vx + m11*u2

@@ -50,6 +50,7 @@ int nh_usv_setpoint_law(
     const float f_lim = params->f_lim;
     const float Ts = params->Ts;
     const float T_lim = params->T_lim;
+    const float beta_s2 = params->beta_s2;
     const float _tmp0 = nh_sinf(psi);
     const float _tmp1 = x - xs;
     const float _tmp2 = nh_cosf(psi);
@@ -92,9 +93,9 @@ int nh_usv_setpoint_law(
             nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(lam) & nh_isfinitef(beta1) &
             nh_isfinitef(gamma1) & nh_isfinitef(beta2) & nh_isfinitef(beta3) &
             nh_isfinitef(gamma2) & nh_isfinitef(eps_z5) & nh_isfinitef(f_lim) & nh_isfinitef(Ts)
-            & nh_isfinitef(T_lim) & nh_isfinitef(input[0]) & nh_isfinitef(input[1]) &
-            nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) & nh_isfinitef(surfaces[2]) &
-            nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {
+            & nh_isfinitef(T_lim) & nh_isfinitef(beta_s2) & nh_isfinitef(input[0]) &
+            nh_isfinitef(input[1]) & nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) &
+            nh_isfinitef(surfaces[2]) & nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {
         input[0] = 0.0F;
         input[1] = 0.0F;
         surfaces[0] = 0.0F;
@@ -137,9 +138,14 @@ int nh_usv_surge_law(
     const float lam = params->lam;
     const float beta1 = params->beta1;
     const float gamma1 = params->gamma1;
-    const float beta_s2 = params->beta_s2;
+    const float beta2 = params->beta2;
+    const float beta3 = params->beta3;
+    const float gamma2 = params->gamma2;
+    const float eps_z5 = params->eps_z5;
     const float f_lim = params->f_lim;
+    const float Ts = params->Ts;
     const float T_lim = params->T_lim;
+    const float beta_s2 = params->beta_s2;
     const float _tmp0 = m22*vy;
     const float _tmp1 = (1.0F/m11);
     const float _tmp2 = nh_sinf(psi);
@@ -164,10 +170,11 @@ int nh_usv_surge_law(
             nh_isfinitef(omega) & nh_isfinitef(xs) & nh_isfinitef(ys) & nh_isfinitef(psis) &
             nh_isfinitef(m11) & nh_isfinitef(m22) & nh_isfinitef(m33) & nh_isfinitef(d1) &
             nh_isfinitef(d2) & nh_isfinitef(d3) & nh_isfinitef(lam) & nh_isfinitef(beta1) &
-            nh_isfinitef(gamma1) & nh_isfinitef(beta_s2) & nh_isfinitef(f_lim) &
-            nh_isfinitef(T_lim) & nh_isfinitef(input[0]) & nh_isfinitef(input[1]) &
-            nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) & nh_isfinitef(surfaces[2]) &
-            nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {
+            nh_isfinitef(gamma1) & nh_isfinitef(beta2) & nh_isfinitef(beta3) &
+            nh_isfinitef(gamma2) & nh_isfinitef(eps_z5) & nh_isfinitef(f_lim) & nh_isfinitef(Ts)
+            & nh_isfinitef(T_lim) & nh_isfinitef(beta_s2) & nh_isfinitef(input[0]) &
+            nh_isfinitef(input[1]) & nh_isfinitef(surfaces[0]) & nh_isfinitef(surfaces[1]) &
+            nh_isfinitef(surfaces[2]) & nh_isfinitef(surfaces[3]) & nh_isfinitef(pivot[0]))) {
         input[0] = 0.0F;
         input[1] = 0.0F;
         surfaces[0] = 0.0F;

@@ -41,10 +41,34 @@ typedef struct {
     float beta_s2;  /* beta_s2 */
 } nh_usv_setpoint_smc_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_usv_setpoint_smc_params_t nh_usv_setpoint_smc_params_default = {
+    1.96F,  /* m11 */
+    2.4F,  /* m22 */
+    0.043F,  /* m33 */
+    2.44F,  /* d1 */
+    13.0F,  /* d2 */
+    0.0564F,  /* d3 */
+    1.0F,  /* lam */
+    1.0F,  /* beta1 */
+    0.5F,  /* gamma1 */
+    2.0F,  /* beta2 */
+    1.1F,  /* beta3 */
+    0.5F,  /* gamma2 */
+    0.005F,  /* eps_z5 */
+    5.0F,  /* f_lim */
+    0.01F,  /* Ts */
+    1000.0F,  /* T_lim */
+    1.0F,  /* beta_s2 */
+};
+
+/* SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json). */
+#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "2bc0042ddf1e04a4b368bc118227cb3f7177f8ddd984d3ccef1246419fe13e4a"
+
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega
  *   in  setpoint: xs, ys, psis
- *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim
+ *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim, beta_s2
  *   out input: f, T (safe value 0.0, 0.0)
  *   out surfaces: s1, s2, s3, s4 (safe value 0.0, 0.0, 0.0, 0.0)
  *   out pivot: z5 (safe value 0.0)
@@ -61,7 +85,7 @@ int nh_usv_setpoint_law(
 /* USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
  *   in  state: x, y, psi, vx, vy, omega
  *   in  setpoint: xs, ys, psis
- *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim
+ *   in  params: m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim, beta_s2
  *   out input: f, T (safe value 0.0, 0.0)
  *   out surfaces: s1, s2, s3, s4 (safe value 0.0, 0.0, 0.0, 0.0)
  *   out pivot: z5 (safe value 0.0)

@@ -25,6 +25,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
+#: SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json).
+MANIFEST_SHA256 = "2bc0042ddf1e04a4b368bc118227cb3f7177f8ddd984d3ccef1246419fe13e4a"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 
@@ -281,7 +284,7 @@ def setpoint_law(state, setpoint, params):
     """USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)  (float32 mirror of nh_usv_setpoint_law)"""
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
-    _a2 = _as_arg(params, 16, "params")
+    _a2 = _as_arg(params, 17, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -310,6 +313,7 @@ def setpoint_law(state, setpoint, params):
         f_lim = _a2[..., 13]
         Ts = _a2[..., 14]
         T_lim = _a2[..., 15]
+        beta_s2 = _a2[..., 16]
         _tmp0 = nh_sinf(psi)
         _tmp1 = x - xs
         _tmp2 = nh_cosf(psi)
@@ -369,7 +373,7 @@ def surge_law(state, setpoint, params):
     """USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)  (float32 mirror of nh_usv_surge_law)"""
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
-    _a2 = _as_arg(params, 12, "params")
+    _a2 = _as_arg(params, 17, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     status = numpy.zeros(lead, dtype=numpy.int64)
     with numpy.errstate(all="ignore"):
@@ -391,9 +395,14 @@ def surge_law(state, setpoint, params):
         lam = _a2[..., 6]
         beta1 = _a2[..., 7]
         gamma1 = _a2[..., 8]
-        beta_s2 = _a2[..., 9]
-        f_lim = _a2[..., 10]
-        T_lim = _a2[..., 11]
+        beta2 = _a2[..., 9]
+        beta3 = _a2[..., 10]
+        gamma2 = _a2[..., 11]
+        eps_z5 = _a2[..., 12]
+        f_lim = _a2[..., 13]
+        Ts = _a2[..., 14]
+        T_lim = _a2[..., 15]
+        beta_s2 = _a2[..., 16]
         _tmp0 = m22*vy
         _tmp1 = (_h("0x1.0000000000000p+0")/m11)
         _tmp2 = nh_sinf(psi)

@@ -40,6 +40,32 @@ typedef struct {
     float T_lim;  /* T_lim */
 } nh_usv_tracking_smc_params_t;
 
+/* Nominal values from the model and controller files (the manifest's parameters). */
+static const nh_usv_tracking_smc_params_t nh_usv_tracking_smc_params_default = {
+    1.96F,  /* m11 */
+    2.4F,  /* m22 */
+    0.043F,  /* m33 */
+    2.44F,  /* d1 */
+    13.0F,  /* d2 */
+    0.0564F,  /* d3 */
+    1.51F,  /* a1 */
+    1.75F,  /* a2 */
+    1.59F,  /* a3 */
+    1.0F,  /* lambda1 */
+    1.0F,  /* lambda2 */
+    0.05F,  /* Phi1 */
+    0.1F,  /* Phi2 */
+    0.05F,  /* eta1 */
+    0.05F,  /* eta2 */
+    0.8F,  /* kr */
+    0.005F,  /* eps_b */
+    1000.0F,  /* f_lim */
+    1000.0F,  /* T_lim */
+};
+
+/* SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json). */
+#define NH_USV_TRACKING_SMC_MANIFEST_SHA256 "64d42b9848d16c893dfd99c1339f70add282438d5ee2513473a157893a704d48"
+
 /* USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)
  *   in  state: x, y, psi, vx, vy, omega
  *   in  integrals: I1, I2

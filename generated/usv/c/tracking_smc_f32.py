@@ -22,6 +22,9 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("tracking_law", )
 
+#: SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json).
+MANIFEST_SHA256 = "64d42b9848d16c893dfd99c1339f70add282438d5ee2513473a157893a704d48"
+
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
 

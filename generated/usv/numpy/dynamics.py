@@ -24,6 +24,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("rhs", "propeller_forces", "body_inputs", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: usv/dynamics.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "f06694f1d7bba8e764e2f4c845110322173084c053749d738ad313249c4b9472"
+MANIFEST_JSON = '{"bundle":"dynamics","data":{"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"power"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"USV model, Chapter 3","format":"nhgen-bundle/1","functions":[{"doc":"USV equations of motion (3.1)-(3.6), power-law drag (3.8)","guards":[],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"surge force f, yaw moment T","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"]}],"name":"rhs","ops":30,"outputs":[{"doc":"","lower":null,"name":"xdot","names":["dx","dy","dpsi","dvx","dvy","domega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"propeller forces from surge force and yaw moment (3.29)","guards":[],"inputs":[{"doc":"surge force f, yaw moment T","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"]}],"name":"propeller_forces","ops":4,"outputs":[{"doc":"","lower":null,"name":"forces","names":["f1","f2"],"safe":[0.0,0.0],"upper":null}]},{"doc":"surge force and yaw moment from the propeller forces (3.7)","guards":[],"inputs":[{"doc":"propeller forces f1, f2","is_parameters":false,"name":"forces","symbols":["f1","f2"]},{"doc":"model parameters (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"]}],"name":"body_inputs","ops":5,"outputs":[{"doc":"","lower":null,"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.51,1.75,1.59,0.07]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f1":{"range":[-0.9,0.9]},"f2":{"range":[-0.9,0.9]},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"}}}'
+
 
 def _sign(z):
     return 1.0 if z > 0.0 else (-1.0 if z < 0.0 else z)
@@ -50,14 +55,14 @@ def rhs(state, input, params):
 
     state: (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     input: (f, T) -- surge force f, yaw moment T
-    params: (m11, m22, m33, d1, d2, d3, a1, a2, a3) -- model parameters (nominal values)
+    params: (m11, m22, m33, d1, d2, d3, a1, a2, a3, B) -- model parameters (nominal values)
     returns: xdot (dx, dy, dpsi, dvx, dvy, domega), status
     Total ops: 30
     """
     x, y, psi, vx, vy, omega = state
     f, T = input
-    m11, m22, m33, d1, d2, d3, a1, a2, a3 = params
-    if 0.0*x + 0.0*y + 0.0*psi + 0.0*vx + 0.0*vy + 0.0*omega + 0.0*f + 0.0*T + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*a1 + 0.0*a2 + 0.0*a3 != 0.0:
+    m11, m22, m33, d1, d2, d3, a1, a2, a3, B = params
+    if 0.0*x + 0.0*y + 0.0*psi + 0.0*vx + 0.0*vy + 0.0*omega + 0.0*f + 0.0*T + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*a1 + 0.0*a2 + 0.0*a3 + 0.0*B != 0.0:
         return ((0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
@@ -80,13 +85,13 @@ def propeller_forces(input, params):
     """propeller forces from surge force and yaw moment (3.29)
 
     input: (f, T) -- surge force f, yaw moment T
-    params: (B) -- model parameters (nominal values)
+    params: (m11, m22, m33, d1, d2, d3, a1, a2, a3, B) -- model parameters (nominal values)
     returns: forces (f1, f2), status
     Total ops: 4
     """
     f, T = input
-    B, = params
-    if 0.0*f + 0.0*T + 0.0*B != 0.0:
+    m11, m22, m33, d1, d2, d3, a1, a2, a3, B = params
+    if 0.0*f + 0.0*T + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*a1 + 0.0*a2 + 0.0*a3 + 0.0*B != 0.0:
         return ((0.0, 0.0), 2)
     status = 0
     try:
@@ -105,13 +110,13 @@ def body_inputs(forces, params):
     """surge force and yaw moment from the propeller forces (3.7)
 
     forces: (f1, f2) -- propeller forces f1, f2
-    params: (B) -- model parameters (nominal values)
+    params: (m11, m22, m33, d1, d2, d3, a1, a2, a3, B) -- model parameters (nominal values)
     returns: input (f, T), status
     Total ops: 5
     """
     f1, f2 = forces
-    B, = params
-    if 0.0*f1 + 0.0*f2 + 0.0*B != 0.0:
+    m11, m22, m33, d1, d2, d3, a1, a2, a3, B = params
+    if 0.0*f1 + 0.0*f2 + 0.0*m11 + 0.0*m22 + 0.0*m33 + 0.0*d1 + 0.0*d2 + 0.0*d3 + 0.0*a1 + 0.0*a2 + 0.0*a3 + 0.0*B != 0.0:
         return ((0.0, 0.0), 2)
     status = 0
     try:

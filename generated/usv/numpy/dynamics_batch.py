@@ -25,6 +25,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("rhs", "propeller_forces", "body_inputs", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: usv/dynamics.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "f06694f1d7bba8e764e2f4c845110322173084c053749d738ad313249c4b9472"
+MANIFEST_JSON = '{"bundle":"dynamics","data":{"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"power"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"USV model, Chapter 3","format":"nhgen-bundle/1","functions":[{"doc":"USV equations of motion (3.1)-(3.6), power-law drag (3.8)","guards":[],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"surge force f, yaw moment T","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"]}],"name":"rhs","ops":30,"outputs":[{"doc":"","lower":null,"name":"xdot","names":["dx","dy","dpsi","dvx","dvy","domega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"propeller forces from surge force and yaw moment (3.29)","guards":[],"inputs":[{"doc":"surge force f, yaw moment T","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"]}],"name":"propeller_forces","ops":4,"outputs":[{"doc":"","lower":null,"name":"forces","names":["f1","f2"],"safe":[0.0,0.0],"upper":null}]},{"doc":"surge force and yaw moment from the propeller forces (3.7)","guards":[],"inputs":[{"doc":"propeller forces f1, f2","is_parameters":false,"name":"forces","symbols":["f1","f2"]},{"doc":"model parameters (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"]}],"name":"body_inputs","ops":5,"outputs":[{"doc":"","lower":null,"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","a1","a2","a3","B"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.51,1.75,1.59,0.07]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f1":{"range":[-0.9,0.9]},"f2":{"range":[-0.9,0.9]},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"}}}'
+
 #: rows per block: large batches are evaluated block by block so that every temporary
 #: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
 CHUNK = 4096
@@ -67,13 +72,13 @@ def rhs(state, input, params):
 
     state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     input: (..., 2) = (f, T) -- surge force f, yaw moment T
-    params: (..., 9) = (m11, m22, m33, d1, d2, d3, a1, a2, a3) -- model parameters (nominal values)
+    params: (..., 10) = (m11, m22, m33, d1, d2, d3, a1, a2, a3, B) -- model parameters (nominal values)
     returns: xdot (..., 6), status (...)
     Total ops: 30
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(input, 2, "input")
-    _a2 = _as_arg(params, 9, "params")
+    _a2 = _as_arg(params, 10, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_rhs_rows, 1, (_a0, _a1, _a2, ), lead[0])
@@ -104,6 +109,7 @@ def _rhs_rows(_a0, _a1, _a2, ):
         a1 = _c2[6]
         a2 = _c2[7]
         a3 = _c2[8]
+        B = _c2[9]
         _tmp0 = numpy.cos(psi)
         _tmp1 = numpy.sin(psi)
         _o0 = numpy.empty(lead + (6,))
@@ -128,12 +134,12 @@ def propeller_forces(input, params):
     """propeller forces from surge force and yaw moment (3.29)
 
     input: (..., 2) = (f, T) -- surge force f, yaw moment T
-    params: (..., 1) = (B) -- model parameters (nominal values)
+    params: (..., 10) = (m11, m22, m33, d1, d2, d3, a1, a2, a3, B) -- model parameters (nominal values)
     returns: forces (..., 2), status (...)
     Total ops: 4
     """
     _a0 = _as_arg(input, 2, "input")
-    _a1 = _as_arg(params, 1, "params")
+    _a1 = _as_arg(params, 10, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_propeller_forces_rows, 1, (_a0, _a1, ), lead[0])
@@ -148,7 +154,16 @@ def _propeller_forces_rows(_a0, _a1, ):
         f = _c0[0]
         T = _c0[1]
         _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
-        B = _c1[0]
+        m11 = _c1[0]
+        m22 = _c1[1]
+        m33 = _c1[2]
+        d1 = _c1[3]
+        d2 = _c1[4]
+        d3 = _c1[5]
+        a1 = _c1[6]
+        a2 = _c1[7]
+        a3 = _c1[8]
+        B = _c1[9]
         _tmp0 = (0.5)*f
         _tmp1 = T/B
         _o0 = numpy.empty(lead + (2,))
@@ -168,12 +183,12 @@ def body_inputs(forces, params):
     """surge force and yaw moment from the propeller forces (3.7)
 
     forces: (..., 2) = (f1, f2) -- propeller forces f1, f2
-    params: (..., 1) = (B) -- model parameters (nominal values)
+    params: (..., 10) = (m11, m22, m33, d1, d2, d3, a1, a2, a3, B) -- model parameters (nominal values)
     returns: input (..., 2), status (...)
     Total ops: 5
     """
     _a0 = _as_arg(forces, 2, "forces")
-    _a1 = _as_arg(params, 1, "params")
+    _a1 = _as_arg(params, 10, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_body_inputs_rows, 1, (_a0, _a1, ), lead[0])
@@ -188,7 +203,16 @@ def _body_inputs_rows(_a0, _a1, ):
         f1 = _c0[0]
         f2 = _c0[1]
         _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
-        B = _c1[0]
+        m11 = _c1[0]
+        m22 = _c1[1]
+        m33 = _c1[2]
+        d1 = _c1[3]
+        d2 = _c1[4]
+        d3 = _c1[5]
+        a1 = _c1[6]
+        a2 = _c1[7]
+        a3 = _c1[8]
+        B = _c1[9]
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = f1 + f2
         _o0[..., 1] = -0.5*B*(f1 - f2)

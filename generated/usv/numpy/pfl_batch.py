@@ -25,6 +25,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("zdot", "coordinates", "input_transform", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: usv/pfl.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "0a7b8cd35023080f49eea55f7cf092090e3dfafbf012ab43cceffe5f91359e40"
+MANIFEST_JSON = '{"bundle":"pfl","data":{"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"linear"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"USV partial feedback linearisation, (3.9)-(3.17), (3.27)-(3.28)","format":"nhgen-bundle/1","functions":[{"doc":"PFL state equations (3.17), derived from (3.1)-(3.6) with linear drag","guards":[],"inputs":[{"doc":"PFL coordinates z1..z6 (3.11)-(3.16)","is_parameters":false,"name":"z","symbols":["z1","z2","z3","z4","z5","z6"]},{"doc":"new inputs u1 = omegadot, u2 = vxdot (3.9)-(3.10)","is_parameters":false,"name":"v","symbols":["u1","u2"]},{"doc":"dr = d2/m22, mr = m11/m22 (3.17)","is_parameters":true,"name":"params","symbols":["dr","mr","m11","m22","m33","d1","d3"]}],"name":"zdot","ops":9,"outputs":[{"doc":"","lower":null,"name":"zdot","names":["dz1","dz2","dz3","dz4","dz5","dz6"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"PFL coordinates relative to the setpoint (3.11)-(3.16)","guards":[],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"setpoint xs, ys, psis","is_parameters":false,"name":"setpoint","symbols":["xs","ys","psis"]}],"name":"coordinates","ops":11,"outputs":[{"doc":"","lower":null,"name":"z","names":["z1","z2","z3","z4","z5","z6"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"physical inputs from the new inputs (3.27)-(3.28), linear drag","guards":[],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"new inputs u1 = omegadot, u2 = vxdot (3.9)-(3.10)","is_parameters":false,"name":"v","symbols":["u1","u2"]},{"doc":"dr = d2/m22, mr = m11/m22 (3.17)","is_parameters":true,"name":"params","symbols":["dr","mr","m11","m22","m33","d1","d3"]}],"name":"input_transform","ops":13,"outputs":[{"doc":"","lower":null,"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["dr","mr","m11","m22","m33","d1","d3"],"nominal":[5.416666666666667,0.8166666666666667,1.96,2.4,0.043,2.44,0.0564]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"dr":{"nominal":5.416666666666667,"range":[4.875,5.958333333333334]},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"mr":{"nominal":0.8166666666666667,"range":[0.735,0.8983333333333334]},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"psis":{"range":[-3.14,3.14]},"u1":{"range":[-3.0,3.0]},"u2":{"range":[-1.0,1.0]},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"xs":{"range":[-3.0,3.0]},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"},"ys":{"range":[-3.0,3.0]},"z1":{"range":[-2.0,2.0]},"z2":{"range":[-2.0,2.0]},"z3":{"range":[-2.0,2.0]},"z4":{"range":[-0.3,0.3]},"z5":{"range":[-1.5,1.5]},"z6":{"range":[0.0,0.6]}}}'
+
 #: rows per block: large batches are evaluated block by block so that every temporary
 #: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
 CHUNK = 4096
@@ -67,13 +72,13 @@ def zdot(z, v, params):
 
     z: (..., 6) = (z1, z2, z3, z4, z5, z6) -- PFL coordinates z1..z6 (3.11)-(3.16)
     v: (..., 2) = (u1, u2) -- new inputs u1 = omegadot, u2 = vxdot (3.9)-(3.10)
-    params: (..., 2) = (dr, mr) -- dr = d2/m22, mr = m11/m22 (3.17)
+    params: (..., 7) = (dr, mr, m11, m22, m33, d1, d3) -- dr = d2/m22, mr = m11/m22 (3.17)
     returns: zdot (..., 6), status (...)
     Total ops: 9
     """
     _a0 = _as_arg(z, 6, "z")
     _a1 = _as_arg(v, 2, "v")
-    _a2 = _as_arg(params, 2, "params")
+    _a2 = _as_arg(params, 7, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_zdot_rows, 1, (_a0, _a1, _a2, ), lead[0])
@@ -97,6 +102,11 @@ def _zdot_rows(_a0, _a1, _a2, ):
         _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
         dr = _c2[0]
         mr = _c2[1]
+        m11 = _c2[2]
+        m22 = _c2[3]
+        m33 = _c2[4]
+        d1 = _c2[5]
+        d3 = _c2[6]
         _o0 = numpy.empty(lead + (6,))
         _o0[..., 0] = z5
         _o0[..., 1] = z3*z5 + z6
@@ -172,13 +182,13 @@ def input_transform(state, v, params):
 
     state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     v: (..., 2) = (u1, u2) -- new inputs u1 = omegadot, u2 = vxdot (3.9)-(3.10)
-    params: (..., 5) = (m11, m22, m33, d1, d3) -- model parameters (nominal values)
+    params: (..., 7) = (dr, mr, m11, m22, m33, d1, d3) -- dr = d2/m22, mr = m11/m22 (3.17)
     returns: input (..., 2), status (...)
     Total ops: 13
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(v, 2, "v")
-    _a2 = _as_arg(params, 5, "params")
+    _a2 = _as_arg(params, 7, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_input_transform_rows, 1, (_a0, _a1, _a2, ), lead[0])
@@ -200,11 +210,13 @@ def _input_transform_rows(_a0, _a1, _a2, ):
         u1 = _c1[0]
         u2 = _c1[1]
         _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
-        m11 = _c2[0]
-        m22 = _c2[1]
-        m33 = _c2[2]
-        d1 = _c2[3]
-        d3 = _c2[4]
+        dr = _c2[0]
+        mr = _c2[1]
+        m11 = _c2[2]
+        m22 = _c2[3]
+        m33 = _c2[4]
+        d1 = _c2[5]
+        d3 = _c2[6]
         _tmp0 = m22*vy
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = -_tmp0*omega + d1*vx + m11*u2

@@ -26,6 +26,11 @@ STATUS_NONFINITE = 2
 
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
+#: This bundle's manifest (nhgen.spec.manifest): the core of
+#: usv/setpoint_smc.manifest.json and its SHA-256.
+MANIFEST_SHA256 = "2bc0042ddf1e04a4b368bc118227cb3f7177f8ddd984d3ccef1246419fe13e4a"
+MANIFEST_JSON = '{"bundle":"setpoint_smc","data":{"controller":{"gains":{"T_lim":1000.0,"Ts":0.01,"beta1":1.0,"beta2":2.0,"beta3":1.1,"beta_s2":1.0,"eps_z5":0.005,"f_lim":5.0,"gamma1":0.5,"gamma2":0.5,"lam":1.0,"z5_switch":0.02},"hybrid":{"approach_legs":3,"approach_radius":0.03,"dwell":0.5,"max_retriggers":4,"perturbation":0.5,"retrigger_z3":0.01,"settle_speed":0.005,"switch_tolerance":0.1,"z1_min":0.05},"name":"setpoint_smc"},"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"linear"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"USV setpoint sliding-mode control, Section 3.3","format":"nhgen-bundle/1","functions":[{"doc":"USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)","guards":[{"denominator":"omega","eps":"eps_z5"}],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"setpoint xs, ys, psis","is_parameters":false,"name":"setpoint","symbols":["xs","ys","psis"]},{"doc":"model parameters (nominal) and controller gains","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","lam","beta1","gamma1","beta2","beta3","gamma2","eps_z5","f_lim","Ts","T_lim","beta_s2"]}],"name":"setpoint_law","ops":110,"outputs":[{"doc":"surge force and yaw moment (3.27)-(3.28), saturated at f_lim, T_lim","lower":[-1.18,-0.06],"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":[1.18,0.06]},{"doc":"s1 (3.20), s2, s3 (3.23), s4 = s3dot (3.24)","lower":null,"name":"surfaces","names":["s1","s2","s3","s4"],"safe":[0.0,0.0,0.0,0.0],"upper":null},{"doc":"z5 = omega, the pivot of the surge solve (3.26)","lower":null,"name":"pivot","names":["z5"],"safe":[0.0],"upper":null}]},{"doc":"USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)","guards":[],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"setpoint xs, ys, psis","is_parameters":false,"name":"setpoint","symbols":["xs","ys","psis"]},{"doc":"model parameters (nominal) and controller gains","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","lam","beta1","gamma1","beta2","beta3","gamma2","eps_z5","f_lim","Ts","T_lim","beta_s2"]}],"name":"surge_law","ops":59,"outputs":[{"doc":"surge force and yaw moment (3.27)-(3.28), saturated at f_lim, T_lim","lower":[-1.18,-0.06],"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":[1.18,0.06]},{"doc":"s1 (3.20), s2, s3 (3.23), s4 = s3dot (3.24)","lower":null,"name":"surfaces","names":["s1","s2","s3","s4"],"safe":[0.0,0.0,0.0,0.0],"upper":null},{"doc":"z5 = omega, the pivot of the surge solve (3.26)","lower":null,"name":"pivot","names":["z5"],"safe":[0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","lam","beta1","gamma1","beta2","beta3","gamma2","eps_z5","f_lim","Ts","T_lim","beta_s2"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.0,1.0,0.5,2.0,1.1,0.5,0.005,5.0,0.01,1000.0,1.0]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_lim":{"doc":"yaw moment limit applied inside the law","kind":"gain","nominal":1000.0,"range":[900.0,1100.0],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"Ts":{"doc":"sample time of the control loop (zero-order hold); caps the slopes of (3.26) near the origin; set by the scenario to 1/rate and by the NXT app to its period","kind":"gain","nominal":0.01,"range":[0.009000000000000001,0.011000000000000001],"unit":"s"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"beta1":{"doc":"orientation reaching gain (3.21)","kind":"gain","nominal":1.0,"range":[0.9,1.1]},"beta2":{"doc":"position reaching gain on s3 (3.26)","kind":"gain","nominal":2.0,"range":[1.8,2.2]},"beta3":{"doc":"position reaching gain on s4 = s3dot (3.26)","kind":"gain","nominal":1.1,"range":[0.9900000000000001,1.2100000000000002]},"beta_s2":{"doc":"surge-mode reaching gain on s2 (hybrid law)","kind":"gain","nominal":1.0,"range":[0.9,1.1]},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"eps_z5":{"doc":"guard width of the z5 = omega pivot of the surge solve","kind":"gain","nominal":0.005,"range":[0.0045000000000000005,0.0055000000000000005],"unit":"rad/s"},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f_lim":{"doc":"surge force limit applied inside the law (anti-windup: later equations see the applied force); bounds the 1/z5 of (3.26) when the plant is unsaturated, the plant\'s f_max with --saturate","kind":"gain","nominal":5.0,"range":[4.5,5.5],"unit":"N"},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"gamma1":{"doc":"orientation reaching exponent (3.21); 0 (classical SMC) is excluded to keep the law continuous","kind":"gain","nominal":0.5,"range":[0.45,0.55]},"gamma2":{"doc":"finite-time exponent (3.26)","kind":"gain","nominal":0.5,"range":[0.45,0.55]},"lam":{"doc":"orientation surface slope (3.20)","kind":"gain","nominal":1.0,"range":[0.9,1.1],"unit":"1/s"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"psis":{"range":[-3.1,3.1]},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"xs":{"range":[-2.5,2.5]},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"},"ys":{"range":[-2.5,2.5]},"z5_switch":{"doc":"hybrid law: surge mode while |z5| < z5_switch","kind":"gain","nominal":0.02,"range":[0.018000000000000002,0.022000000000000002],"unit":"rad/s"}}}'
+
 #: rows per block: large batches are evaluated block by block so that every temporary
 #: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
 CHUNK = 4096
@@ -68,13 +73,13 @@ def setpoint_law(state, setpoint, params):
 
     state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
-    params: (..., 16) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim) -- model parameters (nominal) and controller gains
+    params: (..., 17) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim, beta_s2) -- model parameters (nominal) and controller gains
     returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
     Total ops: 110
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
-    _a2 = _as_arg(params, 16, "params")
+    _a2 = _as_arg(params, 17, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_setpoint_law_rows, 3, (_a0, _a1, _a2, ), lead[0])
@@ -113,6 +118,7 @@ def _setpoint_law_rows(_a0, _a1, _a2, ):
         f_lim = _c2[13]
         Ts = _c2[14]
         T_lim = _c2[15]
+        beta_s2 = _c2[16]
         _tmp0 = numpy.sin(psi)
         _tmp1 = x - xs
         _tmp2 = numpy.cos(psi)
@@ -175,13 +181,13 @@ def surge_law(state, setpoint, params):
 
     state: (..., 6) = (x, y, psi, vx, vy, omega) -- x, y, psi, vx, vy, omega
     setpoint: (..., 3) = (xs, ys, psis) -- setpoint xs, ys, psis
-    params: (..., 12) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta_s2, f_lim, T_lim) -- model parameters (nominal) and controller gains
+    params: (..., 17) = (m11, m22, m33, d1, d2, d3, lam, beta1, gamma1, beta2, beta3, gamma2, eps_z5, f_lim, Ts, T_lim, beta_s2) -- model parameters (nominal) and controller gains
     returns: input (..., 2), surfaces (..., 4), pivot (..., 1), status (...)
     Total ops: 59
     """
     _a0 = _as_arg(state, 6, "state")
     _a1 = _as_arg(setpoint, 3, "setpoint")
-    _a2 = _as_arg(params, 12, "params")
+    _a2 = _as_arg(params, 17, "params")
     lead = numpy.broadcast_shapes(_a0.shape[:-1], _a1.shape[:-1], _a2.shape[:-1], )
     if len(lead) == 1 and lead[0] > CHUNK:
         return _blocks(_surge_law_rows, 3, (_a0, _a1, _a2, ), lead[0])
@@ -213,9 +219,14 @@ def _surge_law_rows(_a0, _a1, _a2, ):
         lam = _c2[6]
         beta1 = _c2[7]
         gamma1 = _c2[8]
-        beta_s2 = _c2[9]
-        f_lim = _c2[10]
-        T_lim = _c2[11]
+        beta2 = _c2[9]
+        beta3 = _c2[10]
+        gamma2 = _c2[11]
+        eps_z5 = _c2[12]
+        f_lim = _c2[13]
+        Ts = _c2[14]
+        T_lim = _c2[15]
+        beta_s2 = _c2[16]
         _tmp0 = m22*vy
         _tmp1 = (1.0/m11)
         _tmp2 = numpy.sin(psi)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ...symbolic.functions import guard
+from ...spec.functions import guard
 from ..expr import MAX_EXPAND
 
 

@@ -6,7 +6,7 @@ import textwrap
 
 from ...expr import FlatFunction, identifier
 from ...render import header_lines, jinja_env
-from ...spec import Bundle
+from ....spec.ir import Bundle
 from ..numpy.render import _function_context
 from .c_code_printer import MirrorPrinter, NhCPrinter
 from .c_config import CConfig
@@ -128,7 +128,7 @@ def _mirror_function(f: FlatFunction) -> dict:
     return dict(conv=conv, unpack=unpack, body=body, outs=outs)
 
 
-def render(bundle: Bundle, flats: list[FlatFunction], cfg: CConfig) -> dict[str, str]:
+def render(bundle: Bundle, flats: list[FlatFunction], cfg: CConfig, manifest: dict) -> dict[str, str]:
     env = jinja_env()
     names = c_names(bundle, cfg)
     fields = param_fields(bundle)
@@ -138,8 +138,12 @@ def render(bundle: Bundle, flats: list[FlatFunction], cfg: CConfig) -> dict[str,
         ctx["c"] = _c_function(f, bundle, cfg, fields, names)
         ctx["mirror"] = _mirror_function(f)
         funcs.append(ctx)
-    common = dict(bundle=bundle, functions=funcs, names=names, fields=list(fields.items()),
-                  header=header_lines(bundle, flats, "C (float, ARMv4T-safe) code"))
+    from .c_code_printer import float32_literal
+    params = bundle.parameters
+    nominal = dict(zip(params.symbols, params.nominal)) if params is not None and params.nominal else {}
+    defaults = [(s, fld, float32_literal(nominal[s]) if s in nominal else "0.0F") for s, fld in fields.items()]
+    common = dict(bundle=bundle, functions=funcs, names=names, fields=list(fields.items()), defaults=defaults,
+                  manifest=manifest, header=header_lines(bundle, flats, "C (float, ARMv4T-safe) code"))
     base = f"{bundle.model}/c/{bundle.name}"
     files = {
         base + ".h": env.get_template("c/bundle.h.jinja").render(**common),

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from ...expr import FlatFunction
 from ...render import header_lines, jinja_env
-from ...spec import Bundle
+from ....spec.ir import Bundle
 from ..numpy.render import _function_context
 from .casadi_code_printer import CasadiPrinter
 from .casadi_config import CasadiConfig
@@ -39,10 +39,10 @@ def _body(f: FlatFunction) -> dict:
     return dict(syms=syms, unpack=unpack, body=body, outs=outs)
 
 
-def render(bundle: Bundle, flats: list[FlatFunction], cfg: CasadiConfig) -> dict[str, str]:
+def render(bundle: Bundle, flats: list[FlatFunction], cfg: CasadiConfig, manifest: dict) -> dict[str, str]:
     env = jinja_env()
     funcs = [dict(_function_context(f), ca=_body(f)) for f in flats]
     text = env.get_template("casadi/module.py.jinja").render(
         header=header_lines(bundle, flats, "CasADi module"), bundle=bundle, functions=funcs,
-        names=[f.name for f in flats], symbol_type=cfg.symbol_type)
+        names=[f.name for f in flats], symbol_type=cfg.symbol_type, manifest=manifest)
     return {f"{bundle.model}/casadi/{bundle.name}.py": text}

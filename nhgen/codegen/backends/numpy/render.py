@@ -5,7 +5,7 @@ import sympy as sp
 
 from ...expr import FlatFunction, spec_guards
 from ...render import header_lines, jinja_env
-from ...spec import Bundle
+from ....spec.ir import Bundle
 from .numpy_code_printer import BatchPrinter, ScalarPrinter
 from .numpy_config import NumpyConfig
 
@@ -107,12 +107,12 @@ def _function_context(f: FlatFunction) -> dict:
     )
 
 
-def render(bundle: Bundle, flats: list[FlatFunction], cfg: NumpyConfig) -> dict[str, str]:
+def render(bundle: Bundle, flats: list[FlatFunction], cfg: NumpyConfig, manifest: dict) -> dict[str, str]:
     env = jinja_env()
     files = {}
     base = f"{bundle.model}/numpy/{bundle.name}"
     funcs = [dict(_function_context(f), scalar=_scalar_body(f, cfg), batch=_batch_body(f, cfg)) for f in flats]
-    common = dict(bundle=bundle, functions=funcs, names=[f.name for f in flats])
+    common = dict(bundle=bundle, functions=funcs, names=[f.name for f in flats], manifest=manifest)
     if cfg.scalar:
         files[base + ".py"] = env.get_template("numpy/scalar.py.jinja").render(
             header=header_lines(bundle, flats, "Scalar Python (math) module"), **common)
