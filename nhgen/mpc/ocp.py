@@ -121,18 +121,19 @@ def default_weights(vehicle: Vehicle, target: str) -> Weights:
     """Weights normalised by the input limits: an input at its limit for one second costs ``r``.
 
     Setpoint: position 10 per m^2 s, heading 1 per rad^2 s, velocities 0.1 (they must vanish at
-    the setpoint), terminal 10 s; tracking: position 20, heading 0.1 (the reference heading is the
-    target's course, only a hint), velocities 0.01, terminal 5 s.  Inputs 0.01 and input changes
-    0.01: with 0.1 the cost of the last manoeuvre outweighs a 2-6 cm position error and the
-    setpoint runs stop short (docs/mpc.md)."""
+    the setpoint), terminal 10 s, inputs 0.01; with 0.1 the cost of the last manoeuvre outweighs a
+    2-6 cm position error and the setpoint runs stop short (docs/mpc.md).  Tracking: position 20
+    only (the reference heading, surge speed and yaw rate of the target's course are not a
+    trajectory of the vessel, which drifts sideways in a turn: weighting them leaves a 17 mm offset
+    on the circle), inputs 0.001 about the reference input, terminal 5 s.  Input changes 0.01."""
     names = vehicle.state_names
     q = np.zeros(vehicle.nx)
     table = ({"x": 10.0, "y": 10.0, "psi": 1.0, "vx": 0.1, "vy": 0.1, "omega": 0.1} if target == "setpoint"
-             else {"x": 20.0, "y": 20.0, "psi": 0.1, "vx": 0.01, "vy": 0.01, "omega": 0.01})
+             else {"x": 20.0, "y": 20.0, "psi": 0.0, "vx": 0.0, "vy": 0.0, "omega": 0.0})
     for i, n in enumerate(names):
         q[i] = table.get(n, 1.0)
     scale = np.maximum(np.abs(vehicle.u_upper), 1e-12)
-    r = 0.01 / scale ** 2
+    r = (0.01 if target == "setpoint" else 0.001) / scale ** 2
     rd = 0.01 / scale ** 2
     return Weights(q, r, rd, terminal=10.0 if target == "setpoint" else 5.0)
 

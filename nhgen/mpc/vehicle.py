@@ -75,7 +75,7 @@ class Vehicle:
         """Nearest point of the box; with propeller constraints, scaled towards the safe input until
         feasible (the input set is convex and contains the safe input)."""
         u = np.clip(np.asarray(u, dtype=float), self.u_lower, self.u_upper)
-        if self.G.size and not self.input_feasible(u):
+        if self.G.size and not self.input_feasible(u, tol=0.0):
             s0 = self.safe_input
             lo, hi = 0.0, 1.0
             for _ in range(60):                        # bisection on the segment safe -> u
@@ -165,7 +165,7 @@ def load_vehicle(model: str = "usv", input_set: str = "limits", limits: dict | N
         pf_vals = tuple(values[k] for k in _parameter_names(mod, "propeller_forces"))
         usym = ca.SX.sym("u", len(input_names))
         forces = pf(usym, ca.DM(pf_vals))[0]
-        jac = ca.Function("jac", [usym], [ca.jacobian(forces, usym), forces])
+        jac = ca.Function("propeller_map", [usym], [ca.jacobian(forces, usym), forces])
         Gd, f0 = jac(np.zeros(len(input_names)))
         G = np.array(Gd, dtype=float)
         if np.max(np.abs(np.array(f0))) > 1e-12:
