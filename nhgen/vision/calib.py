@@ -116,7 +116,8 @@ class Calibration:
         c = np.array([[self.size[0] / 2, self.size[1] / 2], [self.size[0] / 2 + 1, self.size[1] / 2],
                       [self.size[0] / 2, self.size[1] / 2 + 1]])
         p = self.to_plane(c, height)
-        return float(math.sqrt(abs(np.cross(p[1] - p[0], p[2] - p[0]))))
+        a, b = p[1] - p[0], p[2] - p[0]
+        return float(math.sqrt(abs(a[0] * b[1] - a[1] * b[0])))
 
     # ------------------------------------------------------------------ file
     def to_json(self) -> dict:
