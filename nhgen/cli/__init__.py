@@ -25,7 +25,7 @@ import sys
 
 from ..errors import NhgenError
 
-VERB_MODULES = ["nhgen.cli.init", "nhgen.analysis_cli", "nhgen.cli.derive", "nhgen.nxt.cli"]
+VERB_MODULES = ["nhgen.cli.init", "nhgen.analysis_cli", "nhgen.cli.derive", "nhgen.nxt.cli", "nhgen.vision.cli"]
 SCENARIO_MODULES = ["nhgen.sim.usv_scenarios", "nhgen.sim.robot_scenarios", "nhgen.mpc.cli"]
 
 
