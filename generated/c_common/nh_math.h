@@ -23,30 +23,42 @@
 #define NH_STATUS_SINGULAR 1
 #define NH_STATUS_NONFINITE 2
 
-static inline uint32_t nh_bits(float x) { uint32_t u; memcpy(&u, &x, sizeof u); return u; }
-static inline float nh_from_bits(uint32_t u) { float x; memcpy(&x, &u, sizeof x); return x; }
-static inline int nh_isfinitef(float x) { return (nh_bits(x) & 0x7f800000u) != 0x7f800000u; }
-static inline float nh_fabsf(float x) { return nh_from_bits(nh_bits(x) & 0x7fffffffu); }
-static inline float nh_nanf(void) { return nh_from_bits(0x7fc00000u); }
-static inline float nh_inff(void) { return nh_from_bits(0x7f800000u); }
+/* Inlining where it pays: the bit tests and one-line helpers are always inlined (a call
+ * would be larger than their body); the elementary functions are never inlined, so that a
+ * law calls one copy of each (nxtOSEK compiles with -Winline and a large inlining budget,
+ * and an `inline` the compiler declines to expand is a warning there). */
+#if defined(__GNUC__)
+#define NH_INLINE static inline __attribute__((always_inline))
+#define NH_OUTLINE static __attribute__((noinline, unused))
+#else
+#define NH_INLINE static inline
+#define NH_OUTLINE static inline
+#endif
+
+NH_INLINE uint32_t nh_bits(float x) { uint32_t u; memcpy(&u, &x, sizeof u); return u; }
+NH_INLINE float nh_from_bits(uint32_t u) { float x; memcpy(&x, &u, sizeof x); return x; }
+NH_INLINE int nh_isfinitef(float x) { return (nh_bits(x) & 0x7f800000u) != 0x7f800000u; }
+NH_INLINE float nh_fabsf(float x) { return nh_from_bits(nh_bits(x) & 0x7fffffffu); }
+NH_INLINE float nh_nanf(void) { return nh_from_bits(0x7fc00000u); }
+NH_INLINE float nh_inff(void) { return nh_from_bits(0x7f800000u); }
 /* 2^k for -126 <= k <= 127 */
-static inline float nh_pow2i(int32_t k) { return nh_from_bits((uint32_t)(k + 127) << 23); }
+NH_INLINE float nh_pow2i(int32_t k) { return nh_from_bits((uint32_t)(k + 127) << 23); }
 
 /* Denominator guard: d if |d| >= eps, else +-eps (+eps at d = 0); sets the singular bit. */
-static inline float nh_guardf(float d, float eps, int *status)
+NH_INLINE float nh_guardf(float d, float eps, int *status)
 {
     if (nh_fabsf(d) >= eps) return d;
     *status = NH_STATUS_SINGULAR;
     return (d >= 0.0F) ? eps : -eps;
 }
 
-static inline float nh_satf(float z) { return (z > 1.0F) ? 1.0F : ((z < -1.0F) ? -1.0F : z); }
-static inline float nh_signf(float z) { return (z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z); }
-static inline float nh_minf(float a, float b) { return (a < b) ? a : b; }
-static inline float nh_maxf(float a, float b) { return (a > b) ? a : b; }
+NH_INLINE float nh_satf(float z) { return (z > 1.0F) ? 1.0F : ((z < -1.0F) ? -1.0F : z); }
+NH_INLINE float nh_signf(float z) { return (z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z); }
+NH_INLINE float nh_minf(float a, float b) { return (a < b) ? a : b; }
+NH_INLINE float nh_maxf(float a, float b) { return (a > b) ? a : b; }
 
 /* Square root: bit-level first guess, three Newton steps. */
-static inline float nh_sqrtf(float x)
+NH_OUTLINE float nh_sqrtf(float x)
 {
     float y, s = 1.0F;
     if (!(x > 0.0F)) return (x == 0.0F) ? x : nh_nanf();
@@ -60,7 +72,7 @@ static inline float nh_sqrtf(float x)
 }
 
 /* x = n pi/2 + r, |r| <~ pi/4 (Cody-Waite, pi/2 in three parts); sin and cos of x. */
-static inline void nh_sincosf(float x, float *sn, float *cs)
+NH_OUTLINE void nh_sincosf(float x, float *sn, float *cs)
 {
     float t, fn, r, z, s, c;
     int32_t n;
@@ -83,12 +95,12 @@ static inline void nh_sincosf(float x, float *sn, float *cs)
     else { *sn = -c; *cs = s; }
 }
 
-static inline float nh_sinf(float x) { float s, c; nh_sincosf(x, &s, &c); return s; }
-static inline float nh_cosf(float x) { float s, c; nh_sincosf(x, &s, &c); return c; }
-static inline float nh_tanf(float x) { float s, c; nh_sincosf(x, &s, &c); return s / c; }
+NH_OUTLINE float nh_sinf(float x) { float s, c; nh_sincosf(x, &s, &c); return s; }
+NH_OUTLINE float nh_cosf(float x) { float s, c; nh_sincosf(x, &s, &c); return c; }
+NH_OUTLINE float nh_tanf(float x) { float s, c; nh_sincosf(x, &s, &c); return s / c; }
 
 /* Arc tangent: reduction to |x| <= tan(pi/8), odd polynomial. */
-static inline float nh_atanf(float x)
+NH_OUTLINE float nh_atanf(float x)
 {
     float a = nh_fabsf(x), base = 0.0F, z, y;
     if (a > 0x1.3504f4p+1F) { base = 0x1.921fb6p+0F; a = -1.0F / a; }
@@ -99,7 +111,7 @@ static inline float nh_atanf(float x)
     return (x < 0.0F) ? -y : y;
 }
 
-static inline float nh_atan2f(float y, float x)
+NH_OUTLINE float nh_atan2f(float y, float x)
 {
     float r;
     if (x == 0.0F) {
@@ -112,11 +124,11 @@ static inline float nh_atan2f(float y, float x)
     return r;
 }
 
-static inline float nh_asinf(float x) { return nh_atan2f(x, nh_sqrtf((1.0F - x) * (1.0F + x))); }
-static inline float nh_acosf(float x) { return nh_atan2f(nh_sqrtf((1.0F - x) * (1.0F + x)), x); }
+NH_OUTLINE float nh_asinf(float x) { return nh_atan2f(x, nh_sqrtf((1.0F - x) * (1.0F + x))); }
+NH_OUTLINE float nh_acosf(float x) { return nh_atan2f(nh_sqrtf((1.0F - x) * (1.0F + x)), x); }
 
 /* Exponential: x = n ln2 + r, polynomial on r, scaling by 2^n in two steps. */
-static inline float nh_expf(float x)
+NH_OUTLINE float nh_expf(float x)
 {
     float t, fn, r, z, p;
     int32_t n, n1;
@@ -137,7 +149,7 @@ static inline float nh_expf(float x)
 }
 
 /* Natural logarithm: x = 2^e m, sqrt(1/2) <= m < sqrt(2), polynomial in m - 1. */
-static inline float nh_logf(float x)
+NH_OUTLINE float nh_logf(float x)
 {
     float m, z, y, fe, r;
     int32_t e, adj = 0;
@@ -165,7 +177,7 @@ static inline float nh_logf(float x)
 }
 
 /* x^y = exp(y log x); 0^y by cases; negative x only for integer y. */
-static inline float nh_powf(float x, float y)
+NH_OUTLINE float nh_powf(float x, float y)
 {
     float r;
     int32_t k;
@@ -182,12 +194,12 @@ static inline float nh_powf(float x, float y)
 }
 
 /* Signed power sgn(z)|z|^p (finite-time reaching laws (3.21), (3.26)). */
-static inline float nh_spowf(float z, float p)
+NH_OUTLINE float nh_spowf(float z, float p)
 {
     return (z > 0.0F) ? nh_powf(z, p) : ((z < 0.0F) ? -nh_powf(-z, p) : z);
 }
 
-static inline float nh_tanhf(float x)
+NH_OUTLINE float nh_tanhf(float x)
 {
     float a = nh_fabsf(x), z, y;
     if (x != x) return x;
@@ -201,7 +213,7 @@ static inline float nh_tanhf(float x)
     return (x < 0.0F) ? -y : y;
 }
 
-static inline float nh_sinhf(float x) { float e = nh_expf(x); return 0.5F * (e - 1.0F / e); }
-static inline float nh_coshf(float x) { float e = nh_expf(x); return 0.5F * (e + 1.0F / e); }
+NH_OUTLINE float nh_sinhf(float x) { float e = nh_expf(x); return 0.5F * (e - 1.0F / e); }
+NH_OUTLINE float nh_coshf(float x) { float e = nh_expf(x); return 0.5F * (e + 1.0F / e); }
 
 #endif /* NH_MATH_H */
