@@ -7,8 +7,12 @@ naming the file and the key.
 """
 from __future__ import annotations
 
+import keyword
 import math
+import os
+import stat
 import tomllib
+import unicodedata
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -17,7 +21,7 @@ import sympy as sp
 
 from .. import project as _project
 from ..errors import ModelError
-from .expr import CONSTANTS, FUNCTIONS, parse_expr
+from .expr import CONSTANTS, FUNCTIONS, MAX_MAGNITUDE, parse_expr
 
 TOP_KEYS = {"model", "states", "inputs", "parameters", "limits", "definitions", "equations",
             "variants", "transforms", "actuators", "checks",
@@ -31,6 +35,14 @@ TRANSFORM_KEYS = {"description", "variant", "reference", "new_inputs", "coordina
 ACTUATOR_KEYS = {"description", "inputs", "map", "limits", "thrust_table"}
 THRUST_TABLE_KEYS = {"description", "pwm", "thrust", "unit"}
 CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "expect_rank", "expect_brockett"}
+
+# Declared limits on a model file (docs/models.md, "Limits and bad input").
+#: size of a model, controller or trajectory file, in bytes
+MAX_FILE_BYTES = 1_000_000
+#: states of a model: the Lie-bracket and Groebner steps grow steeply with it
+MAX_STATES = 16
+#: inputs of a model
+MAX_INPUTS = 16
 
 
 @dataclass(frozen=True)
@@ -158,6 +170,8 @@ def _real(value, file, key):
         raise ModelError(file, key, f"expected a number, got {type(value).__name__} {value!r}")
     if not math.isfinite(value):
         raise ModelError(file, key, f"must be finite, got {value!r}")
+    if abs(value) > MAX_MAGNITUDE:
+        raise ModelError(file, key, f"magnitude {value!r} is above the limit {MAX_MAGNITUDE:g}")
     return float(value)
 
 
@@ -175,9 +189,22 @@ def _range(value, file, key):
 _RESERVED = set(FUNCTIONS) | set(CONSTANTS)
 
 
-def _claim(name, file, key, taken: dict):
+def check_name(name, file, key) -> str:
+    """A declared name: an identifier that is no Python keyword and that NFKC leaves as it is."""
     if not isinstance(name, str) or not name.isidentifier():
         raise ModelError(file, key, f"{name!r} is not a valid name")
+    if keyword.iskeyword(name):
+        raise ModelError(file, key, f"{name!r} is a Python keyword and cannot be a name")
+    folded = unicodedata.normalize("NFKC", name)
+    if folded != name:
+        # Python reads identifiers in NFKC form: an expression would see {folded!r}.
+        raise ModelError(file, key, f"{name!r} changes under Unicode NFKC normalisation "
+                                    f"(to {folded!r}); write it as {folded!r}")
+    return name
+
+
+def _claim(name, file, key, taken: dict):
+    check_name(name, file, key)
     if name in _RESERVED:
         raise ModelError(file, key, f"name {name!r} is reserved (a function or constant)")
     if name in taken:
@@ -194,6 +221,10 @@ def _variables(table, file, section, taken, required=True):
         raise ModelError(file, section, "expected a table")
     if required and not table:
         raise ModelError(file, section, "is empty: a model needs at least one entry")
+    limit = {"states": MAX_STATES, "inputs": MAX_INPUTS}.get(section)
+    if limit is not None and len(table) > limit:
+        raise ModelError(file, section, f"{len(table)} entries, above the limit of {limit} "
+                                        f"(nhgen.model.load.MAX_{section.upper()})")
     out = []
     for name, spec in table.items():
         key = f"{section}.{name}"
@@ -261,19 +292,56 @@ def _definitions(table, file, key, names, taken=None):
     return out
 
 
-def read_toml(path: Path) -> dict:
-    """Read a TOML file; syntax errors name the file and line."""
+def _read_regular(path: Path) -> bytes:
+    """The bytes of ``path`` if it is a regular file of at most MAX_FILE_BYTES.
+
+    It is opened non-blocking and checked with ``fstat`` on the open descriptor, so a
+    FIFO or a device is refused without waiting on it.
+    """
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except FileNotFoundError:
         raise ModelError(path, None, "no such file") from None
-    except IsADirectoryError:
-        raise ModelError(path, None, "is a directory, not a model file") from None
+    except OSError as exc:
+        raise ModelError(path, None, f"cannot open: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ModelError(path, None, "is a directory, not a model file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ModelError(path, None, "is not a regular file (a FIFO, socket or device); "
+                                         "only regular files are read")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ModelError(path, None, f"{st.st_size} bytes, above the limit of {MAX_FILE_BYTES}")
+        chunks, size = [], 0
+        while True:
+            chunk = os.read(fd, 1 << 16)
+            if not chunk:
+                break
+            size += len(chunk)
+            if size > MAX_FILE_BYTES:     # grew while being read
+                raise ModelError(path, None, f"more than {MAX_FILE_BYTES} bytes")
+            chunks.append(chunk)
+        return b"".join(chunks)
+    except OSError as exc:
+        raise ModelError(path, None, f"cannot read: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+
+
+def read_toml(path: Path) -> dict:
+    """Read a TOML file; syntax errors name the file and line."""
+    raw = _read_regular(Path(path))
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(path, None, f"TOML syntax error: {exc}") from None
     except UnicodeDecodeError:
         raise ModelError(path, None, "not UTF-8 text") from None
+    except RecursionError:
+        raise ModelError(path, None, "TOML nested too deeply to read") from None
+    except ValueError as exc:      # e.g. an integer of more than 4300 digits
+        raise ModelError(path, None, f"TOML value cannot be read: {exc}") from None
     if not data:
         raise ModelError(path, None, "empty model file")
     return data
@@ -317,9 +385,7 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
     if meta is None:
         raise ModelError(file, "model", "missing section [model] with at least 'name'")
     check_keys(meta, MODEL_KEYS, file, "model")
-    name = _string(meta.get("name"), file, "model.name", required=True)
-    if not name.isidentifier():
-        raise ModelError(file, "model.name", f"{name!r} is not a valid name")
+    name = check_name(_string(meta.get("name"), file, "model.name", required=True), file, "model.name")
     taken: dict[str, str] = {}
     states = _variables(data.get("states"), file, "states", taken)
     inputs = _variables(data.get("inputs"), file, "inputs", taken, required=False)
@@ -372,6 +438,11 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
         if s.name not in eq_table:
             raise ModelError(file, f"equations.{s.name}", "missing: every state needs an equation")
         equations[s.name] = parse_expr(eq_table[s.name], scope, file, f"equations.{s.name}")
+    used = set().union(*(e.free_symbols for e in equations.values()))
+    for i in inputs:
+        if i.symbol not in used:
+            raise ModelError(file, f"inputs.{i.name}", "appears in no equation: an input must act "
+                                                        "on the dynamics (remove it or use it)")
 
     transforms = {}
     tr_table = data.get("transforms", {})
@@ -461,6 +532,25 @@ def _thrust_table(table, file) -> dict:
             "unit": _string(table.get("unit"), file, f"{key}.unit")}
 
 
+def _nominal_value(expr, params, file, key) -> float:
+    """The value of a derived parameter at the nominal parameters: a finite real number."""
+    at = expr.subs({p.symbol: sp.Float(p.value) for p in params.values()})
+    zero = [p.name for p in params.values() if p.value == 0 and p.symbol in expr.free_symbols]
+    hint = f" ({', '.join(zero)} = 0)" if zero else ""
+    if at.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+        raise ModelError(file, key, f"not finite at the nominal parameters{hint}: division by zero?")
+    if at.free_symbols:
+        raise ModelError(file, key, f"depends on {', '.join(sorted(map(str, at.free_symbols)))}, "
+                                    "not only on parameters")
+    re, im = at.evalf(15).as_real_imag()
+    if not (re.is_Number and im.is_Number) or im != 0 or not re.is_finite:
+        raise ModelError(file, key, f"value {sp.sstr(at.evalf(6))} at the nominal parameters{hint} "
+                                    "is not a finite real number")
+    if abs(re) > MAX_MAGNITUDE:
+        raise ModelError(file, key, f"value {float(re):g} at the nominal parameters is above {MAX_MAGNITUDE:g}")
+    return float(re)
+
+
 def _transform(tname, spec, file, states, inputs, params, names, variants, taken) -> Transform:
     key = f"transforms.{tname}"
     check_keys(spec, TRANSFORM_KEYS, file, key)
@@ -519,7 +609,7 @@ def _transform(tname, spec, file, states, inputs, params, names, variants, taken
         k = f"{key}.abbreviations.{aname}"
         _claim(aname, file, k, local_taken)
         expr = parse_expr(text, {p.name: p.symbol for p in params.values()}, file, k)
-        value = float(expr.subs({p.symbol: p.value for p in params.values()}))
+        value = _nominal_value(expr, params, file, k)
         abbrevs.append((Parameter(aname, _symbol(aname, positive=value > 0), value, 0.0, "", f"{key}.abbreviations"), expr))
     return Transform(tname, _string(spec.get("description"), file, f"{key}.description"), variant,
                      ref, tuple(new_inputs), tuple(coords), tuple(inverse), tuple(abbrevs), key)
