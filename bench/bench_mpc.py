@@ -145,15 +145,143 @@ def fixed_problem(qp="osqp", repeats=300):
     return {"qp": qp, "rti_step": stats(total), "qp_data_only": stats(prep)}
 
 
+NXT_WRAPPER = r"""
+#include <math.h>
+#include "nh_math.h"
+/* the generated CasADi C calls the double math functions; on the NXT they are nhgen's float ones */
+#define sin(a) nh_sinf(a)
+#define cos(a) nh_cosf(a)
+#define pow(a, b) nh_powf(a, b)
+#define fabs(a) nh_fabsf(a)
+#define sqrt(a) nh_sqrtf(a)
+#include "usv_mpc_sens.c"
+
+static casadi_real nh_w[SZ_W + 1];
+static casadi_int nh_iw[SZ_IW + 1];
+
+int nh_mpc_sens(const float *x, const float *u, float *xn, float *A, float *B)
+{
+    const casadi_real *arg[2] = {x, u};
+    casadi_real *res[3] = {xn, A, B};
+    return usv_mpc_sens(arg, res, nh_iw, nh_w, 0);
+}
+
+int main(void) { return 0; }
+"""
+
+
+def _condensed_reference(A, B, q, r, e, N, nx, nu):
+    """The condensed Newton step in float64 numpy (the oracle of condensed_qp.c)."""
+    A = A.reshape(N, nx, nx)
+    B = B.reshape(N, nx, nu)
+    G = np.zeros((N + 1, nx, N * nu))
+    for k in range(N):
+        G[k + 1] = A[k] @ G[k]
+        G[k + 1][:, k * nu:(k + 1) * nu] = B[k]
+    H = np.diag(np.tile(r, N))
+    g = np.zeros(N * nu)
+    E = e.reshape(N + 1, nx)
+    for k in range(1, N + 1):
+        qk = q[nx:] if k == N else q[:nx]
+        H += G[k].T @ (qk[:, None] * G[k])
+        g += G[k].T @ (qk * E[k])
+    return np.linalg.solve(H, -g)
+
+
+def nxt_estimate(horizons=(5, 10, 20), period=0.05, clock_hz=48e6, qp_factorisations=(1, 5)) -> list[dict]:
+    """Instructions and ARM7TDMI cycles of one RTI step's arithmetic on the emulated ARMv4T.
+
+    * sensitivities: the per-interval function (x, u) -> (F, dF/dx, dF/du) (RK4 of the generated
+      rhs (3.1)-(3.8)) generated as C by CasADi (float, nhgen's float math), called N times;
+    * condensed QP: bench/nxt_mpc/condensed_qp.c at that N: the condensing (sensitivity recursion,
+      condensed Hessian and gradient) once, the Cholesky factorisation and triangular solves once per
+      active-set change (1 = none, 5 = a step with four changes); its Newton step is checked against
+      a float64 numpy solve.
+    Counted with nhgen.toolchain.unicorn (ARM925T model, ARM7TDMI cycle table, code in SRAM)."""
+    import struct
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import casadi as ca
+
+    from nhgen.toolchain import gcc
+    from nhgen.toolchain.unicorn import UnicornCaller
+
+    here = Path(__file__).resolve().parent
+    ctl, start = build_controller("setpoint", "1")
+    ocp = ctl.ocp
+    xs, us = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu)
+    xn = ocp.F(xs, us)
+    sens = ca.Function("usv_mpc_sens", [xs, us], [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+    common = here.parent / "generated" / "c_common"
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        cg = ca.CodeGenerator("usv_mpc_sens.c", {"casadi_real": "float", "casadi_int": "int"})
+        cg.add(sens)
+        cg.generate(str(tmp) + "/")
+        (tmp / "wrap.c").write_text(NXT_WRAPPER.replace("SZ_W", str(sens.sz_w())).replace("SZ_IW", str(sens.sz_iw())))
+        flags = [*gcc.ARM_FLAGS, "-w", f"-I{common}", f"-I{tmp}", "--specs=rdimon.specs"]
+        elf = tmp / "sens.elf"
+        subprocess.run([gcc.arm_cc(), *flags, str(tmp / "wrap.c"), "-lm", "-o", str(elf)], check=True)
+        caller = UnicornCaller(elf)
+        x = np.array([1.0, 1.0, 0.7, 0.3, 0.05, 0.2])
+        u = np.array([0.5, 0.01])
+        f32 = lambda a: struct.pack(f"<{len(a)}f", *np.asarray(a, float).ravel())
+        _, outs, n_sens = caller.call("nh_mpc_sens", [f32(x), f32(u)], [4 * ocp.nx, 4 * ocp.nx ** 2, 4 * ocp.nx * ocp.nu])
+        cyc_sens = caller.cycles
+        ref = np.asarray(ocp.F(x, u)).ravel()
+        got = np.array(struct.unpack(f"<{ocp.nx}f", outs[0]))
+        sens_err = float(np.max(np.abs(got - ref)))
+        for N in horizons:
+            elfq = tmp / f"qp{N}.elf"
+            main_c = tmp / "qpmain.c"
+            main_c.write_text("int main(void) { return 0; }\n")
+            subprocess.run([gcc.arm_cc(), *gcc.ARM_FLAGS, "-w", f"-DNH_N={N}", "--specs=rdimon.specs",
+                            str(here / "nxt_mpc" / "condensed_qp.c"), str(main_c), "-lm", "-o", str(elfq)], check=True)
+            cq = UnicornCaller(elfq)
+            jac = ca.Function("j", [xs, us], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+            A = np.concatenate([np.asarray(jac(x, u)[0]).ravel()] * N)
+            B = np.concatenate([np.asarray(jac(x, u)[1]).ravel()] * N)
+            q = np.concatenate([ocp.weights.q * ocp.dt, ocp.weights.q * ocp.weights.terminal])
+            r = ocp.weights.r * ocp.dt
+            e = np.full((N + 1) * ocp.nx, 0.1)
+            _, _, n_cond = cq.call("nh_mpc_condense", [f32(A), f32(B), f32(q), f32(r), f32(e)], [])
+            cyc_cond = cq.cycles
+            rc, outs, n_fact = cq.call("nh_mpc_factor_solve", [], [4 * N * ocp.nu])
+            cyc_fact = cq.cycles
+            du = np.array(struct.unpack(f"<{N * ocp.nu}f", outs[0]))
+            du_ref = _condensed_reference(A, B, q, r, e, N, ocp.nx, ocp.nu)
+            row = {"bench": "nxt_rti_estimate", "horizon": N, "sens_instructions_per_interval": n_sens,
+                   "sens_cycles_per_interval": cyc_sens, "sens_max_abs_error_vs_casadi": sens_err,
+                   "condense_instructions": n_cond, "condense_cycles": cyc_cond,
+                   "factor_solve_instructions": n_fact, "factor_solve_cycles": cyc_fact,
+                   "qp_status": rc, "qp_step_rel_error_vs_numpy": float(np.max(np.abs(du - du_ref)) / np.max(np.abs(du_ref))),
+                   "period_s": period, "clock_hz": clock_hz, "budget_cycles": int(period * clock_hz)}
+            for nf in qp_factorisations:
+                cyc = N * cyc_sens + cyc_cond + nf * cyc_fact
+                row[f"step_cycles_{nf}_factorisations"] = cyc
+                row[f"step_ms_{nf}_factorisations"] = 1e3 * cyc / clock_hz
+                row[f"fits_{1 / period:g}hz_{nf}_factorisations"] = bool(cyc <= period * clock_hz)
+            out.append(row)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--only", choices=tuple(_EXP_NAMES), default=None)
     ap.add_argument("--qp-survey", action="store_true")
     ap.add_argument("--fixed", action="store_true")
     ap.add_argument("--no-dompc", action="store_true")
+    ap.add_argument("--nxt", action="store_true", help="only the ARMv4T estimate of one RTI step (NXT)")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore")
     exps = EXPERIMENTS if args.only is None else (_EXP_NAMES[args.only],)
+    if args.nxt:
+        for row in nxt_estimate():
+            print(json.dumps(row), flush=True)
+        return 0
     if args.fixed:
         for qp in ("osqp", "qpoases"):
             print(json.dumps({"bench": "rti_fixed_problem", **fixed_problem(qp)}), flush=True)
