@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import os
 import struct
 import subprocess
@@ -173,13 +174,17 @@ def test_wrong_binding_is_caught(tmp_path):
         render_app(load_app(p), FIX_GEN)
 
 
-def test_period_too_short_for_instruction_count(tmp_path, capsys):
+@pytest.mark.arm
+def test_period_too_short_for_the_cycle_count(tmp_path, capsys):
+    """The USV pose step (about 39k ARM7TDMI cycles, 0.8 ms at 48 MHz) is over the 50 % budget
+    of a 1 ms period and is refused; at its 20 ms period it takes about 4 %."""
     require_tool("arm-none-eabi-gcc")
     require_tool("py:unicorn")
     out = tmp_path / "app"
-    err = _err(capsys, ["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--out", str(out), "--dry-run",
-                        "--generated", str(FIX_GEN), "--period", "1"])
-    assert "too short" in err and "instructions" in err and "ARM7TDMI cycles" in err
+    err = _err(capsys, ["deploy", "nxt", "--app", "usv", "--out", str(out), "--dry-run", "--period", "1"])
+    assert "too short" in err and "instructions" in err and "ARM7TDMI cycles" in err and "mode pose" in err
+    cycles = int(re.search(r"(\d+) ARM7TDMI cycles", err).group(1))
+    assert 500e-6 * 48e6 < cycles < 2000e-6 * 48e6
     assert not out.exists()
 
 
@@ -282,11 +287,12 @@ def test_output_is_byte_identical_across_checkouts(tmp_path):
     ROOT = project.current().root
     from nhgen.nxt.deploy import deploy_nxt
     root = tmp_path / "elsewhere" / "nhgen-tree"
-    for d in ("nhgen", "models", "templates", "generated"):
-        shutil.copytree(ROOT / d, root / d, ignore=shutil.ignore_patterns("__pycache__"))
+    for d in ("nhgen", "models", "generated"):
+        shutil.copytree(ROOT / d, root / d, symlinks=True, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "nhgen.toml", root / "nhgen.toml")
     code = ("import sys; from nhgen.nxt.deploy import deploy_nxt; "
             "[deploy_nxt(a, sys.argv[1] + '/' + a, dry_run=True, check_timing=False) for a in ('robot', 'usv')]")
-    env = {**os.environ, "PYTHONPATH": str(root), "NHGEN_ROOT": str(root)}
+    env = {**os.environ, "PYTHONPATH": str(root), "NHGEN_PROJECT": str(root)}
     env.pop("NXTOSEK", None)
     outs = [tmp_path / "out0", tmp_path / "out1"]
     subprocess.run([sys.executable, "-c", code, str(outs[1])], cwd=root, env=env, check=True)

@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..toolchain import ToolError, elf, gcc, qemu
@@ -41,6 +41,8 @@ class CrossReport:
     bss: int
     cpu_arch: str
     warnings: str
+    #: gcc's call graph with frames (-fcallgraph-info=su) of every object, for the stack proof
+    callgraphs: list[Path] = field(default_factory=list)
 
     @property
     def total(self) -> int:
@@ -102,7 +104,7 @@ def cross_compile(app_dir: Path, work: Path | None = None) -> CrossReport:
     warnings = ""
     for c in sorted(app_dir.glob("*.c")):
         obj = work / (c.stem + ".o")
-        warnings += _run([cc, *NXTOSEK_FLAGS, *NXTOSEK_INLINE_FLAGS, *STRICT_FLAGS, "-fstack-usage",
+        warnings += _run([cc, *NXTOSEK_FLAGS, *NXTOSEK_INLINE_FLAGS, *STRICT_FLAGS, "-fstack-usage", "-fcallgraph-info=su",
                           "-I", str(app_dir), "-I", str(STUB_INCLUDE), "-c", str(c), "-o", str(obj)],
                          f"arm-none-eabi-gcc {c.name}")
         objs[c.name] = obj
@@ -119,7 +121,12 @@ def cross_compile(app_dir: Path, work: Path | None = None) -> CrossReport:
     sizes = elf.section_sizes(elf_path)
     text, data, bss = sizes["text"], sizes["data"], sizes["bss"]
     arch = elf.cpu_arch(elf_path)
-    return CrossReport(objects=objs, elf=elf_path, text=text, data=data, bss=bss, cpu_arch=arch, warnings=warnings)
+    cis = [o.with_suffix(".ci") for o in objs.values()]
+    missing = [c.name for c in cis if not c.is_file()]
+    if missing:
+        raise ToolError(f"arm-none-eabi-gcc wrote no call graph ({', '.join(missing)}): -fcallgraph-info needs gcc 10")
+    return CrossReport(objects=objs, elf=elf_path, text=text, data=data, bss=bss, cpu_arch=arch, warnings=warnings,
+                       callgraphs=cis)
 
 
 def _logic_sources(app_dir: Path) -> list[Path]:

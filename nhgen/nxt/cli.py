@@ -7,24 +7,36 @@ import time
 
 from ..errors import ArgumentError
 from .deploy import deploy_nxt
+from . import link as link_mod
 from .link import Link, LinkError, format_telemetry, load_manifest
+from .protocol import F32_MAX
 
 
 def _deploy_nxt(args) -> int:
     res = deploy_nxt(args.app, args.out, dry_run=args.dry_run, upload=args.upload, period_ms=args.period,
-                     generated=args.generated)
+                     generated=args.generated, nxtosek=args.nxtosek, start=args.start)
     print(f"wrote nxtOSEK app {res.app.name} to {res.out} ({len(res.files)} files: {', '.join(res.files)})")
     if res.timing:
         t = res.timing
         print(f"control step ({t['memory']}, ARM7TDMI cycle timings, {t['cpu_hz'] / 1e6:g} MHz):")
         for mode, c in t["cycles"].items():
             print(f"  mode {mode:10s} {t['instructions'][mode]['max']:7d} instructions {c['max']:7d} cycles "
-                  f"{c['time_us']:8.1f} us = {c['utilisation']:6.2%} of {res.app.period_ms} ms, "
-                  f"stack {t['stack_bytes'][mode]} B")
+                  f"{c['time_us']:8.1f} us = {c['utilisation']:6.2%} of {res.app.period_ms} ms")
     else:
         print("control step timing not measured (needs arm-none-eabi-gcc, unicorn, pyelftools)")
+    if res.stacks:
+        print("task stacks (worst path from -fstack-usage and the call graph, plus the ARM7 port's "
+              "interrupt frames):")
+        for s in res.stacks:
+            print(f"  {s['task']:10s} worst {s['worst']:5d} B of STACKSIZE {s['stack']:5d} B "
+                  f"(margin {s['margin']:.0%}; {s['path']})")
+    elif res.stack_note:
+        print(f"task stacks not proven: {res.stack_note}")
+    print(f"build: {res.build_note}")
     if res.built:
-        print(f"built {res.built}")
+        sz = res.sizes
+        print(f"built {res.built}: {sz['rxe']} B .rxe; RAM {sz['ram']} B of {sz['ram_limit']} B "
+              f"(text {sz['text']}, data {sz['data']}, bss {sz['bss']}, stacks included)")
     if res.uploaded:
         print(f"uploaded {res.built.name}")
     if res.next_steps:
@@ -44,6 +56,8 @@ def _parse_sets(items) -> dict[str, float]:
             v = math.nan
         if not sep or not name or not math.isfinite(v):
             raise ArgumentError("--set", f"{item!r}: expected NAME=VALUE with a finite number")
+        if abs(v) > F32_MAX:
+            raise ArgumentError("--set", f"{item!r}: {v:g} does not fit a float32 (|value| <= {F32_MAX:.7g})")
         out[name] = v
     return out
 
@@ -69,6 +83,9 @@ def _check_link_numbers(args) -> None:
     if command_values := (_parse_command(args.command) or (None, []))[1]:
         if not all(math.isfinite(v) for v in command_values):
             raise ArgumentError("--command", f"{args.command!r}: the values must be finite")
+        if any(abs(v) > F32_MAX for v in command_values):
+            raise ArgumentError("--command", f"{args.command!r}: a value does not fit a float32 "
+                                             f"(|value| <= {F32_MAX:.7g})")
 
 
 def _link(args) -> int:
@@ -79,7 +96,9 @@ def _link(args) -> int:
                                           f"({manifest['link_timeout_ms']} ms), or the NXT stops the motors")
     sets = _parse_sets(args.set)
     command = _parse_command(args.command)
-    link = Link(args.port, manifest)
+    # the factory is looked up at call time, so a test can hand the CLI any port
+    link = Link(args.port, manifest, port_factory=link_mod.default_port_factory,
+                hello_timeout=min(1.0, args.duration))
     if sets:
         link.param_updates(sets)  # validate names before touching the port
     if command:
@@ -115,8 +134,15 @@ def _link(args) -> int:
             link.stop()
     finally:
         link.close()
-    print(f"telemetry frames {len(link.telemetry)}, gaps {link.gaps} missing in {len(link.gap_events)} places, "
+    heard = len(link.telemetry)
+    print(f"telemetry frames {heard}, gaps {link.gaps} missing in {len(link.gap_events)} places, "
+          f"bad frames {link.bad_frames}, garbage bytes skipped {link.decoder.resyncs}, "
           f"reconnects {link.reconnects}, messages sent {len(link.sent)}")
+    if heard == 0:
+        what = "only garbage" if (link.bad_frames or link.decoder.resyncs) else "nothing"
+        print(f"nhgen: link: heard {what} from the NXT in {args.duration:g} s (no valid telemetry frame) "
+              f"on {args.port}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -131,6 +157,11 @@ def register(subparsers) -> None:
     nxt.add_argument("--upload", action="store_true", help="after `make all`, send the .rxe over USB (nxt-python)")
     nxt.add_argument("--period", type=int, default=None, metavar="MS", help="control period (default from the app)")
     nxt.add_argument("--generated", default=None, metavar="DIR", help="generated code tree (default generated/)")
+    nxt.add_argument("--nxtosek", default=None, metavar="DIR",
+                     help="nxtOSEK tree to build against (default $NXTOSEK); without one no build runs")
+    nxt.add_argument("--start", choices=("run-button", "auto"), default=None,
+                     help="start-up: wait for the RUN button (nxtOSEK's default) or start the tasks at once "
+                          "(default from the app description)")
     nxt.set_defaults(func=_deploy_nxt)
 
     ln = subparsers.add_parser("link", help="live telemetry and parameter updates over the NXT Bluetooth link")

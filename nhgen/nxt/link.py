@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from ..errors import NhgenError
+from ..errors import ModelError, NhgenError
 from . import protocol as P
 
 
@@ -38,16 +38,69 @@ def default_port_factory(url: str):
 def load_manifest(app_or_json: str | Path | dict) -> dict:
     """The link manifest of an app: a dict, an nhgen_app.json, or an app name / .toml."""
     if isinstance(app_or_json, dict):
-        return app_or_json
+        return validate_manifest(app_or_json, "manifest")
     p = Path(app_or_json)
     if p.suffix == ".json":
         try:
-            return json.loads(p.read_text())
-        except (OSError, ValueError) as exc:
-            raise LinkError(f"cannot read app manifest {p}: {exc}") from None
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ModelError(p, None, f"cannot read the app manifest: {exc.strerror or exc}") from None
+        except ValueError as exc:   # invalid JSON or not UTF-8
+            raise ModelError(p, None, f"not a JSON app manifest: {exc}") from None
+        return validate_manifest(data, p)
     from .app import load_app
 
     return load_app(app_or_json).manifest()
+
+
+def _name(v) -> bool:
+    return isinstance(v, str) and v.isidentifier() and len(v) <= 64
+
+
+def _int(v, lo: int, hi: int) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi
+
+
+def validate_manifest(m, file) -> dict:
+    """The fields the host uses, with their types and ranges (an nhgen_app.json written by
+    ``nhgen deploy nxt``); anything else is a one-line error naming the file and key."""
+    def bad(key, msg):
+        raise ModelError(file, key, msg)
+
+    if not isinstance(m, dict):
+        bad(None, f"expected a JSON object (an nhgen_app.json), got {type(m).__name__}")
+    for key in ("period_ms", "link_timeout_ms", "modes", "params", "telemetry", "motors"):
+        if key not in m:
+            bad(key, "missing")
+    for key in ("period_ms", "link_timeout_ms"):
+        if not _int(m[key], 1, 10000):
+            bad(key, f"must be a whole number of ms in 1..10000, got {m[key]!r}")
+    modes = m["modes"]
+    if not isinstance(modes, list) or not modes:
+        bad("modes", "must be a non-empty list")
+    for i, md in enumerate(modes):
+        if not isinstance(md, dict):
+            bad(f"modes[{i}]", "must be an object with name, id and sets")
+        if not _name(md.get("name")):
+            bad(f"modes[{i}].name", f"must be an identifier, got {md.get('name')!r}")
+        if not _int(md.get("id"), 1, 255):
+            bad(f"modes[{i}].id", f"must be 1..255, got {md.get('id')!r}")
+        sets = md.get("sets")
+        if not isinstance(sets, list) or not all(_name(x) for x in sets) or len(sets) > P.MAX_COMMAND_FLOATS:
+            bad(f"modes[{i}].sets", f"must be a list of at most {P.MAX_COMMAND_FLOATS} variable names")
+    params = m["params"]
+    if not isinstance(params, list):
+        bad("params", "must be a list")
+    for i, pa in enumerate(params):
+        if not isinstance(pa, dict) or not _int(pa.get("index"), 0, 255) or not isinstance(pa.get("name"), str):
+            bad(f"params[{i}]", "must be an object with index (0..255) and name")
+    tel = m["telemetry"]
+    if not isinstance(tel, list) or not all(isinstance(x, str) for x in tel) or len(tel) > P.MAX_TELEMETRY_FLOATS:
+        bad("telemetry", f"must be a list of at most {P.MAX_TELEMETRY_FLOATS} names")
+    mot = m["motors"]
+    if not isinstance(mot, list) or not 1 <= len(mot) <= 3 or not all(x in ("A", "B", "C") for x in mot):
+        bad("motors", "must list 1 to 3 ports out of A, B, C")
+    return m
 
 
 @dataclass
@@ -127,7 +180,10 @@ class Link:
         else:
             self.seq += 1
             seq = self.seq
-        data = P.frame(P.encode_payload(mtype, seq, body))
+        try:
+            data = P.frame(P.encode_payload(mtype, seq, body))
+        except P.ProtocolError as exc:
+            raise LinkError(f"cannot send: {exc}") from None
         self.sent.append(SentRecord(seq, mtype, time.monotonic()))
         try:
             self.port.write(data)
@@ -142,7 +198,11 @@ class Link:
         values = list(values)
         if len(values) != len(m["sets"]):
             raise LinkError(f"mode {mode} takes {len(m['sets'])} values ({', '.join(m['sets'])})")
-        return self._send(P.COMMAND, P.command_body(m["id"], values))
+        try:
+            body = P.command_body(m["id"], values)
+        except P.ProtocolError as exc:
+            raise LinkError(f"mode {mode}: {exc}") from None
+        return self._send(P.COMMAND, body)
 
     def heartbeat(self) -> int:
         return self._send(P.HEARTBEAT)
@@ -162,7 +222,11 @@ class Link:
         """Send a parameter update and wait for the NXT to confirm it; returns the confirmed seq."""
         updates = self.param_updates(assignments)
         for _ in range(tries):
-            seq = self._send(P.PARAM_SET, P.param_body(updates))
+            try:
+                body = P.param_body(updates)
+            except P.ProtocolError as exc:
+                raise LinkError(f"--set: {exc}") from None
+            seq = self._send(P.PARAM_SET, body)
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
                 for t in self.poll():

@@ -23,6 +23,10 @@ HEADER = 6
 OVERHEAD = 8
 MAX_TO_NXT = 126
 MAX_FROM_NXT = 254
+#: one COMMAND fits in a 126-byte packet: 8 bytes overhead + mode byte + floats
+MAX_COMMAND_FLOATS = (MAX_TO_NXT - 8 - 1) // 4
+#: a TELEMETRY frame: 8 bytes overhead + 28 fixed bytes + up to 3 PWM bytes + floats
+MAX_TELEMETRY_FLOATS = (MAX_FROM_NXT - 8 - 28 - 3) // 4
 
 HELLO = 0x01
 HEARTBEAT = 0x02
@@ -104,12 +108,28 @@ class FrameDecoder:
 
 
 # ---------------------------------------------------------------- message bodies
+#: the largest finite float32 (a value above it has no IEEE single representation)
+F32_MAX = 3.4028234663852886e38
+
+
+def f32(v) -> bytes:
+    """``v`` as a little-endian IEEE single; ProtocolError if it is not a finite float32."""
+    v = float(v)
+    if not (abs(v) <= F32_MAX):
+        raise ProtocolError(f"{v!r} is not a finite float32 (|value| <= {F32_MAX:.7g})")
+    return struct.pack("<f", v)
+
+
 def command_body(mode_id: int, values) -> bytes:
-    return struct.pack("<B", mode_id) + b"".join(struct.pack("<f", float(v)) for v in values)
+    if not 0 <= int(mode_id) <= 255:
+        raise ProtocolError(f"mode id {mode_id} is not a byte")
+    return struct.pack("<B", mode_id) + b"".join(f32(v) for v in values)
 
 
 def param_body(updates: list[tuple[int, float]]) -> bytes:
-    return struct.pack("<B", len(updates)) + b"".join(struct.pack("<Bf", i, float(v)) for i, v in updates)
+    if len(updates) > 255 or any(not 0 <= int(i) <= 255 for i, _ in updates):
+        raise ProtocolError("a PARAM_SET holds at most 255 updates with byte indices")
+    return struct.pack("<B", len(updates)) + b"".join(struct.pack("<B", i) + f32(v) for i, v in updates)
 
 
 @dataclass

@@ -73,6 +73,16 @@ def readonly_ranges(path: Path) -> list[tuple[int, int]]:
                 if s["sh_flags"] & SH_FLAGS.SHF_ALLOC and not s["sh_flags"] & SH_FLAGS.SHF_WRITE and s["sh_size"]]
 
 
+def alloc_sections(path: Path) -> list[tuple[str, int, int, bool]]:
+    """(name, address, size, takes file bytes) of every allocated section."""
+    from elftools.elf.constants import SH_FLAGS
+
+    fh, ef = _open(path)
+    with fh:
+        return [(s.name, s["sh_addr"], s["sh_size"], s["sh_type"] != "SHT_NOBITS") for s in ef.iter_sections()
+                if s["sh_flags"] & SH_FLAGS.SHF_ALLOC and s["sh_size"]]
+
+
 def section_sizes(path: Path) -> dict[str, int]:
     """text (code, read-only data, unwind tables), data and bss, in bytes, of the allocated sections."""
     from elftools.elf.constants import SH_FLAGS

@@ -51,6 +51,27 @@ def run(cmd, what: str | None = None, cwd: Path | None = None, **kw) -> subproce
     return res
 
 
+#: flags an nxtOSEK build with the project's checks needs from arm-none-eabi-gcc (gcc 10 or newer)
+NEEDED_FLAGS = ["-Wcast-align=strict", "-fcallgraph-info=su", "-fstack-usage"]
+
+
+def check_arm_flags() -> None:
+    """A one-line error when arm-none-eabi-gcc is too old for the project's flags."""
+    import tempfile
+
+    cc = arm_cc()
+    with tempfile.TemporaryDirectory(prefix="nhgen-cc-probe-") as tmp:
+        src = Path(tmp) / "probe.c"
+        src.write_text("int nh_probe(int x) { return x + 1; }\n")
+        res = subprocess.run([cc, *NXTOSEK_FLAGS, *NXTOSEK_INLINE_FLAGS, *STRICT_FLAGS, *NEEDED_FLAGS, "-c", str(src),
+                              "-o", str(Path(tmp) / "probe.o")], capture_output=True, text=True, cwd=tmp)
+        if res.returncode != 0:
+            ver = subprocess.run([cc, "-dumpversion"], capture_output=True, text=True).stdout.strip() or "?"
+            first = next((ln for ln in res.stderr.splitlines() if "error" in ln), res.stderr.strip()[:200])
+            raise ToolError(f"{ARM_CC} {ver} is too old for the project's flags "
+                            f"({' '.join(NEEDED_FLAGS)}; gcc 10 or newer): {first.strip()}")
+
+
 def compile_objects(sources, include_dirs, out_dir: Path, target: str) -> list[Path]:
     """Compile each source to an object with the warning flags (``target`` 'host' or 'arm')."""
     cc = need(HOST_CC) if target == "host" else arm_cc()
