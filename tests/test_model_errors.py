@@ -1,8 +1,12 @@
 """Malformed model files: one-line error naming file and key, exit code 2, no traceback."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import threading
+import time
+from pathlib import Path
 
 import pytest
 
@@ -87,6 +91,70 @@ CASES = [
      "actuators.map", "not square"),
     ("nonfinite-parameter", _replace(DIFF, "l = { value = 0.12,", "l = { value = inf,"),
      "parameters.l.value", "must be finite"),
+    # issue 18 -- (5) short expressions that hang in sp.simplify, refused before SymPy sees them
+    ("simplify-60-nested-sin", _replace(DIFF, 'theta = "omega"', 'theta = "omega + ' + "sin(" * 60 + "x" + ")" * 60 + '"'),
+     "equations.theta", "nested deeper than 32"),
+    ("simplify-9-nested-calls", _replace(DIFF, 'theta = "omega"', 'theta = "omega + ' + "sin(" * 9 + "x" + ")" * 9 + '"'),
+     "equations.theta", "function calls nested deeper than 8"),
+    ("simplify-folded-power", _replace(DIFF, 'theta = "omega"', 'theta = "omega + ((theta + x + y + r)**64)**64"'),
+     "equations.theta", "exponent 4096 is too large"),
+    # (6) a zero or complex abbreviation value
+    ("abbreviation-division-by-zero", _replace(USV, 'abbreviations = { dr = "d2/m22", mr = "m11/m22" }',
+                                               'abbreviations = { dr = "d2/(m22 - 2.4)", mr = "m11/m22" }'),
+     "transforms.pfl.abbreviations.dr", "not finite at the nominal parameters"),
+    ("abbreviation-zero-parameter", _replace(USV, 'm22 = { value = 2.40,   uncertainty = 0.12,    unit = "kg",     source = "Table 3.2", positive = true,',
+                                             'm22 = { value = 0,   unit = "kg",     source = "Table 3.2",'),
+     "transforms.pfl.abbreviations.dr", "(m22 = 0)"),
+    ("abbreviation-complex", _replace(USV, 'abbreviations = { dr = "d2/m22", mr = "m11/m22" }',
+                                      'abbreviations = { dr = "d2/m22", mr = "sqrt(m11 - m22)" }'),
+     "transforms.pfl.abbreviations.mr", "not a finite real number"),
+    # (7) deep expressions, within the length limit
+    ("deep-5000-unary-minus", _replace(DIFF, 'theta = "omega"', 'theta = "' + "-" * 5000 + 'omega"'),
+     "equations.theta", "more than 1000 tokens"),
+    ("deep-3000-term-sum", _replace(DIFF, 'theta = "omega"', 'theta = "' + "+".join(["r"] * 3000) + '"'),
+     "equations.theta", "more than 1000 tokens"),
+    ("deep-180-nested-calls", _replace(DIFF, 'theta = "omega"', 'theta = "' + "sin(" * 180 + "omega" + ")" * 180 + '"'),
+     "equations.theta", "nested deeper than 32"),
+    ("deep-40-nested-unary", _replace(DIFF, 'theta = "omega"', 'theta = "' + "-(" * 40 + "omega" + ")" * 40 + '"'),
+     "equations.theta", "nested deeper than 32"),
+    # (8) big constants
+    ("constant-folded-power", _replace(DIFF, 'theta = "omega"', 'theta = "omega*(10**64)**64"'),
+     "equations.theta", "constant larger in magnitude than 1e+30"),
+    ("constant-4000-digits", _replace(DIFF, 'theta = "omega"', 'theta = "omega*' + "7" * 4000 + '"'),
+     "equations.theta", "numeric literal of 4000 characters"),
+    ("constant-nested-exp", _replace(DIFF, 'theta = "omega"', 'theta = "omega*exp(exp(exp(100)))"'),
+     "equations.theta", "constant larger in magnitude"),
+    ("constant-big-float", _replace(DIFF, 'theta = "omega"', 'theta = "omega*1e300"'),
+     "equations.theta", "larger in magnitude than 1e+30"),
+    ("parameter-big-value", _replace(DIFF, "l = { value = 0.12,  uncertainty = 0.002,", "l = { value = 1e300,"),
+     "parameters.l.value", "above the limit 1e+30"),
+    # (21) complex constants
+    ("complex-sqrt", _replace(DIFF, 'theta = "omega"', 'theta = "omega*sqrt(-1)"'), "equations.theta", "complex constant I"),
+    ("complex-log", _replace(DIFF, 'theta = "omega"', 'theta = "omega + log(-2)"'), "equations.theta", "complex constant"),
+    ("complex-acos", _replace(DIFF, 'omega = "r*(wR - wL)/l"', 'omega = "acos(3)*r*(wR - wL)/l"'),
+     "definitions.omega", "complex constant"),
+    # (22) an input in no equation
+    ("unused-input", _replace(DIFF, 'wL = { unit = "rad/s",', 'wX = { unit = "rad/s" }\nwL = { unit = "rad/s",'),
+     "inputs.wX", "appears in no equation"),
+    # (23) checks.equilibrium names
+    ("equilibrium-unknown-key", _replace(DIFF, "equilibrium = { x = 0,", "equilibrium = { q = 0, x = 0,"),
+     "checks.equilibrium.q", "unknown name"),
+    ("equilibrium-model-name-in-pfl", _replace(USV, "equilibrium = { z1 = 0,", "equilibrium = { psi = 0, z1 = 0,"),
+     "checks.equilibrium.psi", "transform 'pfl'"),
+    # (24) Python keywords
+    ("keyword-parameter", _replace(DIFF, 'l = { value = 0.12', 'lambda = { value = 0.12'), "parameters.lambda", "Python keyword"),
+    ("keyword-definition", _replace(DIFF, 'v     = "r*(wR + wL)/2"', 'v     = "r*(wR + wL)/2"\nif = "r"'),
+     "definitions.if", "Python keyword"),
+    ("keyword-model-name", _replace(DIFF, 'name = "diffdrive"', 'name = "class"'), "model.name", "Python keyword"),
+    # (25) NFKC
+    ("nfkc-name", _replace(DIFF, 'l = { value = 0.12', '"\ufb01" = { value = 0.12'), "parameters.\ufb01", "NFKC"),
+    ("nfkc-expression", _replace(DIFF, 'theta = "omega"', 'theta = "omega*\ufb01"'), "equations.theta", "NFKC"),
+    ("nfkc-superscript", _replace(DIFF, 'theta = "omega"', 'theta = "omega*r\u00b2"'), "equations.theta", "NFKC"),
+    # state-count limit
+    ("too-many-states", "[model]\nname = \"chain\"\n[states]\n" + "".join(f"x{i} = {{}}\n" for i in range(17))
+     + "[inputs]\nu = {}\n[equations]\n" + "".join(f'x{i} = "x{i + 1}"\n' for i in range(16)) + 'x16 = "u"\n',
+     "states", "17 entries, above the limit of 16"),
+    ("toml-nested-too-deep", "a = " + "[" * 3000 + "]" * 3000 + "\n", None, "nested too deeply"),
 ]
 
 
@@ -130,8 +198,67 @@ def test_bad_depth_argument(capsys):
 def test_no_traceback_from_the_console_script(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(_replace(DIFF, 'theta = "omega"', 'theta = "omega + q"'))
-    proc = subprocess.run([sys.executable, "-m", "nhgen.cli", "check", str(bad)], capture_output=True, text=True)
+    script = Path(sys.executable).with_name("nhgen")     # the installed console script
+    proc = subprocess.run([str(script), "check", str(bad)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.count("\n") == 1
     assert f"{bad}: equations.theta: undefined symbol 'q'" in proc.stderr
+
+
+# --------------------------------------------------------------------------- issue 18, defect 26
+def _check_in_thread(path, unblock=None, seconds=20.0):
+    """Run ``nhgen check PATH`` in a thread; a hang is a test failure, not a hung suite."""
+    result = {}
+
+    def run():
+        result["rc"] = main(["check", str(path)])
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(seconds)
+    if t.is_alive():
+        if unblock is not None:
+            unblock()
+        t.join(5)
+        pytest.fail(f"nhgen check {path} hung for {seconds} s")
+    return result["rc"]
+
+
+def test_fifo_model_file_is_refused_without_waiting(tmp_path, capsys):
+    fifo = tmp_path / "model.toml"
+    os.mkfifo(fifo)
+
+    def unblock():                       # a writer releases a reader blocked in open()
+        fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+        os.close(fd)
+    t0 = time.monotonic()
+    rc = _check_in_thread(fifo, unblock)
+    err = capsys.readouterr().err
+    assert rc == 2 and time.monotonic() - t0 < 10
+    assert err.strip() == f"nhgen: error: {fifo}: is not a regular file (a FIFO, socket or device); only regular files are read"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.toml"]
+
+
+def test_device_as_model_file_is_refused(capsys):
+    rc = _check_in_thread("/dev/zero")
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("nhgen: error: /dev/zero: is not a regular file"), err
+
+
+def test_oversized_model_file_is_refused(tmp_path, capsys):
+    from nhgen.model.load import MAX_FILE_BYTES
+    big = tmp_path / "big.toml"
+    big.write_text(DIFF + "\n" + "#" * (MAX_FILE_BYTES + 1) + "\n")
+    rc = main(["check", str(big)])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"{big}: " in err and f"above the limit of {MAX_FILE_BYTES}" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_shipped_models_within_the_declared_limits():
+    """The limits leave the shipped models far from them (each load is also a regression check)."""
+    from nhgen.model import available_models, load_model
+    from nhgen.model.load import MAX_STATES
+    for name in available_models():
+        m = load_model(name)
+        assert 0 < len(m.states) <= MAX_STATES

@@ -506,9 +506,29 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
     if "expect_brockett" in checks and not isinstance(checks["expect_brockett"], bool):
         raise ModelError(file, "checks.expect_brockett", "expected true or false")
 
+    _check_equilibrium_names(checks, states, inputs, transforms, file)
     return Model(name, path, _string(meta.get("title"), file, "model.title"),
                  _string(meta.get("source"), file, "model.source"), states, inputs, params, limits,
                  definitions, equations, variants, variant, transforms, actuators, checks, data)
+
+
+def _check_equilibrium_names(checks, states, inputs, transforms, file) -> None:
+    """Every key of ``checks.equilibrium`` is a state or input of the analysed system."""
+    eqm = checks.get("equilibrium")
+    if not isinstance(eqm, dict):
+        return
+    system = checks.get("system", "model")
+    if system in transforms:
+        t = transforms[system]
+        known = [z.name for z, _ in t.coordinates] + [u.name for u, _ in t.new_inputs]
+        what = f"the states and inputs of transform {system!r}"
+    else:
+        known = [v.name for v in (*states, *inputs)]
+        what = "the model's states and inputs"
+    for k in eqm:
+        if k not in known:
+            raise ModelError(file, f"checks.equilibrium.{k}",
+                             f"unknown name: not one of {what} ({', '.join(known)})")
 
 
 def _thrust_table(table, file) -> dict:
