@@ -75,7 +75,7 @@ class FaultyPort:
 
 
 def parse_log(path: Path):
-    ev = {k: [] for k in "IPCOAJSTKX"}
+    ev = {k: [] for k in "IRPCOAJSTKXBZNL"}
     for line in path.read_text().splitlines():
         parts = line.split()
         ev[parts[0]].append(parts[1:])
@@ -98,7 +98,7 @@ class SimRun:
         argv = [str(sim), str(master), str(duration_ms), str(self.log)]
         if tx_drop_every:
             argv.append(str(tx_drop_every))
-        self.proc = subprocess.Popen(argv, pass_fds=[master])
+        self.proc = subprocess.Popen(argv, pass_fds=[master], stdin=subprocess.PIPE)
         os.close(master)
         self.url = os.ttyname(self.slave)
         self.ports: list[FaultyPort] = []
@@ -114,7 +114,17 @@ class SimRun:
 
         return Link(self.url, self.app.manifest(), port_factory=factory)
 
+    def disconnect(self):
+        """The host's radio link goes away (ECRobot's bt_status stays BT_STREAM)."""
+        self.proc.stdin.write(b"D")
+        self.proc.stdin.flush()
+
+    def connect(self):
+        self.proc.stdin.write(b"C")
+        self.proc.stdin.flush()
+
     def finish(self, timeout: float = 20.0):
+        self.proc.stdin.close()
         self.proc.wait(timeout=timeout)
         os.close(self.slave)
         return parse_log(self.log)
@@ -225,7 +235,7 @@ def check_arm_replay_matches_host(run: SimRun, ev, min_steps: int):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-arm")
     d, tmp = run.dir, run.tmp
-    recorded = "".join(line + "\n" for line in run.log.read_text().splitlines() if line[0] in "IPTKC")
+    recorded = "".join(line + "\n" for line in run.log.read_text().splitlines() if line[0] in "IRTKCB")
     host = build_host(d, "replay", tmp / "replay_host")
     arm = build_replay_arm(d, tmp / "replay_arm.elf")
     out_host = subprocess.run([str(host)], input=recorded, capture_output=True, text=True, check=True).stdout
@@ -235,3 +245,51 @@ def check_arm_replay_matches_host(run: SimRun, ev, min_steps: int):
     assert len(lines_arm) == len(sim_outputs) > min_steps
     assert lines_arm == lines_host
     assert lines_host == sim_outputs
+
+
+# ------------------------------------------------------------------ Bluetooth as ECRobot does it
+BT_NO_INIT, BT_INITIALIZED, BT_CONNECTED, BT_STREAM = 4, 5, 6, 7   # ecrobot_interface.h SYSTEM_T
+
+
+def check_bluetooth_reconnect(ev, app):
+    """Through the sim's model of ECRobot's Bluetooth (bt_status stays BT_STREAM after a real
+    disconnect): the app's watchdog stops the motors within 200 ms, closes the connection
+    (ecrobot_term_bt_connection) after reconnect_ms without a valid frame, re-initialises the
+    slave, which reaches BT_STREAM only once the host is back, and commands resume."""
+    lost = [int(x[0]) for x in ev["L"] if x[1] == "0"]
+    back = [int(x[0]) for x in ev["L"] if x[1] == "1"]
+    assert len(lost) == 1 and len(back) == 1 and back[0] > lost[0], ev["L"]
+    t_lost, t_back = lost[0], back[0]
+    packets = [int(p[0]) for p in ev["P"]]
+    t_last = max(t for t in packets if t <= t_lost)
+    # the status never left BT_STREAM on its own: every background step between the loss and
+    # the app's own ecrobot_term_bt_connection saw BT_STREAM
+    terms = [int(z[0]) for z in ev["Z"] if t_lost <= int(z[0]) <= t_back]
+    assert len(terms) == 1, ev["Z"]
+    t_term = terms[0]
+    assert all(int(b[1]) == BT_STREAM for b in ev["B"] if t_lost <= int(b[0]) < t_term)
+    assert app.reconnect_ms < t_term - t_last <= app.reconnect_ms + 20, (t_last, t_term)
+    stop = first_stop_after(ev, t_last)
+    assert stop is not None and stop - t_last <= 200 and stop < t_term
+    # re-init: the slave waits (BT_INITIALIZED) while the host is away, BT_STREAM after it is back
+    seen = [int(b[1]) for b in ev["B"] if t_term < int(b[0]) < t_back]
+    assert seen and set(seen) <= {BT_NO_INIT, BT_INITIALIZED} and BT_INITIALIZED in seen, seen
+    streams = [int(n[0]) for n in ev["N"] if int(n[0]) > t_term]
+    assert streams and t_back <= streams[0] <= t_back + 30, (t_back, streams)
+    # commands resume after the new stream, each applied once
+    after = [int(a[1]) for a in ev["A"] if int(a[0]) > streams[0]]
+    assert len(after) > 5 and len(after) == len(set(after))
+    assert min(after) > max(int(a[1]) for a in ev["A"] if int(a[0]) < t_lost)
+
+
+def check_first_step_no_encoder_jump(ev, app):
+    """ECRobot zeroes the motor counters after ecrobot_device_initialize (the sim's I line shows
+    the counts before): the app takes its baseline at the first control step, so that step
+    sees no increment."""
+    assert any(int(e) != 0 for e in ev["I"][0][1:]), ev["I"][0]
+    first = ev["O"][0][5:]
+    names = [v["name"] for v in app.vars]
+    for m in app.motors:
+        inc = m.get("increment")
+        if inc:
+            assert first[names.index(inc)] == "00000000", (inc, first[names.index(inc)])

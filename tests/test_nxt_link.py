@@ -14,6 +14,7 @@ from nhgen import project
 GENERATED_DIR = project.current().generated
 from nhgen.nxt.app import load_app
 from nxt_harness import (TX_DROP_EVERY, SimRun, applied_seqs, check_arm_replay_matches_host,
+                         check_bluetooth_reconnect, check_first_step_no_encoder_jump,
                          check_fault_outcomes, check_link_loss_stop_and_resume, check_no_command_applied_twice,
                          check_stop_after_bad_frames, check_telemetry_reasons_and_gaps)
 
@@ -51,7 +52,9 @@ def session(tmp_path_factory):
     link1.poll()
     link1.close()
     marks["disconnect"] = time.monotonic() - t0
-    time.sleep(0.5)
+    run.disconnect()          # the radio link goes: ECRobot's status stays BT_STREAM
+    time.sleep(0.7)           # longer than the app's reconnect_ms: it closes and re-inits the slave
+    run.connect()
     link2 = run.link()   # a fresh host: learns the last accepted seq from HELLO
     link2.open()
     marks["reconnect"] = time.monotonic() - t0
@@ -76,6 +79,16 @@ def test_motors_stop_within_200ms_of_a_bad_frame(session):
 def test_motors_stop_within_200ms_of_link_loss_and_resume(session):
     check_link_loss_stop_and_resume(session["ev"])
     assert session["marks"]["disconnect"] > 1.0
+
+
+def test_bluetooth_loss_closes_and_reinits_the_slave(session):
+    check_bluetooth_reconnect(session["ev"], session["run"].app)
+
+
+def test_first_control_step_sees_no_encoder_jump(session):
+    check_first_step_no_encoder_jump(session["ev"], session["run"].app)
+    first = session["ev"]["O"][0][5:8]               # x, y, theta: the odometry did not move
+    assert first == ["00000000"] * 3, first
 
 
 def test_telemetry_reports_stop_reasons_and_gaps(session):

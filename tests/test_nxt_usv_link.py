@@ -30,7 +30,7 @@ from nhgen import project
 GENERATED_DIR = project.current().generated
 from nhgen.codegen import load_mirror, load_numpy
 from nhgen.nxt.app import load_app
-from nxt_harness import (TX_DROP_EVERY, SimRun, check_arm_replay_matches_host, check_fault_outcomes,
+from nxt_harness import (TX_DROP_EVERY, SimRun, check_arm_replay_matches_host, check_bluetooth_reconnect, check_fault_outcomes,
                          check_link_loss_stop_and_resume, check_no_command_applied_twice,
                          check_stop_after_bad_frames, check_telemetry_reasons_and_gaps)
 
@@ -66,7 +66,7 @@ class UsvPlant:
         self.dyn = load_numpy("usv", "dynamics")
         p = _params(app, "P_dyn")
         self.p_rhs = [p[n] for n in _param_names(self.dyn.rhs)]
-        self.p_b = [p["B"]]
+        self.p_b = [p[n] for n in _param_names(self.dyn.body_inputs)]
         self.tab_pwm = np.asarray(app.drive["table_pwm"], dtype=float)
         self.tab_thrust = np.asarray(app.drive["table_thrust"], dtype=float)
         self.state = [0.0] * 6
@@ -130,7 +130,9 @@ def session(tmp_path_factory):
     link1.poll()
     link1.close()
     t_out = time.monotonic()
-    time.sleep(0.5)
+    run.disconnect()          # the radio link goes: ECRobot's status stays BT_STREAM
+    time.sleep(0.7)           # longer than the app's reconnect_ms: it closes and re-inits the slave
+    run.connect()
     plant.advance(time.monotonic(), (0, 0))    # the motors are stopped during the outage (checked below)
     link2 = run.link()
     link2.open()
@@ -157,6 +159,10 @@ def test_usv_motors_stop_within_200ms_of_a_bad_frame(session):
 
 def test_usv_motors_stop_within_200ms_of_link_loss_and_resume(session):
     check_link_loss_stop_and_resume(session["ev"])
+
+
+def test_usv_bluetooth_loss_closes_and_reinits_the_slave(session):
+    check_bluetooth_reconnect(session["ev"], session["run"].app)
 
 
 def test_usv_telemetry_reports_stop_reasons_and_gaps(session):
@@ -203,9 +209,10 @@ def _lut_pwm(app, f):
 
 def _check_allocation_and_pwm(app, rows):
     mdyn = load_mirror("usv", "dynamics")
-    b = np.float32(_params(app, "P_dyn")["B"])
+    p = _params(app, "P_dyn")
+    pvec = np.array([p[n] for n in _param_names(load_numpy("usv", "dynamics").propeller_forces)], dtype=np.float32)
     fT = np.array([[r[3]["f"], r[3]["T_z"]] for r in rows], dtype=np.float32)
-    f12, st = mdyn.propeller_forces(fT, np.array([b], dtype=np.float32))
+    f12, st = mdyn.propeller_forces(fT, pvec)
     assert (st == 0).all()
     got = np.array([[r[3]["f1"], r[3]["f2"]] for r in rows], dtype=np.float32)
     assert (got.view(np.uint32) == f12.view(np.uint32)).all()       # (3.29), bit for bit

@@ -64,6 +64,8 @@ class App:
     comm_period_ms: int
     telemetry_period_ms: int
     link_timeout_ms: int
+    #: no valid frame for this long: the app closes the Bluetooth connection and re-inits the slave
+    reconnect_ms: int
     bt_pin: str
     stacks: dict[str, int]
     timing: dict[str, float]
@@ -167,6 +169,7 @@ class App:
             "protocol_version": 1,
             "period_ms": self.period_ms,
             "link_timeout_ms": self.link_timeout_ms,
+            "reconnect_ms": self.reconnect_ms,
             "telemetry_period_ms": self.telemetry_period_ms,
             "modes": [{"name": m["name"], "id": m["id"], "sets": m["sets"]} for m in self.modes],
             "params": [{"index": i, "name": p["name"], "default": p["default"]} for i, p in enumerate(self.param_table)],
@@ -330,6 +333,10 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         if start not in START_MODES:
             raise ArgumentError("--start", f"{start!r}: expected one of {', '.join(START_MODES)}")
         start_mode = start
+    reconnect = a.get("reconnect_ms", 400)
+    if isinstance(reconnect, bool) or not isinstance(reconnect, int) or not timeout < reconnect <= 10000:
+        raise ModelError(file, "app.reconnect_ms", f"{reconnect!r}: a whole number of ms above link_timeout_ms "
+                                                   f"({timeout}) and at most 10000")
     pin = _req(a, "bt_pin", str, file, "app.")
     if not re.fullmatch(r"[0-9]{1,16}", pin):
         raise ModelError(file, "app.bt_pin", "must be 1 to 16 digits")
@@ -569,7 +576,7 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
             raise ModelError(file, "hybrid.controller", f"{cname}: z5_switch must be > 0 and dwell >= 0")
 
     res = App(name=name, settable_vars=settable, hybrid=hybrid, start=start_mode, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
-               telemetry_period_ms=tele, link_timeout_ms=timeout, bt_pin=pin, stacks=stacks, timing=timing,
+               telemetry_period_ms=tele, link_timeout_ms=timeout, reconnect_ms=reconnect, bt_pin=pin, stacks=stacks, timing=timing,
                bundles=bundles, params=params, vars=vars_, calls=calls, modes=modes, drive=drive,
                motors=motors, telemetry=tel, raw=raw)
     gen = Path(generated) if generated is not None else _project.current().generated

@@ -59,12 +59,13 @@ _STUB_DEFS = r"""
 #include "ecrobot_interface.h"
 S32 ecrobot_get_motor_rev(U8 p) { (void)p; return 0; }
 void ecrobot_set_motor_speed(U8 p, S8 s) { (void)p; (void)s; }
-void ecrobot_set_motor_rev(U8 p, S32 r) { (void)p; (void)r; }
 void ecrobot_init_bt_slave(const CHAR *pin) { (void)pin; }
 SINT ecrobot_get_bt_status(void) { return BT_STREAM; }
 void ecrobot_term_bt_connection(void) { }
 U32 ecrobot_send_bt_packet(U8 *b, U32 n) { (void)b; return n; }
 U32 ecrobot_read_bt_packet(U8 *b, U32 n) { (void)b; (void)n; return 0; }
+U32 ecrobot_send_bt(const void *b, U32 o, U32 n) { (void)b; (void)o; return n; }
+U32 ecrobot_read_bt(void *b, U32 o, U32 n) { (void)b; (void)o; (void)n; return 0; }
 U32 systick_get_ms(void) { return 0; }
 void systick_wait_ms(U32 ms) { (void)ms; }
 StatusType ActivateTask(TaskType t) { (void)t; return E_OK; }

@@ -116,6 +116,7 @@ class Link:
     manifest: dict
     port_factory: Callable = default_port_factory
     hello_timeout: float = 1.0
+    hello_interval: float = 0.1
     seq: int = 0
     sent: list[SentRecord] = field(default_factory=list)
     telemetry: list[P.Telemetry] = field(default_factory=list)
@@ -135,9 +136,14 @@ class Link:
     def open(self) -> "Link":
         self.port = self.port_factory(self.url)
         self.decoder = P.FrameDecoder()
-        self._send(P.HELLO)    # HELLO always carries seq 0: it is not a numbered message
+        # HELLO always carries seq 0 (not a numbered message), so it may be repeated until the
+        # NXT answers: a brick that is re-initialising its Bluetooth slave misses the first ones
         deadline = time.monotonic() + self.hello_timeout
+        next_hello = 0.0
         while time.monotonic() < deadline:
+            if time.monotonic() >= next_hello:
+                self._send(P.HELLO)
+                next_hello = time.monotonic() + self.hello_interval
             for t in self.poll():
                 self.seq = max(self.seq, t.last_rx_seq)
                 return self

@@ -2,9 +2,10 @@
  * Replay harness: the app's control and protocol logic on recorded inputs.
  * Built for the host (cc) and for ARMv4T (arm-none-eabi-gcc, rdimon specs,
  * run under qemu-arm -cpu ti925t); both must print the same lines.
- * stdin:  I t e0 e1 e2 | P t HEX | T t seq ok | K t | C t e0 e1 e2   (as logged by the
- *         host simulation: the packets read and the telemetry send outcomes of the
- *         communication step that the following K line closes)
+ * stdin:  I t e0 e1 e2 | R t HEX | T t seq ok | K t | C t e0 e1 e2 | B t status   (as logged
+ *         by the host simulation: the bytes read and the telemetry send outcomes of the
+ *         communication step that the following K line closes; a background step with
+ *         the Bluetooth status it saw)
  * stdout: O t p0 p1 p2 reason VARS                (after every C line)
  * Only integers and hex are parsed and printed, so no libc float conversion
  * enters the comparison.
@@ -19,9 +20,9 @@ static signed char motor[3];
 
 S32 ecrobot_get_motor_rev(U8 port_id) { return port_id < 3 ? (S32)enc[port_id] : 0; }
 void ecrobot_set_motor_speed(U8 port_id, S8 speed) { if (port_id < 3) { motor[port_id] = speed; } }
-void ecrobot_set_motor_rev(U8 port_id, S32 rev) { (void)port_id; (void)rev; }
+static SINT bt_status = BT_STREAM;
 void ecrobot_init_bt_slave(const CHAR *pin) { (void)pin; }
-SINT ecrobot_get_bt_status(void) { return BT_STREAM; }
+SINT ecrobot_get_bt_status(void) { return bt_status; }
 void ecrobot_term_bt_connection(void) { }
 /* the recorded communication step: its packets and its send outcomes, in order */
 static unsigned char rx_q[8][256];
@@ -29,22 +30,33 @@ static unsigned int rx_len[8], rx_n, rx_k;
 static int tx_ok[8];
 static unsigned int tx_n, tx_k;
 
-U32 ecrobot_send_bt_packet(U8 *buf, U32 bufLen)
+U32 ecrobot_send_bt(const void *buf, U32 off, U32 len)
 {
     (void)buf;
-    return (tx_k < tx_n && tx_ok[tx_k++]) ? bufLen : 0u;
+    (void)off;
+    return (tx_k < tx_n && tx_ok[tx_k++]) ? len : 0u;
 }
 
-U32 ecrobot_read_bt_packet(U8 *buf, U32 bufLen)
+U32 ecrobot_send_bt_packet(U8 *buf, U32 bufLen)
+{
+    return ecrobot_send_bt(buf, 0u, bufLen);
+}
+
+U32 ecrobot_read_bt(void *buf, U32 off, U32 len)
 {
     unsigned int n;
     if (rx_k >= rx_n) {
         return 0;
     }
-    n = rx_len[rx_k] < bufLen ? rx_len[rx_k] : (unsigned int)bufLen;
-    memcpy(buf, rx_q[rx_k], n);
+    n = rx_len[rx_k] < len ? rx_len[rx_k] : (unsigned int)len;
+    memcpy((unsigned char *)buf + off, rx_q[rx_k], n);
     rx_k++;
     return n;
+}
+
+U32 ecrobot_read_bt_packet(U8 *buf, U32 bufLen)
+{
+    return ecrobot_read_bt(buf, 0u, bufLen);
 }
 U32 systick_get_ms(void) { return 0; }
 void systick_wait_ms(U32 ms) { (void)ms; }
@@ -103,7 +115,12 @@ int main(void)
                 printf(" %08x", u);
             }
             printf("\n");
-        } else if (line[0] == 'P' && rx_n < 8u) {
+        } else if (line[0] == 'B') {
+            long st;
+            parse_long(s, &st);
+            bt_status = (SINT)st;
+            nh_app_background_step((unsigned long)t);
+        } else if (line[0] == 'R' && rx_n < 8u) {
             unsigned int n = 0;
             while (*s == ' ') {
                 s++;

@@ -1,7 +1,8 @@
 /*
  * Declarations-only TOPPERS/ATK OSEK API (the subset generated apps use),
  * for checking apps without an nxtOSEK tree.  Follows the OSEK/VDX OS 2.2
- * API names and TOPPERS/OSEK's types and macros.
+ * API names and TOPPERS/OSEK's types and macros (include/osek.h, include/kernel.h,
+ * kernel/osek_kernel.h of nxtOSEK's toppers_osek).
  */
 #ifndef NH_STUB_KERNEL_H
 #define NH_STUB_KERNEL_H
@@ -9,7 +10,7 @@
 typedef unsigned char UINT8;
 typedef unsigned short UINT16;
 typedef unsigned long UINT32;
-typedef unsigned char BOOL;
+typedef int BOOL;
 typedef void *VP;
 typedef void (*FP)(void);
 typedef unsigned char IPL;
@@ -19,13 +20,13 @@ typedef unsigned char TaskType;
 typedef unsigned char TaskStateType;
 typedef unsigned long EventMaskType;
 typedef unsigned long TickType;
-typedef unsigned long AppModeType;
+typedef UINT8 AppModeType;
 typedef unsigned char OSServiceIdType;
 typedef unsigned char IsrType;
 typedef unsigned char CounterType;
 typedef unsigned char AlarmType;
 typedef unsigned char ResourceType;
-typedef signed char Priority;
+typedef UINT8 Priority;
 
 #define E_OK ((StatusType)0)
 
