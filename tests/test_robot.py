@@ -10,8 +10,7 @@ from nhgen.errors import ArgumentError, ModelError
 from nhgen.sim import robot as R
 from nhgen.sim.avoidance import AvoidanceSupervisor, Obstacle, assign_slots, segment_entry
 from nhgen.sim.robot_scenarios import run_avoid, run_coordinate, run_track
-from nhgen.symbolic.robot_laws import load_kanayama
-from nhgen.symbolic.trajectory import load_trajectory
+from nhgen.model.settings import load_kanayama, load_trajectory
 
 r, l = 0.028, 0.12
 
@@ -307,8 +306,9 @@ def test_cli_bad_scenario_options_one_line(tmp_path, capsys, cmd, args, msg):
 
 def test_cli_rate_and_gains_are_applied(tmp_path):
     j = tmp_path / "a.json"
+    # 0.5 s is too short to reach the target: the run ends with exit code 1 (ran, not converged)
     assert main(["simulate", "robot-avoid", "--duration", "0.5", "--rate", "200", "--gain", "kx=5",
-                 "--gain", "k=0.4", "--noise-seed", "3", "--slip", "none", "--json", str(j), "--quiet"]) == 0
+                 "--gain", "k=0.4", "--noise-seed", "3", "--slip", "none", "--json", str(j), "--quiet"]) == 1
     out = json.loads(j.read_text())
     assert out["rate"] == 200 and out["seed"] == 3 and out["slip"] == "none"
     assert out["gains"] == {"kx": 5.0, "ky": 64.0, "ktheta": 16.0, "k": 0.4}

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from nhgen.errors import SimulationError
-from nhgen.sim.common import reach_time
-from nhgen.sim.usv_scenarios import run_setpoint, run_track
+from nhgen.sim.loop import reach_time
+from nhgen.sim.scenarios.usv import run_setpoint, run_track
 
 
 @pytest.fixture(scope="module")
@@ -158,14 +158,18 @@ def test_setpoint_pose_measurement_bounded():
     assert rep["peak_force"] <= 5.0 + 1e-9
 
 
+_MAIN = "import sys; from nhgen.cli import main; sys.exit(main())"
+
+
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "nhgen.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-c", _MAIN, *args], capture_output=True, text=True, timeout=120)
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["usv-setpoint", "--case", "3"], "unknown case"),
-    (["usv-setpoint", "--case", "1", "--gain", "gamma1=1.5"], "gamma1"),
+    (["usv-setpoint", "--case", "3"], "--case"),
+    (["usv-setpoint", "--case", "1", "--gain", "gamma1=1.5"], "gamma1 = 1.5 is outside its admissible interval (0, 1)"),
     (["usv-setpoint", "--case", "1", "--gain", "lam=-1"], "lam"),
+    (["usv-setpoint", "--gain", "bogus=1"], "gains: T_lim, Ts, beta1"),      # lists the valid names
     (["usv-setpoint", "--start", "0,0,0", "--setpoint", "9,9,0"], "unreachable"),
     (["usv-setpoint", "--start", "0,0,0", "--setpoint", "nan,1,0"], "finite"),
     (["usv-track", "--target", "square"], "unknown target"),
@@ -180,25 +184,35 @@ def _cli(*args):
     (["usv-setpoint", "--case", "1", "--noise-seed", "-1"], "--noise-seed"),
     (["usv-setpoint", "--case", "1", "--duration", "0.001"], "--duration"),
     (["usv-track", "--speed", "50"], "unreachable"),
+    (["usv-track", "--target", "circle", "--radius", "1e9"], "leaves the workspace"),
+    (["usv-track", "--target", "circle", "--radius", "1e-6"], "turn rate"),
+    (["usv-setpoint", "--duration", "1e9"], "control steps"),
+    (["usv-setpoint", "--rate", "1e9"], "control steps"),
+    (["usv-track", "--duration", "1e7"], "control steps"),
 ])
-def test_bad_input_one_line_exit_2(args, needle, tmp_path):
+def test_bad_input_one_line_exit_2(args, needle, tmp_path, capsys):
+    from nhgen.cli import main
     out = tmp_path / "r.json"
-    r = _cli("simulate", *args, "--json", str(out))
+    try:
+        code = main(["simulate", *args, "--json", str(out)])
+    except SystemExit as exc:          # argparse's own errors (type=, choices=)
+        code = exc.code
+    err = capsys.readouterr().err
     assert not out.exists()
-    assert r.returncode == 2, r.stderr
-    assert needle in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+    assert code == 2, err
+    assert needle in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
 def test_cli_json(tmp_path):
     out = tmp_path / "c2.json"
-    r = _cli("simulate", "usv-setpoint", "--case", "2", "--drag", "linear", "--duration", "10", "--quiet",
+    r = _cli("simulate", "usv-setpoint", "--case", "2", "--drag", "linear", "--duration", "12", "--quiet",
              "--json", str(out), "--plot", str(tmp_path / "c2.png"))
     assert r.returncode == 0, r.stderr
     rep = json.loads(out.read_text())
     for key in ("tau1", "tau2", "final_position_error", "final_heading_error_deg", "peak_force", "peak_moment"):
         assert key in rep
-    assert rep["final_position_error"] < 0.005
+    assert rep["final_position_error"] < 0.005 and rep["converged"]
     assert (tmp_path / "c2.png").stat().st_size > 1000
 
 
@@ -209,9 +223,9 @@ def test_nonfinite_law_output_stops_with_report():
         if t > 0.5:
             y[5] = math.nan
         return y
-    import nhgen.sim.usv_scenarios as S
-    from nhgen.sim.common import run_zoh
-    from nhgen.sim.usv import UsvPlant, STATE_NAMES
+    import nhgen.sim.controllers.usv as S
+    from nhgen.sim.loop import run_zoh
+    from nhgen.sim.plants.usv import UsvPlant, STATE_NAMES
     plant = UsvPlant(drag="linear")
     ctl = S.SetpointController((0.47, 0.28, 0.0), (2.0, 2.0, math.pi / 2))
     with pytest.raises(SimulationError, match=r"status 2.*t = 0\.5"):
@@ -230,14 +244,23 @@ def test_reach_time_helper():
 
 
 def test_setpoint_default_plant_is_the_law_model():
-    """usv-setpoint defaults to linear drag, the PFL form (3.9)-(3.17) its law is derived on."""
+    """usv-setpoint defaults to linear drag, the PFL form (3.9)-(3.17) its law is derived on; the
+    help of each scenario states its own default; --case defaults to 1; --law is gone."""
     import argparse
-    from nhgen.sim.usv_scenarios import register_scenarios
+    from nhgen.sim.scenarios.usv import register_scenarios, setpoint_setup
     p = argparse.ArgumentParser()
-    register_scenarios(p.add_subparsers())
-    a = p.parse_args(["usv-setpoint", "--case", "1"])
-    assert a.drag == "linear" and a.law is None
+    sub = p.add_subparsers()
+    register_scenarios(sub)
+    a = p.parse_args(["usv-setpoint"])
+    assert a.drag == "linear" and not hasattr(a, "law")
+    assert setpoint_setup(a.case).label == "usv-setpoint case 1"
     assert p.parse_args(["usv-track"]).drag == "power"
+    helps = {name: sp.format_help() for name, sp in sub.choices.items()}
+    assert "default linear: the PFL form" in " ".join(helps["usv-setpoint"].split())
+    assert "default power: the full plant" in " ".join(helps["usv-track"].split())
+    assert "(default 1" in helps["usv-setpoint"]
+    with pytest.raises(SystemExit):
+        p.parse_args(["usv-setpoint", "--law", "power"])
 
 
 # ----------------------------------------------------------------------------- tracking surfaces (3.38), (3.52)
@@ -245,7 +268,7 @@ _LAYERS = {"s1": ("Phi1", "eta1", "k1", "m11"), "s2": ("Phi2", "eta2", "k2", "m2
 
 
 def _scale(ctl, text):
-    P = {k: p.value for k, p in ctl.model.parameters.items()}
+    P = ctl.bundle.params()            # the law's nominal model parameters (manifest)
     return P["m11"] if text == "m11" else P["m22"] * P["m33"]
 
 
@@ -290,7 +313,8 @@ def test_tracking_surfaces_obey_their_reaching_laws(name, psi_deg):
     t, s = res.t, res.info[name]
     a = np.abs(s)
     out = (a[:-1] > Phi) & (a[1:] > Phi)                       # both ends of the sample outside the layer
-    assert abs(s[0]) > 2 * Phi and out.sum() > 50
+    # at rest on the target, s1(0) = e_vx = -0.1 m/s = -2 Phi1 exactly (heading along the line)
+    assert abs(s[0]) >= 2 * Phi - 1e-12 and out.sum() > 50
     rate = np.diff(a) / np.diff(t)
     assert np.max(rate[out]) <= -eta + 0.05 * eta              # reaching condition (3.41), (3.54)
     k = res.info[k_name][:-1][out]

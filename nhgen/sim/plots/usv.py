@@ -60,8 +60,8 @@ def plot_setpoint(res, report):
     psis_deg = math.degrees(psis) + 360.0 * round((psi_deg[-1] - math.degrees(psis)) / 360.0)
     for a, sig, ref, name, unit, title in (
             (ax[0, 1], x, xs, "x", "m", "x (Figs. 3.4, 3.8)"),
-            (ax[1, 1], y, ys, "y", "m", "y (Figs. 3.4, 3.8)"),
-            (ax[1, 0], psi_deg, psis_deg, "psi", "deg", "heading (Figs. 3.4, 3.8)")):
+            (ax[1, 0], y, ys, "y", "m", "y (Figs. 3.4, 3.8)"),
+            (ax[1, 1], psi_deg, psis_deg, "psi", "deg", "heading (Figs. 3.4, 3.8)")):
         a.plot(res.t, sig, label=name)
         a.axhline(ref, color="r", ls="--", lw=0.8, label=f"setpoint {name}s = {ref:.4g} {unit}")
         a.set_ylabel(f"{name} ({unit})"), a.set_xlabel("time (s)"), a.set_title(title), a.legend(fontsize=8)
