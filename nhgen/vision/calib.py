@@ -301,8 +301,9 @@ def fit_plane(cal: Calibration, px, world, source: str = "", max_px: float = 1.0
     r1, r2 = M[:, 0], M[:, 1]
     U, _, Vt = np.linalg.svd(np.c_[r1, r2, np.cross(r1, r2)])
     R = U @ Vt
-    if np.linalg.det(R) < 0:
-        raise ArgumentError("--points", "the plane points are mirrored (check the sign of the coordinates)")
+    if R[2, 2] >= 0:       # the plane's z axis must point up, towards the camera
+        raise ArgumentError("--points", "the plane coordinates are mirrored (x, y and up must be right-handed: "
+                                        "check the sign of one axis)")
     plane = Plane(H, R, M[:, 2].copy(), float(lam), n_points=len(px), source=source)
     cal_tmp = Calibration(cal.K, cal.dist, cal.size, plane=plane)
     back = cal_tmp.to_plane(px)
@@ -359,9 +360,17 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray]:
 
 def plane_from_board(cal: Calibration, gray, board: tuple[int, int], square: float, max_px: float = 1.0,
                      source: str = "") -> Plane:
-    """The plane from a chessboard lying on it; the board's first inner corner is the origin,
-    its rows the x axis."""
+    """The plane from a chessboard lying on it, in the board's frame: origin at the inner corner
+    OpenCV lists first, x along its rows; seen from above a board's corners come mirrored, so
+    the row order is reversed when needed to make x, y and up right-handed."""
     corners = find_board(gray, board)
     if corners is None:
         raise ArgumentError("--image", f"{source}: no {board[0]}x{board[1]} board found")
-    return fit_plane(cal, corners, board_points(board, square)[:, :2], source=source, max_px=max_px)
+    world = board_points(board, square)[:, :2]
+    try:
+        return fit_plane(cal, corners, world, source=source, max_px=max_px)
+    except ArgumentError as exc:
+        if "mirrored" not in str(exc):
+            raise
+    flipped = corners.reshape(board[1], board[0], 2)[::-1].reshape(-1, 2)
+    return fit_plane(cal, flipped, world, source=source, max_px=max_px)

@@ -126,10 +126,10 @@ def _pose(args) -> int:
     from .pose import Tracker
     from .video import VideoOut, annotate
 
-    cal = load_calibration(args.calib)
-    cal.require_plane()
     vehicles = _vehicles(args.vehicle)
     settings = _settings(args)
+    cal = load_calibration(args.calib)
+    cal.require_plane()
     if args.max_frames < 1:
         raise ArgumentError("--max-frames", f"{args.max_frames}: must be at least 1")
     check_writable(args.json, "--json")
@@ -242,8 +242,6 @@ def _run(args) -> int:
     from .loop import check_setpoint, run_loop
     from .pose import Tracker
 
-    cal = load_calibration(args.calib)
-    cal.require_plane()
     vehicles = _vehicles(args.vehicle or ["usv"])
     if len(vehicles) != 1:
         raise ArgumentError("--vehicle", "nhgen run drives one vehicle over one link")
@@ -259,6 +257,8 @@ def _run(args) -> int:
     if not any(m["name"] == "pose" for m in manifest["modes"]):
         raise ArgumentError("--app", f"app {manifest['app']!r} has no pose mode (modes: "
                                      + ", ".join(m["name"] for m in manifest["modes"]) + ")")
+    cal = load_calibration(args.calib)
+    cal.require_plane()
     tracker = Tracker(cal, vehicles)
     src = _source(args, cal, realtime=True)
     link = Link(args.port, manifest)

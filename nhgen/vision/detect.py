@@ -8,10 +8,12 @@
 3. Each blob's centroid is the intensity-weighted mean of its top-hat values
    above a floor, over its bounding box grown by 2 px (pixels of other blobs
    excluded): sub-pixel, and unbiased by the threshold's cut through the blur.
-4. Its size is the radius of the disc with the area above half its peak (the
-   disc's edge for a blurred disc), and its elongation the square root of the
-   ratio of the eigenvalues of its intensity-weighted second moments.  A merged
-   pair of LEDs is elongated; a single LED is round.
+4. Its size is the radius of the flat-topped disc with the same volume and
+   peak, ``sqrt(sum / (pi peak))``: continuous (not a pixel count), independent of
+   the LED's brightness, and growing with the disc's true radius under blur.  Its
+   elongation is the square root of the ratio of the eigenvalues of its
+   intensity-weighted second moments.  A merged pair of LEDs is elongated; a
+   single LED is round.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ class Blobs:
     """Detected blobs, arrays of one entry per blob."""
 
     uv: np.ndarray          # (N, 2) sub-pixel centroid (px)
-    radius: np.ndarray      # (N,) half-peak radius (px)
+    radius: np.ndarray      # (N,) equivalent flat-top radius sqrt(volume / (pi peak)) (px)
     elongation: np.ndarray  # (N,) >= 1
     peak: np.ndarray        # (N,) top-hat peak (grey levels)
     area: np.ndarray        # (N,) px above threshold
@@ -85,9 +87,8 @@ def detect_blobs(frame, settings: DetectorSettings = DetectorSettings()) -> Blob
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
         peak = float(val[lab == i].max())
-        half = int(((val >= peak / 2) & (lab == i)).sum())
         out_uv.append((cx, cy))
-        out_r.append(math.sqrt(half / math.pi))
+        out_r.append(math.sqrt(s / (math.pi * wgt.max())))
         out_e.append(math.sqrt(l1 / l2))
         out_p.append(peak)
         out_a.append(int(area))

@@ -7,18 +7,25 @@ Per frame (``Tracker.update``):
 2. *LED-like* blobs are round (elongation at most ``MAX_ELONGATION``) and no larger
    than the layout's biggest LED allows.
 3. *Pairs*: two LED-like blobs whose distance is the declared bow-stern spacing
-   within the layout's tolerance.  Bow and stern are told apart by size (the
-   larger radius by at least half the declared log-ratio) and/or by the marker
-   LED, found where the pose puts it in one orientation and not in the other.
+   within the layout's tolerance.  Bow and stern are told apart by size and/or by
+   the marker LED, found where the pose puts it in one orientation and not in the
+   other.
+   Blur shrinks the measured size ratio towards 1, so the larger blob is the bow
+   (or the stern, as declared) when the log of the measured ratio has the right
+   sign and at least ``SIZE_DEAD_ZONE`` times the declared log-ratio; inside the
+   dead zone the pair is undecided.
 4. A pair is a *candidate* only if none of its blobs belongs to another pair (no
    rival partner), its orientation is decided, and no other blob lies within the
-   layout's footprint around it (a reflection, a glint or a merged light next to
+   layout's footprint plus ``GUARD_MARGIN`` around it (a reflection, a glint or a merged light next to
    the vehicle).  Everything else is a rejected pair, remembered by position.
 5. Candidates are assigned to the tracks of vehicles with that layout by
    ``scipy.optimize.linear_sum_assignment`` on the distance to the last pose over
    a gate (``max_speed`` times the time since the last pose, plus tolerances),
    and the heading change over its own gate (``max_yaw_rate``), so that a pose
    flipped end for end or a jump is refused: continuity between frames.
+   Each track keeps a running size of each of its LEDs; a candidate whose blobs
+   changed size by more than ``SIZE_MEMORY`` (a merged light, a swapped pair) is
+   refused.
 6. A vehicle without an assigned candidate gets *no pose* and a status:
    ``missing`` (nothing near it), ``ambiguous`` (a rejected pair near it) or
    ``jump`` (a candidate near it that fails the continuity gate).
@@ -41,10 +48,12 @@ from ..model.leds import LedLayout
 from .calib import Calibration
 from .detect import Blobs
 
-MAX_ELONGATION = 1.3
+MAX_ELONGATION = 1.22     # a round LED measures <= 1.21 at 4 grey levels of noise; merged pairs above
+SIZE_MEMORY = 1.25        # a tracked LED's size may change by this factor from frame to frame
 ACQUIRE_RADIUS = 0.3      # m around a declared start
 GATE_MAX = 1.0            # m, the largest gate of a vehicle lost for a while
 HEADING_MARGIN = 0.15     # rad, added to max_yaw_rate * dt
+SIZE_DEAD_ZONE = 0.25     # |log measured ratio| below this fraction of |log declared ratio|: undecided
 GUARD_MARGIN = 0.05       # m beyond the layout's footprint where any other light voids the pose
 INVALID = 1e6
 
@@ -85,6 +94,16 @@ class Track:
     start: tuple[float, float] | None = None
     pose: tuple[float, float, float] | None = None
     t: float | None = None
+    sizes: dict[str, float] = field(default_factory=dict)     # running size of each LED (px)
+
+    def size_consistent(self, cand: "_Pair", blobs: Blobs) -> bool:
+        """Each LED's blob is within a factor SIZE_MEMORY of its running size (a merged or swapped
+        blob is not)."""
+        for name, k in cand.names.items():
+            ref = self.sizes.get(name)
+            if ref is not None and abs(math.log(blobs.radius[k] / ref)) > math.log(SIZE_MEMORY):
+                return False
+        return True
 
 
 def layout_pairs(layout: LedLayout, blobs: Blobs, plane: dict[float, np.ndarray], gsd: float) -> list[_Pair]:
@@ -109,9 +128,11 @@ def layout_pairs(layout: LedLayout, blobs: Blobs, plane: dict[float, np.ndarray]
             options = []                       # (bow blob, stern blob) orientations still possible
             if layout.by_size:
                 lr = math.log(max(blobs.radius[i], 1e-6) / max(blobs.radius[j], 1e-6))
-                if lr * math.copysign(1, log_rho) >= 0.5 * abs(log_rho):
+                if abs(lr) > abs(log_rho) + math.log(SIZE_MEMORY):
+                    pass            # blur only brings the ratio towards 1: one blob is too large for an LED
+                elif lr * math.copysign(1, log_rho) >= SIZE_DEAD_ZONE * abs(log_rho):
                     options = [(i, j)]
-                elif -lr * math.copysign(1, log_rho) >= 0.5 * abs(log_rho):
+                elif -lr * math.copysign(1, log_rho) >= SIZE_DEAD_ZONE * abs(log_rho):
                     options = [(j, i)]
             else:
                 options = [(i, j), (j, i)]
@@ -224,19 +245,24 @@ class Tracker:
                 dpsi = abs(wrap(c.pose[2] - tr.pose[2])) if tr.pose is not None else 0.0
                 if d <= gate and dpsi <= hgate:
                     cost[a, b] = d / gate + (dpsi / hgate if math.isfinite(hgate) else 0.0)
-        taken = set()
+        taken, resized = set(), set()
         if cands:
             rows, cols = linear_sum_assignment(cost)
             for a, b in zip(rows, cols):
                 if cost[a, b] < INVALID:
-                    self._accept(tracks[a], cands[b], t, blobs, results)
-                    taken.add(a)
+                    if tracks[a].size_consistent(cands[b], blobs):
+                        self._accept(tracks[a], cands[b], t, blobs, results)
+                        taken.add(a)
+                    else:
+                        resized.add(a)
         for a, tr in enumerate(tracks):
             if a in taken:
                 continue
             centre, gate, _ = self._gates(tr, t)
             status = "missing"
-            if centre is not None:
+            if a in resized:
+                status = "ambiguous"
+            elif centre is not None:
                 if any(math.dist(centre, p.centre) <= gate + tr.layout.spacing for p in rejected):
                     status = "ambiguous"
                 elif any(math.dist(centre, c.pose[:2]) <= gate for c in cands):
@@ -246,5 +272,8 @@ class Tracker:
     @staticmethod
     def _accept(tr: Track, cand: _Pair, t: float, blobs: Blobs, results):
         tr.pose, tr.t = cand.pose, t
+        for name, k in cand.names.items():
+            r = float(blobs.radius[k])
+            tr.sizes[name] = r if name not in tr.sizes else 0.8 * tr.sizes[name] + 0.2 * r
         results[tr.id] = VehiclePose(tr.id, tr.layout.model, "ok", cand.pose,
                                      {n: tuple(blobs.uv[k].tolist()) for n, k in cand.names.items()})

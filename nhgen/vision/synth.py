@@ -141,14 +141,20 @@ def render_frame(cam: TrueCamera, lights, rng: np.random.Generator, *, blur: flo
         _splat(layer, uv, np.full(len(uv), L.level * area / len(_DISC), np.float32))
     for u, v, s, a in glints:
         _gauss(layer, u, v, s, a)
+    c = cv2()
     if blur > 0:
-        layer = cv2().GaussianBlur(layer, (0, 0), blur)
-    img = background(cam) + layer
+        layer = c.GaussianBlur(layer, (0, 0), blur)
+    img = c.add(background(cam), layer)
     for u, v, s, a in glare:
         _gauss(img, u, v, s, a)
-    if noise > 0:
-        img = img + noise * rng.standard_normal(img.shape, dtype=np.float32)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    if noise > 0:                      # Gaussian sensor noise, seeded from rng (cv2.randn is fast)
+        c.setRNGSeed(int(rng.integers(2 ** 31)))
+        n = np.empty_like(img)
+        c.randn(n, 0.0, float(noise))
+        img = c.add(img, n)
+    img += 0.5
+    np.clip(img, 0, 255, out=img)
+    return img.astype(np.uint8)
 
 
 def _gauss(img, u, v, s, a):
