@@ -127,6 +127,8 @@ def register_scenarios(subparsers) -> None:
     p.add_argument("--input-set", choices=INPUT_SETS, default="limits",
                    help="input constraints: the limits <input>_max (default) or also the thrust table per propeller")
     p.add_argument("--drag", choices=("power", "linear"), default="power", help="plant and model drag (default power)")
+    p.add_argument("--first-guess", choices=("los", "rest"), default="los",
+                   help="feasible guess of the first solve: line-of-sight rollout (default) or zero input")
     _common(p)
     p.set_defaults(func=cmd_mpc)
 
@@ -153,7 +155,7 @@ def cmd_mpc(args) -> int:
     ctl, plant, res, rep = run_mpc(args.target, args.case, args.horizon, args.dt, args.solver, args.qp, args.blocks,
                                    weights, args.rate, args.saturate, args.mismatch, args.pose_noise, args.duration,
                                    args.input_set, bounds, args.drag, args.speed, args.radius,
-                                   progress=not args.quiet)
+                                   progress=not args.quiet, first_guess=args.first_guess)
     if args.json:
         write_json_result(args.json, rep)
     if args.plot:

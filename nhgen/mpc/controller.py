@@ -6,10 +6,13 @@ shooting interval is a whole number of control periods) it
 
 1. builds the reference over the horizon and the parameter vector;
 2. warm-starts from the previous solution shifted by one interval
-   (:meth:`nhgen.mpc.ocp.Ocp.shift`); the very first solve starts from
-   :func:`nhgen.mpc.reference.feedback_guess` (a feasible rollout);
-3. solves (one RTI step, or IPOPT to convergence);
-4. applies the first input, held for ``ratio`` control periods.
+   (:meth:`nhgen.mpc.ocp.Ocp.shift`) and solves (one RTI step, or IPOPT to
+   convergence);  the first solve (and the one after a failure) instead starts
+   from a feasible guess: :func:`nhgen.mpc.reference.feedback_guess` (a
+   line-of-sight rollout, the default) or, with ``first_guess="rest"``,
+   :func:`nhgen.mpc.reference.rest_guess` (zero input rolled out); the first
+   solve is the solver's ordinary step, so it stays within the budget;
+3. applies the first input, held for ``ratio`` control periods.
 
 **Fallback.**  A solver failure (QP/NLP status not successful, a non-finite
 or infeasible input) is counted and recorded with its time, state and solver
@@ -29,13 +32,21 @@ import math
 
 import numpy as np
 
+from ..errors import ArgumentError
 from ..sim.common import format_state
 from .ocp import Ocp
-from .reference import feedback_guess
+from .reference import feedback_guess, rest_guess
+
+
+FIRST_GUESSES = ("los", "rest")
 
 
 class MpcController:
-    def __init__(self, ocp: Ocp, solver, reference, control_period: float, budget: float | None = None):
+    def __init__(self, ocp: Ocp, solver, reference, control_period: float, budget: float | None = None,
+                 first_guess: str = "los"):
+        if first_guess not in FIRST_GUESSES:
+            raise ArgumentError("--first-guess", f"unknown guess {first_guess!r} ({', '.join(FIRST_GUESSES)})")
+        self.first_guess = first_guess
         self.ocp, self.solver, self.reference = ocp, solver, reference
         ratio = ocp.dt / control_period
         self.ratio = int(round(ratio))
@@ -63,11 +74,18 @@ class MpcController:
         xref, uref = self.reference(t, y)
         p = ocp.params(y, xref, uref, self.u_prev)
         fresh = self._restart or self.w is None
+        guess_used = None
         if fresh:
-            w0 = feedback_guess(ocp, self.reference, t, y)
+            # a feasible guess (a rollout through the model with inputs inside the set), then the
+            # solver's ordinary step: one RTI step, or IPOPT (docs/mpc.md)
+            if self.first_guess == "rest":
+                w0, guess_used = rest_guess(ocp, y), "zero-input rollout"
+            else:
+                w0, guess_used = feedback_guess(ocp, self.reference, t, y), "line-of-sight rollout"
+            res = self.solver.solve(w0, p)
         else:
             w0 = ocp.shift(self.w)
-        res = self.solver.solve(w0, p)
+            res = self.solver.solve(w0, p)
         idx = self._n_solves
         self._n_solves += 1
         ok = res.success
@@ -86,7 +104,8 @@ class MpcController:
             self.first = {"time": res.time, "guess_cost": float(ocp.cost_fn(w0, p)),
                           "guess_violation": ocp.violation(w0, p), "cost": float(ocp.cost_fn(res.w, p)),
                           "status": status, "success": bool(ok), "iterations": res.iterations,
-                          "guess": "rollout of the saturated line-of-sight feedback (feedback_guess)"}
+                          "guess": guess_used,
+                          }
         if ok:
             self.w = res.w
             self._restart = False

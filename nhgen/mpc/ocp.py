@@ -129,7 +129,7 @@ def default_weights(vehicle: Vehicle, target: str) -> Weights:
     names = vehicle.state_names
     q = np.zeros(vehicle.nx)
     table = ({"x": 10.0, "y": 10.0, "psi": 1.0, "vx": 0.1, "vy": 0.1, "omega": 0.1} if target == "setpoint"
-             else {"x": 20.0, "y": 20.0, "psi": 0.0, "vx": 0.0, "vy": 0.0, "omega": 0.0})
+             else {"x": 20.0, "y": 20.0, "psi": 0.0, "vx": 0.0, "vy": 0.0, "omega": 0.1})
     for i, n in enumerate(names):
         q[i] = table.get(n, 1.0)
     scale = np.maximum(np.abs(vehicle.u_upper), 1e-12)

@@ -142,6 +142,12 @@ def feedback_guess(ocp: Ocp, reference, t0: float, x0, k_psi: float = 2.0, k_ome
     return ocp.pack(X, U)
 
 
+def rest_guess(ocp: Ocp, x0) -> np.ndarray:
+    """The second feasible guess: zero input, the vessel's own motion rolled out through ``F``."""
+    U = np.zeros((ocp.nb, ocp.nu))
+    return ocp.pack(ocp.rollout(x0, U[ocp.block_of]), U)
+
+
 def closed_loop_figures(ocp: Ocp, reference, t, x, u) -> dict:
     """Closed-loop cost and errors of a sampled run (``u[k]`` held on ``[t[k], t[k+1])``).
 
@@ -179,4 +185,4 @@ def closed_loop_figures(ocp: Ocp, reference, t, x, u) -> dict:
     return out
 
 
-__all__ = ["SetpointReference", "TrackingReference", "feedback_guess", "closed_loop_figures"]
+__all__ = ["SetpointReference", "TrackingReference", "feedback_guess", "rest_guess", "closed_loop_figures"]

@@ -65,7 +65,7 @@ def experiment_setup(target, case=None, speed=0.2, radius=0.5, duration=None):
 
 def build_controller(target, case=None, horizon=20, dt=0.1, solver="rti", qp=DEFAULT_QP, blocks=None,
                      weights=None, rate=None, input_set="limits", state_bounds=None, drag="power",
-                     speed=0.2, radius=0.5, substeps=1):
+                     speed=0.2, radius=0.5, substeps=1, first_guess="los"):
     """The vehicle, OCP, solver, reference and controller of an experiment (no simulation)."""
     start, setpoint, jet, _, f_max = experiment_setup(target, case, speed, radius)
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
@@ -80,7 +80,7 @@ def build_controller(target, case=None, horizon=20, dt=0.1, solver="rti", qp=DEF
               w, substeps, state_bounds, kind)
     ref = SetpointReference(ocp, setpoint) if kind == "setpoint" else TrackingReference(ocp, jet)
     sol = make_solver(solver, ocp, qp)
-    return MpcController(ocp, sol, ref, Ts), start
+    return MpcController(ocp, sol, ref, Ts, first_guess=first_guess), start
 
 
 def _plant_and_measure(saturate, mismatch, pose_sigma, Ts, drag, f_max, noise_seed=0):
@@ -101,11 +101,11 @@ def _plant_and_measure(saturate, mismatch, pose_sigma, Ts, drag, f_max, noise_se
 def run_mpc(target="setpoint", case=None, horizon=20, dt=0.1, solver="rti", qp=DEFAULT_QP, blocks=None,
             weights=None, rate=None, saturate=False, mismatch=None, pose_sigma=None, duration=None,
             input_set="limits", state_bounds=None, drag="power", speed=0.2, radius=0.5, substeps=1,
-            progress=True, noise_seed=0, controller_hook=None):
+            progress=True, noise_seed=0, controller_hook=None, first_guess="los"):
     """Run one experiment with the NMPC; returns (controller, plant, SimResult, report)."""
     start, setpoint, jet, dur, f_max = experiment_setup(target, case, speed, radius, duration)
     ctl, start = build_controller(target, case, horizon, dt, solver, qp, blocks, weights, rate, input_set,
-                                  state_bounds, drag, speed, radius, substeps)
+                                  state_bounds, drag, speed, radius, substeps, first_guess)
     if controller_hook is not None:
         controller_hook(ctl)
     Ts = ctl.Ts

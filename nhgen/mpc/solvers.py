@@ -15,6 +15,7 @@ raises on a solver failure (the controller counts it and falls back).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -106,10 +107,13 @@ class RtiSolver:
     def solve(self, w, p) -> SolveResult:
         return self.iterate(w, p)
 
-    def converge(self, w, p, max_iter: int = 200, tol: float = 1e-9) -> tuple[np.ndarray, int]:
+    def converge(self, w, p, max_iter: int = 200, tol: float = 1e-9,
+                 time_limit: float = math.inf) -> tuple[np.ndarray, int]:
         """Full SQP at a fixed ``p``: Gauss-Newton steps with a backtracking line search on the l1 merit
         ``J + mu |constraint violation|_1`` (the bare RTI step can cycle far from the solution), until the
-        accepted step is below ``tol``.  Returns the solution and the iterations used."""
+        accepted step is below ``tol``, ``max_iter`` iterations or ``time_limit`` seconds.  Returns the
+        solution and the iterations used."""
+        t_end = time.perf_counter() + time_limit
         ocp = self.ocp
         lbw, ubw = ocp.bounds(p)
 
@@ -132,10 +136,9 @@ class RtiSolver:
             while a > 1e-6 and merit(w + a * dw, mu) > m0 - 1e-8 * a * float(dw @ dw):
                 a *= 0.5
             w = w + a * dw
-            if a * float(np.max(np.abs(dw))) < tol:
+            if a * float(np.max(np.abs(dw))) < tol or time.perf_counter() > t_end:
                 return w, it
         return w, max_iter
-
 
 class IpoptSolver:
     """The NLP solved to convergence by IPOPT (reference)."""
