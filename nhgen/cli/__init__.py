@@ -25,8 +25,31 @@ import sys
 
 from ..errors import NhgenError
 
-VERB_MODULES = ["nhgen.cli.init", "nhgen.analysis_cli", "nhgen.cli.derive", "nhgen.nxt.cli", "nhgen.vision.cli"]
-SCENARIO_MODULES = ["nhgen.sim.usv_scenarios", "nhgen.sim.robot_scenarios", "nhgen.mpc.cli"]
+#: verb -> the module whose ``register(subparsers)`` defines it.  Only the module of the verb
+#: being run is imported, so that e.g. ``nhgen simulate`` never loads SymPy through ``check``.
+VERBS = {
+    "init": "nhgen.cli.init",
+    "check": "nhgen.analysis_cli",
+    "derive": "nhgen.cli.derive",
+    "verify": "nhgen.cli.derive",
+    "deploy": "nhgen.nxt.cli",
+    "link": "nhgen.nxt.cli",
+    "camera": "nhgen.vision.cli",
+    "run": "nhgen.vision.cli",
+}
+#: scenario -> the module whose ``register_scenarios(subparsers)`` defines it.
+SCENARIOS = {
+    "scenario": "nhgen.sim.generic",
+    "usv-setpoint": "nhgen.sim.usv_scenarios",
+    "usv-track": "nhgen.sim.usv_scenarios",
+    "robot-track": "nhgen.sim.robot_scenarios",
+    "robot-coordinate": "nhgen.sim.robot_scenarios",
+    "robot-avoid": "nhgen.sim.robot_scenarios",
+    "usv-mpc": "nhgen.mpc.cli",
+    "usv-mpc-compare": "nhgen.mpc.cli",
+}
+VERB_MODULES = list(dict.fromkeys(VERBS.values()))
+SCENARIO_MODULES = list(dict.fromkeys(SCENARIOS.values()))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,7 +60,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"nhgen: error: {prog + ': ' if prog else ''}{message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen(argv: list[str] | None) -> tuple[str | None, str | None]:
+    """(verb, scenario) named on the command line, if any (options before them skipped)."""
+    if argv is None:
+        return None, None
+    words, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a == "--project":
+            skip = True
+            continue
+        if a.startswith("-"):
+            continue
+        words.append(a)
+        if len(words) == 2:
+            break
+    verb = words[0] if words else None
+    scen = words[1] if verb == "simulate" and len(words) > 1 else None
+    return verb, scen
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser = _Parser(prog="nhgen", description="Symbolic model generation for nonholonomic vehicles.")
     parser.add_argument("--version", action="version", version="nhgen " + __import__("nhgen").__version__)
     parser.add_argument("--project", metavar="DIR", default=None,
@@ -45,18 +90,36 @@ def build_parser() -> argparse.ArgumentParser:
                              "folder with an nhgen.toml from the working directory up")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
-    for name in VERB_MODULES:
+    verb, scen = _chosen(argv)
+    modules = [VERBS[verb]] if verb in VERBS else ([] if verb == "simulate" else VERB_MODULES)
+    for name in modules:
         importlib.import_module(name).register(sub)
-    sim = sub.add_parser("simulate", help="closed-loop simulations reproducing the thesis' experiments")
+    sim = sub.add_parser("simulate", help="closed-loop simulations: the thesis' experiments, and any "
+                                          "scenario file (nhgen simulate FILE.toml)")
     sim_sub = sim.add_subparsers(dest="scenario", metavar="SCENARIO", parser_class=_Parser)
     sim_sub.required = True
-    for name in SCENARIO_MODULES:
-        importlib.import_module(name).register_scenarios(sim_sub)
+    if verb in (None, "simulate") or verb not in VERBS:
+        for name in ([SCENARIOS[scen]] if scen in SCENARIOS else SCENARIO_MODULES):
+            importlib.import_module(name).register_scenarios(sim_sub)
     return parser
 
 
+def _scenario_file_form(argv: list[str]) -> list[str]:
+    """``nhgen simulate FILE.toml ...`` is ``nhgen simulate scenario FILE.toml ...``."""
+    argv = list(argv)
+    for i, a in enumerate(argv):
+        if a == "simulate":
+            if i + 1 < len(argv) and argv[i + 1].endswith(".toml"):
+                argv.insert(i + 1, "scenario")
+            break
+        if not a.startswith("-") and (i == 0 or argv[i - 1] != "--project"):
+            break
+    return argv
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = _scenario_file_form(sys.argv[1:] if argv is None else list(argv))
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     from .. import project
     project.use(args.project)
