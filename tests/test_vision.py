@@ -262,13 +262,16 @@ def test_three_robots_keep_their_identities(setup, tmp_path):
     truth = [synth.trajectory_poses(k / 20, 3) for k in range(30)]
     got = _video_roundtrip(tmp_path, [synth.draw(cam, synth.clean_frame(rng, cam, [bot] * 3, p), rng) for p in truth])
     tr = Tracker(cal, [(f"r{i}", bot, None) for i in range(3)])
-    order = np.argsort([p[0] for p in truth[0]])
+    owner: dict[int, int] = {}
     ok = 0
     for (frame, t), p in zip(got, truth):
-        for k, r in enumerate(tr.update(detect_blobs(frame), t)):
+        res = tr.update(detect_blobs(frame), t)
+        if not owner and all(r.status == "ok" for r in res):        # acquired: numbered by x
+            owner = {k: int(i) for k, i in enumerate(np.argsort([q[0] for q in p]))}
+        for k, r in enumerate(res):
             if r.status == "ok":
                 ok += 1
-                e = _err(r, p[order[k]])
+                e = _err(r, p[owner[k]])
                 assert e[0] < 0.004 and e[1] < math.radians(1.0), (t, k, e)
     assert ok >= 0.95 * 3 * len(truth)
 

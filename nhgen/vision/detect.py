@@ -3,8 +3,8 @@
 1. A white top-hat (the frame minus its morphological opening with a square of
    ``kernel`` px) removes everything broader than an LED: the pool floor, the
    gradient of the light and broad glare on the water.
-2. A fixed threshold on the top-hat gives the candidate pixels, and
-   ``cv2.connectedComponentsWithStats`` the blobs (8-connected).
+2. A fixed threshold on the top-hat gives the candidate pixels, and their outer
+   contours (``cv2.findContours``) the blobs, each filled to its own pixel mask.
 3. Each blob's centroid is the intensity-weighted mean of its top-hat values
    above a floor, over its bounding box grown by 2 px (pixels of other blobs
    excluded): sub-pixel, and unbiased by the threshold's cut through the blur.
@@ -64,18 +64,24 @@ def detect_blobs(frame, settings: DetectorSettings = DetectorSettings()) -> Blob
         k = _KERNELS[settings.kernel] = c.getStructuringElement(c.MORPH_RECT, (settings.kernel, settings.kernel))
     th = c.morphologyEx(grey, c.MORPH_TOPHAT, k)
     _, mask = c.threshold(th, settings.threshold, 255, c.THRESH_BINARY)
-    n, labels, stats, _ = c.connectedComponentsWithStats(mask, connectivity=8)
+    contours, _ = c.findContours(mask, c.RETR_EXTERNAL, c.CHAIN_APPROX_SIMPLE)
     h, w = grey.shape
     floor = settings.threshold / 4
     out_uv, out_r, out_e, out_p, out_a = [], [], [], [], []
-    for i in range(1, n):
-        x, y, bw, bh, area = stats[i]
-        if area < settings.min_area or area > settings.max_area:
+    for cnt in contours:
+        x, y, bw, bh = c.boundingRect(cnt)
+        if bw * bh < settings.min_area or bw * bh > 4 * settings.max_area:
             continue
         x0, y0, x1, y1 = max(0, x - 2), max(0, y - 2), min(w, x + bw + 2), min(h, y + bh + 2)
-        lab = labels[y0:y1, x0:x1]
+        own = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        c.drawContours(own, [cnt], -1, 255, -1, offset=(-x0, -y0))
+        own = own > 0
+        area = int((own & (mask[y0:y1, x0:x1] > 0)).sum())
+        if area < settings.min_area or area > settings.max_area:
+            continue
+        others = (mask[y0:y1, x0:x1] > 0) & ~own          # pixels of another blob in the box
         val = th[y0:y1, x0:x1].astype(np.float64)
-        wgt = np.where((lab == i) | (lab == 0), np.maximum(val - floor, 0.0), 0.0)
+        wgt = np.where(others, 0.0, np.maximum(val - floor, 0.0))
         s = wgt.sum()
         if s <= 0:
             continue
@@ -86,12 +92,12 @@ def detect_blobs(frame, settings: DetectorSettings = DetectorSettings()) -> Blob
         tr, det = cxx + cyy, cxx * cyy - cxy * cxy
         disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-9)
-        peak = float(val[lab == i].max())
+        peak = float(val[own].max())
         out_uv.append((cx, cy))
         out_r.append(math.sqrt(s / (math.pi * wgt.max())))
         out_e.append(math.sqrt(l1 / l2))
         out_p.append(peak)
-        out_a.append(int(area))
+        out_a.append(area)
     return Blobs(np.asarray(out_uv, dtype=np.float64).reshape(-1, 2), np.asarray(out_r), np.asarray(out_e),
                  np.asarray(out_p), np.asarray(out_a))
 
