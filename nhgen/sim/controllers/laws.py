@@ -13,17 +13,13 @@ from functools import lru_cache
 from typing import Mapping
 
 from ...errors import SimulationError
-from ...runtime import load_bundle
+from ..bundles import LAW_SOURCE, _load, bundle, generated_root
 from ..loop import format_state
 
 __all__ = ["LawFunction", "law", "law_functions", "bundle", "STATUS_NONFINITE", "LAW_SOURCE"]
 
 #: status bit of the generated code: an input or output was NaN or infinite (nhgen.spec.ir)
 STATUS_NONFINITE = 2
-
-#: (model, bundle) -> where its code came from ("generated": the manifest-checked numpy module)
-LAW_SOURCE: dict[tuple[str, str], str] = {}
-
 
 class LawFunction:
     """A generated function called with a name -> value mapping.
@@ -58,18 +54,15 @@ class LawFunction:
 
 
 @lru_cache(maxsize=None)
-def bundle(model: str, name: str):
-    """The runtime bundle ``model/name`` (numpy backend), loaded once."""
-    b = load_bundle(model, name)
-    LAW_SOURCE[(model, name)] = "generated"
-    return b
+def _functions(root, model: str, name: str) -> dict[str, LawFunction]:
+    b = _load(root, model, name)
+    return {f: LawFunction(b.function(f)) for f in b.functions}
 
 
-@lru_cache(maxsize=None)
 def law_functions(model: str, name: str) -> dict[str, LawFunction]:
     """Every function of bundle ``model/name`` as a :class:`LawFunction`."""
-    b = bundle(model, name)
-    return {f: LawFunction(b.function(f)) for f in b.functions}
+    bundle(model, name)
+    return _functions(generated_root(), model, name)
 
 
 def law(model: str, name: str, function: str) -> LawFunction:

@@ -12,28 +12,28 @@
 from __future__ import annotations
 
 import math
-from functools import lru_cache
-
 import numpy as np
 
 from ...errors import ArgumentError, SimulationError
-from ...runtime import load_bundle
+from ..bundles import bundle
 from ..loop import format_state, wrap_angle
-from ..plants.usv import STATE_NAMES
+
+#: state names of the USV laws' state argument (3.1)-(3.8)
+STATE_NAMES = ("x", "y", "psi", "vx", "vy", "omega")
 from .gains import ControllerSettings
 
 __all__ = ["SetpointController", "TrackingController", "TargetJet", "target_path", "target_expressions",
            "LinearAxis", "HarmonicAxis", "TARGETS", "setpoint_bundle", "tracking_bundle"]
 
 
-@lru_cache(maxsize=None)
 def setpoint_bundle():
-    return load_bundle("usv", "setpoint_smc")
+    """The generated setpoint law ``usv/setpoint_smc`` (3.20)-(3.29) of the current project."""
+    return bundle("usv", "setpoint_smc")
 
 
-@lru_cache(maxsize=None)
 def tracking_bundle():
-    return load_bundle("usv", "tracking_smc")
+    """The generated tracking law ``usv/tracking_smc`` (3.30)-(3.56) of the current project."""
+    return bundle("usv", "tracking_smc")
 
 
 # ----------------------------------------------------------------------------- setpoint

@@ -26,7 +26,8 @@ from typing import Callable
 import numpy as np
 
 from ...errors import ArgumentError
-from ..controllers.laws import bundle, law
+from ..bundles import bundle
+from ..controllers.laws import law
 from ..controllers.reference import ReferenceGenerator
 from ..loop import SimResult, run_zoh, wrap_angle
 

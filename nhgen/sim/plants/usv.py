@@ -14,12 +14,10 @@ actuator limits come from the bundle's manifest.
 """
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
 from ...errors import ArgumentError
-from ...runtime import load_bundle
+from ..bundles import bundle
 
 STATE_NAMES = ("x", "y", "psi", "vx", "vy", "omega")
 #: plant parameters of (3.1)-(3.8) that a model mismatch draws, in the draw order
@@ -27,10 +25,9 @@ PLANT_PARAMS = ("m11", "m22", "m33", "d1", "d2", "d3", "a1", "a2", "a3")
 DRAGS = ("power", "linear")
 
 
-@lru_cache(maxsize=None)
 def dynamics_bundle():
-    """The generated ``usv/dynamics`` bundle (numpy backend)."""
-    return load_bundle("usv", "dynamics")
+    """The generated ``usv/dynamics`` bundle (numpy backend) of the current project."""
+    return bundle("usv", "dynamics")
 
 
 def limits() -> dict[str, float]:
