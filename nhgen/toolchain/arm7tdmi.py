@@ -134,65 +134,67 @@ class MemoryMap:
 class CycleCounter:
     """Accumulates ARM7TDMI clock cycles from an emulator's code and memory hooks.
 
-    ``instruction(addr, size, code, read_reg)`` is called before each instruction executes,
-    ``access(addr)`` for each data access; ``finish(pc)`` closes the last instruction."""
+    ``instruction(addr, size, read_code, read_reg)`` is called before each instruction
+    executes, ``access(addr)`` for each data access; ``finish(pc)`` closes the last one."""
 
     def __init__(self, memory: MemoryMap | None = None):
         from unicorn.arm_const import UC_ARM_REG_CPSR, UC_ARM_REG_R0
 
         self.memory = memory or MemoryMap([])
+        self._flat = not self.memory.regions
         self._reg_cpsr, self._reg_r0 = UC_ARM_REG_CPSR, UC_ARM_REG_R0
-        self._cache: dict[tuple[int, int], Decoded] = {}
+        #: addr -> (static internal cycles, code wait states, condition or None, multiply or None)
+        self._cache: dict[int, tuple] = {}
         self.reset()
 
     def reset(self) -> None:
         self.cycles = 0
-        self._prev = None          # (addr, size, fixed cycles, code wait) of the pending instruction
-        self._prev_data = 0
+        self._prev = None          # (addr + size, internal cycles, code wait, executed) of the pending one
+        self._data = 0
 
-    def _close(self, next_addr: int) -> None:
-        addr, size, fixed, wait_code, executed = self._prev
-        taken = executed and next_addr != addr + size
-        fetches = 3 if taken else 1
-        self.cycles += fetches * (1 + wait_code) + fixed + self._prev_data
-        self._prev = None
-        self._prev_data = 0
+    def _decode(self, addr: int, size: int, read_code) -> tuple:
+        code, thumb = read_code(addr, size)
+        if thumb:
+            d = decode_thumb(int.from_bytes(code[:2], "little"))
+            if size == 4:                   # a BL pair translated as one: 1S + (2S + 1N)
+                d = Decoded(K_BL_PREFIX)
+        else:
+            d = decode_arm(int.from_bytes(code[:4], "little"))
+        wait = self.memory.default if self._flat else self.memory.wait(addr)
+        fixed = 1 if d.kind in (K_LOAD, K_SHIFT_REG) else 0
+        if d.kind == K_BL_PREFIX and size == 4:
+            fixed = 1 + wait                # the first half's S fetch; the second half is a taken branch
+        mul = (d.mul_rs, d.mul_signed, d.mul_extra) if d.kind == K_MUL else None
+        entry = (fixed, wait, d.cond if d.cond != _COND_ALWAYS else None, mul, size)
+        self._cache[addr] = entry
+        return entry
 
     def instruction(self, addr: int, size: int, read_code, read_reg) -> None:
-        """``read_code(addr, size)`` -> (bytes, thumb state), called once per address;
-        ``read_reg(reg)`` for the flags and the multiplier operand."""
-        if self._prev is not None:
-            self._close(addr)
-        key = (addr, size)
-        d = self._cache.get(key)
-        if d is None:
-            code, thumb = read_code(addr, size)
-            if thumb:
-                d = decode_thumb(int.from_bytes(code[:2], "little"))
-                if size == 4:               # a BL pair translated as one: 1S + (2S + 1N)
-                    d = Decoded(K_BL_PREFIX)
-            else:
-                d = decode_arm(int.from_bytes(code[:4], "little"))
-            self._cache[key] = d
-        wait_code = self.memory.wait(addr)
+        prev = self._prev
+        if prev is not None:
+            nxt, fixed, wait, executed = prev
+            self.cycles += (3 if (executed and addr != nxt) else 1) * (1 + wait) + fixed + self._data
+            self._data = 0
+        e = self._cache.get(addr)
+        if e is None or e[4] != size:
+            e = self._decode(addr, size, read_code)
+        fixed, wait, cond, mul, _ = e
         executed = True
-        fixed = 0
-        if d.cond != _COND_ALWAYS:
-            executed = cond_passes(d.cond, read_reg(self._reg_cpsr))
-        if executed:
-            if d.kind == K_LOAD or d.kind == K_SHIFT_REG:
-                fixed = 1
-            elif d.kind == K_MUL:
-                rs = read_reg(self._reg_r0 + d.mul_rs) if d.mul_rs < 13 else 0
-                fixed = multiply_m(rs, d.mul_signed) + d.mul_extra
-            elif d.kind == K_BL_PREFIX and size == 4:
-                fixed = 1 + wait_code       # the first half's S fetch; the second half is a taken branch
-        self._prev = (addr, size, fixed, wait_code, executed)
+        if cond is not None and not _COND_TABLE[cond][(read_reg(self._reg_cpsr) >> 28) & 0xF]:
+            executed, fixed = False, 0
+        elif mul is not None:
+            rs, signed, extra = mul
+            fixed = multiply_m(read_reg(self._reg_r0 + rs) if rs < 13 else 0, signed) + extra
+        self._prev = (addr + size, fixed, wait, executed)
 
     def access(self, addr: int) -> None:
-        self._prev_data += 1 + self.memory.wait(addr)
+        self._data += 1 if self._flat and not self.memory.default else 1 + self.memory.wait(addr)
 
     def finish(self, pc: int) -> int:
-        if self._prev is not None:
-            self._close(pc)
+        prev = self._prev
+        if prev is not None:
+            nxt, fixed, wait, executed = prev
+            self.cycles += (3 if (executed and pc != nxt) else 1) * (1 + wait) + fixed + self._data
+            self._prev = None
+            self._data = 0
         return self.cycles
