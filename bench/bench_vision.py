@@ -115,7 +115,9 @@ def accuracy(cam, cal, layout, rng, n, tmp: Path, condition: str):
         if q is not None:
             base.append((math.dist(q[:2], p[:2]), abs(wrap(q[2] - p[2]))))
     src.close()
-    return {"ours": {**stats(ours), "pose_rate": ok / n}, "naive": {**stats(base), "pose_rate": len(base) / n},
+    right = [e for e in base if e[0] <= WRONG_M and e[1] <= WRONG_RAD]
+    return {"ours": {**stats(ours), "pose_rate": ok / n},
+            "naive": {**stats(base), "pose_rate": len(base) / n, "right_blobs": {**stats(right), "frames": len(right)}},
             "ms_per_frame": {"ours_median": 1000 * float(np.median(t_ours)),
                              "ours_p90": 1000 * float(np.percentile(t_ours, 90)),
                              "naive_median": 1000 * float(np.median(t_base)),

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ArgumentError
-from ..fileio import atomic_write_text, check_writable, write_json
+from ..fileio import atomic_write_bytes, atomic_write_text, check_writable, write_json
 
 
 def _cv():
@@ -208,8 +208,7 @@ def _synth(args) -> int:
     for rel, img in imgs.items():
         p = out / rel
         p.parent.mkdir(parents=True, exist_ok=True)
-        ok, buf = c.imencode(".png", img)
-        from ..fileio import atomic_write_bytes
+        _, buf = c.imencode(".png", img)
         atomic_write_bytes(p, buf.tobytes(), "--out")
     atomic_write_text(out / "marks.csv", marks, "--out")
     fps = 20.0
