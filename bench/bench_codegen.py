@@ -37,7 +37,7 @@ import sympy as sp
 from nhgen import project
 
 GENERATED_DIR = project.current().generated
-from nhgen.codegen import load_casadi, load_numpy
+from nhgen.runtime import load_casadi, load_numpy
 from nhgen.laws import registry
 from nhgen.verify import arm
 from nhgen.verify.compare import build_c, c_arg_arrays, sample, split_args

@@ -9,7 +9,7 @@ from pathlib import Path
 from . import project as _project
 from .errors import ArgumentError, NhgenError
 from .fileio import atomic_write_tree
-from .codegen.render import BACKENDS, common_files, model_files, render_bundle
+from .codegen.render import common_files, model_files, render_bundle
 
 #: files in generated/ never considered stale
 _IGNORED_DIRS = {"__pycache__"}
@@ -117,4 +117,4 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
     return 0
 
 
-__all__ = ["derive", "render_models", "diff", "BACKENDS"]
+__all__ = ["derive", "render_models", "diff"]

@@ -14,7 +14,7 @@ Three sources, in this order:
    in a package's ``pyproject.toml``).  nhgen's own thesis laws come in this
    way.  A module registers bundles with::
 
-       from nhgen.laws import law
+       from nhgen.spec.plugins import law
 
        @law("usv", "setpoint_smc")
        def usv_setpoint_smc() -> Bundle: ...
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
-from dataclasses import dataclass
 from typing import Callable
 
 from .spec.ir import Bundle
@@ -34,28 +33,8 @@ from .spec.ir import Bundle
 ENTRY_POINT_GROUP = "nhgen.laws"
 
 
-@dataclass(frozen=True)
-class Law:
-    model: str
-    bundle: str
-    build: Callable[[], Bundle]
-    #: project-relative files (by project path key) the law derives from: (key, filename)
-    requires: tuple[tuple[str, str], ...]
-
-
-_PLUGINS: dict[tuple[str, str], Law] = {}
+from .spec.plugins import PLUGINS as _PLUGINS, Law, law  # noqa: F401  (law: the decorator, re-exported)
 _loaded = False
-
-
-def law(model: str, bundle: str, requires: tuple[tuple[str, str], ...] | None = None):
-    """Register ``fn() -> Bundle`` as bundle ``bundle`` of model ``model``."""
-
-    def deco(fn):
-        req = requires if requires is not None else (("models", f"{model}.toml"),)
-        _PLUGINS[(model, bundle)] = Law(model, bundle, fn, tuple(req))
-        return fn
-
-    return deco
 
 
 def _load_plugins() -> None:

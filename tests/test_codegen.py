@@ -193,7 +193,7 @@ def test_spow_pair_shares_one_pow(tmp_path):
     backends agree with the unshared law (x != 0, and x = +-0 for p > 1)."""
     import math
 
-    from nhgen.codegen import load_numpy
+    from nhgen.runtime import load_numpy
     from nhgen.codegen.expr import flatten
     from nhgen.spec.functions import spow
 

@@ -210,7 +210,8 @@ def test_simulate_scenario_file_loads_no_sympy(vessel_project):
 def test_wheel_outside_checkout(tmp_path):
     """Build the wheel, install it in a fresh venv outside the checkout, and run the chain."""
     wheels = tmp_path / "wheels"
-    p = run([PY, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(REPO)], cwd=tmp_path, timeout=600)
+    p = run([PY, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels), str(REPO)],
+            cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     (whl,) = wheels.glob("nhgen-*.whl")
     venv = tmp_path / "venv"

@@ -16,7 +16,7 @@ Files per bundle ``<model>/<bundle>``::
 
 Calling convention (every backend, every function ``fn`` of a bundle):
 
-* **numpy scalar** (``load_numpy(model, bundle)``)::
+* **numpy scalar** (``nhgen.runtime.load_numpy(model, bundle)``)::
 
       out_1, ..., out_m, status = mod.fn(arg_1, ..., arg_n)
 
@@ -24,11 +24,11 @@ Calling convention (every backend, every function ``fn`` of a bundle):
   sequence of floats in the order of its ``Argument.symbols`` (parameters too,
   in the order of their symbols, see ``Argument.nominal``); each output is a
   tuple of floats in the order of ``Output.exprs``; ``status`` an int.
-* **numpy batched** (``load_numpy(model, bundle, batch=True)``): same
+* **numpy batched** (``nhgen.runtime.load_numpy(model, bundle, batch=True)``): same
   signature; each argument an array of shape ``(N, k)`` or ``(k,)``
   (broadcast to all rows); each output an ndarray ``(N, m)``, ``status`` an
   int64 array ``(N,)``.  (Generally: leading shapes broadcast.)
-* **CasADi** (``load_casadi(model, bundle)``): ``mod.fn`` is a
+* **CasADi** (``nhgen.runtime.load_casadi(model, bundle)``): ``mod.fn`` is a
   ``casadi.Function`` with inputs named after the arguments (dense column
   vectors) and outputs named after the outputs plus ``"status"`` last;
   ``mod.build_fn()`` builds a fresh one.
@@ -37,7 +37,7 @@ Calling convention (every backend, every function ``fn`` of a bundle):
   inputs in spec order (a parameter argument is a pointer to the bundle's
   struct, one ``float`` field per parameter symbol), then outputs; returns the
   status.  Include ``<bundle>.h`` with ``-I generated/c_common``.
-* **float32 mirror** (``load_mirror(model, bundle)``): as batched, float32.
+* **float32 mirror** (``nhgen.runtime.load_mirror(model, bundle)``): as batched, float32.
 
 Status (``nhgen.spec.ir``): ``0`` ok; ``1`` a guard fired
 (``|d| < eps``: the value used was ``+-eps``); ``2`` an input or an output was
@@ -45,50 +45,3 @@ NaN/inf, in which case every output is its ``safe`` value (default 0) clamped
 to ``[lower, upper]``.  NONFINITE takes precedence over SINGULAR.
 """
 from __future__ import annotations
-
-import importlib.util
-import sys
-from pathlib import Path
-
-from .. import project as _project
-from ..errors import ArgumentError
-
-
-def generated_path(model: str, backend: str, bundle: str, suffix: str = ".py") -> Path:
-    return _project.current().generated / model / backend / f"{bundle}{suffix}"
-
-
-def _load(path: Path, modname: str):
-    if not path.is_file():
-        raise ArgumentError("model/bundle", f"{path} does not exist; run `nhgen derive {path.parts[-3]}`")
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
-    dont = sys.dont_write_bytecode
-    sys.dont_write_bytecode = True  # keep generated/ free of __pycache__
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.dont_write_bytecode = dont
-    return mod
-
-
-def load_numpy(model: str, bundle: str, batch: bool = False, root: Path | None = None):
-    """Import ``generated/<model>/numpy/<bundle>[_batch].py`` as a module."""
-    base = Path(root) if root else _project.current().generated
-    name = bundle + ("_batch" if batch else "")
-    return _load(base / model / "numpy" / f"{name}.py", f"nhgen_generated.{model}.numpy.{name}")
-
-
-def load_casadi(model: str, bundle: str, root: Path | None = None):
-    """Import ``generated/<model>/casadi/<bundle>.py`` as a module."""
-    base = Path(root) if root else _project.current().generated
-    return _load(base / model / "casadi" / f"{bundle}.py", f"nhgen_generated.{model}.casadi.{bundle}")
-
-
-def load_mirror(model: str, bundle: str, root: Path | None = None):
-    """Import the float32 mirror ``generated/<model>/c/<bundle>_f32.py`` of the C code."""
-    base = Path(root) if root else _project.current().generated
-    return _load(base / model / "c" / f"{bundle}_f32.py", f"nhgen_generated.{model}.c.{bundle}_f32")
-
-
-__all__ = ["generated_path", "load_numpy", "load_casadi", "load_mirror"]

@@ -11,7 +11,6 @@ from ..resources import templates_dir
 from .expr import FlatFunction, flatten
 from ..spec.ir import Bundle
 
-BACKENDS = ("numpy", "casadi", "c")
 
 
 @functools.lru_cache(maxsize=1)
@@ -57,13 +56,16 @@ def flatten_bundle(bundle: Bundle) -> list[FlatFunction]:
     return [flatten(f) for f in bundle.functions]
 
 
-def render_bundle(bundle: Bundle, configs: dict | None = None, backends=BACKENDS) -> RenderedBundle:
-    """Flatten (CSE) once, then print with each backend.  Returns all file texts."""
-    from .backends import c as c_backend
-    from .backends import casadi as casadi_backend
-    from .backends import numpy as numpy_backend
+def backend_names() -> tuple[str, ...]:
+    from .backends import backends
+    return tuple(backends())
 
+
+def render_bundle(bundle: Bundle, configs: dict | None = None, backends=None) -> RenderedBundle:
+    """Flatten (CSE) once, then print with each backend.  Returns all file texts."""
     import json
+
+    from .backends import backends as _all
 
     from ..spec.manifest import core_sha256, manifest_path
     from .manifest import build_core, manifest_file
@@ -74,11 +76,11 @@ def render_bundle(bundle: Bundle, configs: dict | None = None, backends=BACKENDS
     core = build_core(bundle, flats)
     manifest = {"path": manifest_path(bundle.model, bundle.name), "sha": core_sha256(core),
                 "literal": repr(json.dumps(core, sort_keys=True, separators=(",", ":"), ensure_ascii=True))}
-    table = {"numpy": numpy_backend, "casadi": casadi_backend, "c": c_backend}
-    for name in backends:
-        mod = table[name]
-        cfg = configs.get(name) or mod.default_config()
-        out.files.update(mod.render(bundle, flats, cfg, manifest))
+    table = _all()
+    for name in (backends or table):
+        b = table[name]
+        cfg = configs.get(name) or b.default_config()
+        out.files.update(b.render(bundle, flats, cfg, manifest))
     rel, text = manifest_file(core, out.files)
     out.files[rel] = text
     out.manifest = core
@@ -86,14 +88,22 @@ def render_bundle(bundle: Bundle, configs: dict | None = None, backends=BACKENDS
 
 
 def common_files() -> dict[str, str]:
-    """Files shared by all bundles (the C elementary functions)."""
-    from .backends import c as c_backend
+    """Files shared by all bundles, from every backend that has some (the C elementary functions)."""
+    from .backends import backends
 
-    return c_backend.common_files()
+    out: dict[str, str] = {}
+    for b in backends().values():
+        if b.common_files:
+            out.update(b.common_files())
+    return out
 
 
 def model_files(model: str, bundles: list[str]) -> dict[str, str]:
     """Files per model across its bundles (the C amalgamation ``<model>.h`` / ``<model>.c``)."""
-    from .backends import c as c_backend
+    from .backends import backends
 
-    return c_backend.model_files(model, bundles)
+    out: dict[str, str] = {}
+    for b in backends().values():
+        if b.model_files:
+            out.update(b.model_files(model, bundles))
+    return out

@@ -206,10 +206,25 @@ def load_bundle(model: str, bundle: str, backend: str = "numpy", root: Path | st
     return RuntimeBundle(model, bundle, backend, mod, manifest)
 
 
+def load_numpy(model: str, bundle: str, batch: bool = False, root: Path | str | None = None):
+    """The generated numpy module (scalar, or batched), checked against its manifest."""
+    return load_module(model, bundle, "batch" if batch else "numpy", root)[0]
+
+
+def load_casadi(model: str, bundle: str, root: Path | str | None = None):
+    """The generated CasADi module, checked against its manifest."""
+    return load_module(model, bundle, "casadi", root)[0]
+
+
+def load_mirror(model: str, bundle: str, root: Path | str | None = None):
+    """The float32 numpy mirror of the generated C, checked against its manifest."""
+    return load_module(model, bundle, "mirror", root)[0]
+
+
 def list_bundles(root: Path | str | None = None) -> list[tuple[str, str]]:
     """(model, bundle) of every manifest in the generated folder."""
     base = _generated_root(root)
     return sorted((p.parent.name, p.name[:-len(".manifest.json")]) for p in base.glob("*/*.manifest.json"))
 
 
-__all__ = ["load_bundle", "load_module", "read_manifest", "list_bundles", "RuntimeBundle", "Function", "BACKENDS"]
+__all__ = ["load_bundle", "load_module", "load_numpy", "load_casadi", "load_mirror", "read_manifest", "list_bundles", "RuntimeBundle", "Function", "BACKENDS"]

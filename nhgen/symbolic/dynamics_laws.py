@@ -11,7 +11,7 @@ from __future__ import annotations
 import sympy as sp
 
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
-from ..laws import law
+from ..spec.plugins import law
 from ..model import load_model
 from .metadata import model_metadata
 from .pfl import derive_pfl

@@ -22,7 +22,7 @@ import sympy as sp
 from .. import project as _project
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..errors import ModelError
-from ..laws import law
+from ..spec.plugins import law
 from . import trajectory as T
 from .metadata import model_metadata
 

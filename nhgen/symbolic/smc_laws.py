@@ -20,7 +20,7 @@ from pathlib import Path
 import sympy as sp
 
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
-from ..laws import law
+from ..spec.plugins import law
 from .metadata import model_metadata
 from .smc import derive_smc, load_controller
 
