@@ -7,6 +7,15 @@ line, ``nhgen: error: <message>``, and exits with code 2; no traceback.
 from __future__ import annotations
 
 
+def one_line(text) -> str:
+    """``text`` with every non-printable character (newline, escape, ...) shown as its escape,
+    so that an error quoting a hostile key or value stays one line."""
+    text = str(text)
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+
+
 class NhgenError(Exception):
     """An error caused by user input; printed as one line, exit code 2."""
 
@@ -21,7 +30,7 @@ class ModelError(NhgenError):
         self.key = key
         self.message = message
         where = f"{self.file}: {key}" if key else self.file
-        super().__init__(f"{where}: {message}")
+        super().__init__(one_line(f"{where}: {message}"))
 
 
 class ArgumentError(NhgenError):
@@ -29,7 +38,7 @@ class ArgumentError(NhgenError):
 
     def __init__(self, argument: str, message: str):
         self.argument = argument
-        super().__init__(f"{argument}: {message}")
+        super().__init__(one_line(f"{argument}: {message}"))
 
 
 class SimulationError(NhgenError):

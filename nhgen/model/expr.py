@@ -253,4 +253,8 @@ def parse_expr(text, names: Mapping[str, sp.Expr], file, key: str) -> sp.Expr:
         raise ModelError(file, key, f"expression is not finite (division by zero?): {shown}")
     for p in expr.atoms(sp.Pow):
         _check_exponent(p.exp, file, key, shown)
+    for c in expr.atoms(sp.Number):          # coefficients SymPy folded, e.g. (3*x)**64 = 3**64*x**64
+        if abs(c) > MAX_MAGNITUDE:
+            raise ModelError(file, key, f"constant larger in magnitude than {MAX_MAGNITUDE:g} "
+                                        f"(after folding) in {shown}")
     return expr
