@@ -70,7 +70,7 @@ def test_rank_drop_set_is_found():
     a, b2, u1, u2 = sp.symbols("a b u1 u2", real=True)
     s = ControlAffineSystem("drop", (a, b2), (u1, u2), sp.zeros(2, 1), (sp.Matrix([1, 0]), sp.Matrix([0, a])))
     r = accessibility(s, 1)
-    assert r.rank == 2 and r.rank_drop == [a]
+    assert r.rank == 2 and [c.text for c in r.rank_drop] == ["a = 0"]
 
 
 def test_usv_pfl_rank_condition_matches_3_19():
