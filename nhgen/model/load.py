@@ -34,7 +34,8 @@ TRANSFORM_KEYS = {"description", "variant", "reference", "new_inputs", "coordina
                   "abbreviations", "equations"}
 ACTUATOR_KEYS = {"description", "inputs", "map", "limits", "thrust_table"}
 THRUST_TABLE_KEYS = {"description", "pwm", "thrust", "unit"}
-CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "expect_rank", "expect_brockett"}
+CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "expect_rank", "expect_brockett",
+              "expect_accessible", "expect_strongly_accessible", "expect_rank_drop", "expect_growth"}
 
 # Declared limits on a model file (docs/models.md, "Limits and bad input").
 #: size of a model, controller or trajectory file, in bytes
@@ -483,12 +484,29 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
             "limits": actuators.get("limits", {}),
         }
 
-    checks = data.get("checks", {})
+    checks = _checks(data.get("checks", {}), file, states, inputs, transforms)
+    _check_equilibrium_names(checks, states, inputs, transforms, file)
+    return Model(name, path, _string(meta.get("title"), file, "model.title"),
+                 _string(meta.get("source"), file, "model.source"), states, inputs, params, limits,
+                 definitions, equations, variants, variant, transforms, actuators, checks, data)
+
+
+def _checks(checks, file, states, inputs, transforms) -> dict:
+    """The ``[checks]`` table of ``nhgen check`` (docs/check.md), validated."""
+    from ..symbolic.lie import MAX_DEPTH
+
     check_keys(checks, CHECK_KEYS, file, "checks")
-    if "bracket_depth" in checks:
-        d = checks["bracket_depth"]
+
+    def positive_int(key, limit=None):
+        d = checks[key]
         if isinstance(d, bool) or not isinstance(d, int) or d < 1:
-            raise ModelError(file, "checks.bracket_depth", f"expected a positive integer, got {d!r}")
+            raise ModelError(file, f"checks.{key}", f"expected a positive integer, got {d!r}")
+        if limit is not None and d > limit:
+            raise ModelError(file, f"checks.{key}", f"at most {limit} (the search stops at full rank), got {d}")
+
+    if "bracket_depth" in checks:
+        positive_int("bracket_depth", MAX_DEPTH)
+    sysname = "model"
     if "system" in checks:
         sysname = _string(checks["system"], file, "checks.system")
         if sysname != "model" and sysname not in transforms:
@@ -497,19 +515,31 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
         eqm = checks["equilibrium"]
         if not isinstance(eqm, dict):
             raise ModelError(file, "checks.equilibrium", "expected a table name = value")
+        ranges = {v.name: v.range for v in (*states, *inputs)} if sysname == "model" else {}
         for k, val in eqm.items():
-            _real(val, file, f"checks.equilibrium.{k}")
+            v = _real(val, file, f"checks.equilibrium.{k}")
+            r = ranges.get(k)
+            if r is not None and not r[0] <= v <= r[1]:
+                raise ModelError(file, f"checks.equilibrium.{k}",
+                                 f"{v:g} is outside the declared range [{r[0]:g}, {r[1]:g}]")
     if "expect_rank" in checks:
-        d = checks["expect_rank"]
-        if isinstance(d, bool) or not isinstance(d, int) or d < 1:
-            raise ModelError(file, "checks.expect_rank", f"expected a positive integer, got {d!r}")
-    if "expect_brockett" in checks and not isinstance(checks["expect_brockett"], bool):
-        raise ModelError(file, "checks.expect_brockett", "expected true or false")
-
-    _check_equilibrium_names(checks, states, inputs, transforms, file)
-    return Model(name, path, _string(meta.get("title"), file, "model.title"),
-                 _string(meta.get("source"), file, "model.source"), states, inputs, params, limits,
-                 definitions, equations, variants, variant, transforms, actuators, checks, data)
+        positive_int("expect_rank")
+    for key in ("expect_brockett", "expect_accessible", "expect_strongly_accessible"):
+        if key in checks and not isinstance(checks[key], bool):
+            raise ModelError(file, f"checks.{key}", "expected true or false")
+    if "expect_rank_drop" in checks:
+        drop = checks["expect_rank_drop"]
+        if not isinstance(drop, list) or not all(isinstance(t, str) and t.strip() for t in drop):
+            raise ModelError(file, "checks.expect_rank_drop",
+                             'expected a list of equations such as ["x3 = 0", "z5 = 0 and z6 = 0"] ([] for nowhere)')
+    if "expect_growth" in checks:
+        g = checks["expect_growth"]
+        if (not isinstance(g, list) or not g
+                or not all(isinstance(r, int) and not isinstance(r, bool) and r >= 1 for r in g)):
+            raise ModelError(file, "checks.expect_growth", f"expected a list of positive integers, got {g!r}")
+        if any(b <= a for a, b in zip(g, g[1:])):
+            raise ModelError(file, "checks.expect_growth", f"a growth vector increases strictly, got {g!r}")
+    return checks
 
 
 def _check_equilibrium_names(checks, states, inputs, transforms, file) -> None:
