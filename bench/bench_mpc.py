@@ -97,12 +97,12 @@ class DoMpcController:
         mpc.set_tvp_fun(tvp_fun)
         mpc.setup()
         self.mpc = mpc
-        self.times = []
+        self.times, self.cpu_times = [], []
         self.started = False
 
     def __call__(self, t, y, k):
         self.state = np.asarray(y, float)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         if not self.started:
             self.mpc.x0 = y
             self.mpc.set_initial_guess()
@@ -110,6 +110,7 @@ class DoMpcController:
         self.mpc.t0 = t
         u = np.asarray(self.mpc.make_step(np.asarray(y).reshape(-1, 1))).ravel()
         self.times.append(time.perf_counter() - t0)
+        self.cpu_times.append(time.thread_time() - c0)
         return self.ocp.vehicle.project_input(u), {}
 
 
@@ -136,13 +137,15 @@ def fixed_problem(qp="osqp", repeats=300):
     p = ocp.params(x0, X, U, np.zeros(ocp.nu))
     w0 = feedback_guess(ocp, ctl.reference, 0.0, x0)
     s = RtiSolver(ocp, qp)
-    prep, total = [], []
+    prep, total, cpu = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
         ocp.qp_data(w0, p)
         prep.append(time.perf_counter() - t0)
-        total.append(s.iterate(w0, p).time)
-    return {"qp": qp, "rti_step": stats(total), "qp_data_only": stats(prep)}
+        r = s.iterate(w0, p)
+        total.append(r.time)
+        cpu.append(r.cpu_time)
+    return {"qp": qp, "rti_step": stats(total), "rti_step_cpu": stats(cpu), "qp_data_only": stats(prep)}
 
 
 NXT_WRAPPER = r"""
@@ -296,11 +299,12 @@ def main(argv=None) -> int:
         row = {"bench": "mpc_closed_loop", "experiment": experiment_label(target, case), "horizon": 20, "dt": 0.1}
         for solver in ("rti", "ipopt"):
             ctl, _, res, rep = run_mpc(target, case, solver=solver, saturate=True, progress=False)
-            row[solver] = {"time": stats(ctl.times), **summary(rep)}
+            row[solver] = {"time": stats(ctl.times), "cpu_time": stats(ctl.cpu_times), **summary(rep)}
         if not args.no_dompc:
             dm, fig = run_dompc(target, case)
-            row["dompc"] = {"time": stats(dm.times), **{k: fig[k] for k in summary(fig)}}
+            row["dompc"] = {"time": stats(dm.times), "cpu_time": stats(dm.cpu_times), **{k: fig[k] for k in summary(fig)}}
             row["dompc_over_rti_median"] = row["dompc"]["time"]["median_ms"] / row["rti"]["time"]["median_ms"]
+            row["dompc_over_rti_median_cpu"] = row["dompc"]["cpu_time"]["median_ms"] / row["rti"]["cpu_time"]["median_ms"]
             row["rti_cost_vs_dompc"] = row["rti"]["closed_loop_cost"] / row["dompc"]["closed_loop_cost"] - 1.0
         row["rti_cost_vs_ipopt"] = row["rti"]["closed_loop_cost"] / row["ipopt"]["closed_loop_cost"] - 1.0
         row["ipopt_over_rti_median"] = row["ipopt"]["time"]["median_ms"] / row["rti"]["time"]["median_ms"]

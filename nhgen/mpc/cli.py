@@ -210,19 +210,26 @@ _EXP_NAMES = {"setpoint1": ("setpoint", "1"), "setpoint2": ("setpoint", "2"), "l
               "circle": ("circle", None)}
 
 
+#: setpoint runs last 40 s in the comparison: the Chapter 3 scenario's duration under the propeller limits
+COMPARE_SETPOINT_DURATION = 40.0
+
+
 def run_compare(horizon=20, dt=0.1, qp=DEFAULT_QP, blocks=None, weights=None, rate=None, mismatch=None,
                 smc_rate=100.0, speed=0.2, radius=0.5, only=None, progress=False):
-    """SMC, NMPC-RTI and NMPC-IPOPT on each experiment, all with the propeller limits in the plant."""
+    """SMC, NMPC-RTI and NMPC-IPOPT on each experiment: the same plant (power-law drag (3.8)), the
+    propeller limits in the plant, the same duration, scored with the same closed-loop cost."""
     exps = EXPERIMENTS if only is None else (_EXP_NAMES[only],)
     rows, runs = [], {}
     for target, case in exps:
         name = experiment_label(target, case)
-        smc_res, smc = run_smc(target, case, True, smc_rate, "power", mismatch, speed, radius, weights=weights)
+        dur = COMPARE_SETPOINT_DURATION if target == "setpoint" else None
+        smc_res, smc = run_smc(target, case, True, smc_rate, "power", mismatch, speed, radius, duration=dur,
+                               weights=weights)
         out = {"experiment": name, "smc": smc}
         runs[name] = {"smc": smc_res}
         for solver in ("rti", "ipopt"):
             ctl, _, res, rep = run_mpc(target, case, horizon, dt, solver, qp, blocks, weights, rate, True, mismatch,
-                                       None, None, speed=speed, radius=radius, progress=progress)
+                                       None, dur, speed=speed, radius=radius, progress=progress)
             out[solver] = rep
             runs[name][solver] = res
             runs[name]["reference"] = ctl.reference

@@ -56,6 +56,7 @@ class MpcController:
         self.u_hold = None
         self.u_prev = ocp.vehicle.safe_input.copy()
         self.times: list[float] = []       # wall time per solve, s
+        self.cpu_times: list[float] = []   # CPU time of the solving thread per solve, s
         self.solve_t: list[float] = []
         self.iterations: list[int] = []
         self.failures: list[dict] = []
@@ -96,6 +97,7 @@ class MpcController:
         if ok and not (np.all(np.isfinite(res.w)) and v.input_feasible(u, tol=1e-5)):
             ok, status = False, f"{status}; first input {np.asarray(u).tolist()} not finite or outside the input set"
         self.times.append(res.time)
+        self.cpu_times.append(res.cpu_time)
         self.solve_t.append(t)
         self.iterations.append(res.iterations)
         self.limit_hits += int(res.limit_hit)
@@ -150,6 +152,8 @@ class MpcController:
                 "solve_time_max_ms": 1e3 * float(np.max(ts)),
                 "solve_time_median_after_first_ms": 1e3 * float(np.median(rest)),
                 "first_solve_ms": 1e3 * float(ts[0]),
+                "solve_cpu_time_median_ms": 1e3 * float(np.median(self.cpu_times)),
+                "solve_cpu_time_p99_ms": 1e3 * float(np.percentile(self.cpu_times, 99)),
                 "first_solve": self.first,
                 "budget_ms": 1e3 * self.budget,
                 "over_budget": int(self.over_budget),

@@ -37,6 +37,7 @@ class SolveResult:
     iterations: int
     time: float                  # wall time of the solve call, s
     limit_hit: bool = False      # iteration or time limit reached
+    cpu_time: float = math.nan   # CPU time of the calling thread during the call, s (no preemption)
 
 
 def _qp_options(qp: str, max_iter: int) -> dict:
@@ -83,13 +84,13 @@ class RtiSolver:
     def iterate(self, w, p) -> SolveResult:
         """One SQP step from ``w``: QP data at ``w`` (preparation), then the QP (feedback)."""
         ocp = self.ocp
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         H, grad, A, gval = ocp.qp_data(w, p)
         gv = np.asarray(gval).ravel()
         lbw, ubw = ocp.bounds(p)
         sol = self.solver(h=H, g=grad, a=A, lba=ocp.lbg - gv, uba=ocp.ubg - gv,
                           lbx=lbw - w, ubx=ubw - w, lam_x0=self.lam_x, lam_a0=self.lam_a)
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.thread_time() - c0
         st = self.solver.stats()
         dw = np.asarray(sol["x"]).ravel()
         ok = bool(st.get("success", False)) and np.all(np.isfinite(dw))
@@ -102,7 +103,7 @@ class RtiSolver:
             self.lam_x[:] = 0.0
             self.lam_a[:] = 0.0
         limit = "max" in status.lower() and "iter" in status.lower() or iters >= self.max_qp_iter
-        return SolveResult(w + dw if ok else w, ok, status or ("ok" if ok else "failed"), 1, dt, bool(limit))
+        return SolveResult(w + dw if ok else w, ok, status or ("ok" if ok else "failed"), 1, dt, bool(limit), cpu)
 
     def solve(self, w, p) -> SolveResult:
         return self.iterate(w, p)
@@ -157,16 +158,16 @@ class IpoptSolver:
 
     def solve(self, w, p) -> SolveResult:
         ocp = self.ocp
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         lbw, ubw = ocp.bounds(p)
         sol = self.solver(x0=w, p=p, lbx=lbw, ubx=ubw, lbg=ocp.lbg, ubg=ocp.ubg)
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.thread_time() - c0
         st = self.solver.stats()
         wn = np.asarray(sol["x"]).ravel()
         status = str(st.get("return_status", ""))
         ok = bool(st.get("success", False)) and np.all(np.isfinite(wn))
         limit = status in ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
-        return SolveResult(wn if ok else w, ok, status, int(st.get("iter_count", 0)), dt, limit)
+        return SolveResult(wn if ok else w, ok, status, int(st.get("iter_count", 0)), dt, limit, cpu)
 
 
 def make_solver(name: str, ocp: Ocp, qp: str = DEFAULT_QP):

@@ -110,7 +110,7 @@ def load_vehicle(model: str = "usv", input_set: str = "limits", limits: dict | N
     """The vehicle ``model`` with nominal parameters (``params`` overrides, e.g. linear drag).
 
     ``limits`` overrides limit values by name (e.g. ``{"f_max": 1.8}`` for setpoint case 2)."""
-    from ..codegen import load_casadi
+    from ..runtime import load_casadi
     from ..model import load_model
 
     if input_set not in INPUT_SETS:
