@@ -236,3 +236,24 @@ def test_unreadable_journal_is_rolled_back(tmp_path):
     recover_tree(tmp_path)                                     # a path outside the tree: not trusted
     assert _contents(tmp_path) == {"a.txt": "old"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+@pytest.mark.parametrize("opts,arg,words", [
+    (["--json", "{link}"], "--json", "is a symbolic link"),
+    (["--json", "{fifo}"], "--json", "is a FIFO"),
+    (["--json="], "--json", "empty file name"),
+    (["--plot="], "--plot", "empty file name"),
+    (["--plot", "{d}/same.png", "--json", "{d}/same.png"], "--json", "same file as --plot"),
+])
+def test_simulate_refuses_bad_outputs_before_running(tmp_path, capsys, opts, arg, words):
+    target = tmp_path / "target.json"
+    target.write_text("keep")
+    (tmp_path / "link.json").symlink_to(target)
+    os.mkfifo(tmp_path / "fifo.json")
+    before = _tree_state(tmp_path)
+    fmt = {"link": tmp_path / "link.json", "fifo": tmp_path / "fifo.json", "d": tmp_path}
+    rc = main(["simulate", "robot-coordinate", *[o.format(**fmt) for o in opts]])
+    out, err = capsys.readouterr()
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith(f"nhgen: error: {arg}: ") and words in err, err
+    assert _tree_state(tmp_path) == before
