@@ -2,7 +2,7 @@
 
 For each of the four experiments of Section 4.3 (setpoint cases 1 and 2, line and circle targets;
 the propeller limits in the plant, nominal parameters) one closed-loop run per controller on the
-same plant (:class:`nhgen.sim.usv.UsvPlant`), the same horizon (N = 20, dt = 0.1 s), the same
+same plant (:class:`nhgen.sim.plants.usv.UsvPlant`), the same horizon (N = 20, dt = 0.1 s), the same
 weights and the same input bounds:
 
 * ``rti``   -- nhgen.mpc, one Gauss-Newton SQP step per sample (QP: OSQP by default);
@@ -37,8 +37,8 @@ from nhgen.mpc.cli import _EXP_NAMES
 from nhgen.mpc.reference import closed_loop_figures
 from nhgen.mpc.scenarios import EXPERIMENTS, build_controller, experiment_label, experiment_setup, run_mpc
 from nhgen.mpc.solvers import QP_SOLVERS
-from nhgen.sim.common import run_zoh
-from nhgen.sim.usv import UsvPlant
+from nhgen.sim.loop import run_zoh
+from nhgen.sim.plants.usv import UsvPlant
 
 
 def stats(times) -> dict:

@@ -14,8 +14,8 @@ from nhgen.mpc import IpoptSolver, Ocp, RtiSolver, load_vehicle
 from nhgen.mpc.reference import SetpointReference, feedback_guess
 from nhgen.mpc.scenarios import run_mpc
 from nhgen.mpc.solvers import SolveResult
-from nhgen.sim.usv import UsvPlant
-from nhgen.sim.usv_scenarios import CASES
+from nhgen.sim.plants.usv import UsvPlant
+from nhgen.sim.scenarios.usv import CASES
 
 
 @pytest.fixture(scope="module")

@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from ..errors import ArgumentError
-from ..sim.common import add_output_arguments, check_output_paths, new_figure, positive_float, save_figure, \
-    write_json_result
+from ..sim.output import add_output_arguments, check_output_paths, exit_code, new_figure, positive_float, \
+    save_figure, write_json_result
 from .ocp import MAX_HORIZON
 from .scenarios import EXPERIMENTS, TARGETS, experiment_label, run_mpc, run_smc
 from .solvers import DEFAULT_QP, QP_SOLVERS, SOLVERS
@@ -167,7 +167,7 @@ def cmd_mpc(args) -> int:
           f"{rep['solve_time_median_ms']:.2f} ms, p99 {rep['solve_time_p99_ms']:.2f} ms, max "
           f"{rep['solve_time_max_ms']:.2f} ms, first {rep['first_solve_ms']:.2f} ms; {rep['failures']} failures, "
           f"{rep['limit_hits']} limit hits, {rep['over_budget']} over the {rep['budget_ms']:.0f} ms budget")
-    return 0
+    return exit_code(rep["converged"])     # 0 converged, 1 ran to the end without converging
 
 
 def plot_mpc(ctl, res, rep, path):

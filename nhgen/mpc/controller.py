@@ -1,6 +1,6 @@
 """The receding-horizon controller: warm start, solve, fallback, bookkeeping.
 
-:class:`MpcController` is a :func:`nhgen.sim.common.run_zoh` controller
+:class:`MpcController` is a :func:`nhgen.sim.loop.run_zoh` controller
 ``(t, y, k) -> (u, info)``.  Every ``ratio = dt / Ts`` control samples (the
 shooting interval is a whole number of control periods) it
 
@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from ..errors import ArgumentError
-from ..sim.common import format_state
+from ..sim.loop import format_state
 from .ocp import Ocp
 from .reference import feedback_guess, rest_guess
 

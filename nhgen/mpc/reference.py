@@ -4,7 +4,7 @@
   rest), ``uref = 0``; the setpoint heading is unwrapped to within pi of the
   measured heading (as the SMC supervisor does before (3.11)).
 * :class:`TrackingReference` -- a target path ``(xt(t), yt(t))`` with its
-  derivatives (the :class:`nhgen.sim.usv_scenarios.TargetJet` of the Chapter 3
+  derivatives (the :class:`nhgen.sim.scenarios.usv.TargetJet` of the Chapter 3
   tracking scenario): position on the path at ``t + k dt``, heading its course
   ``atan2(yt', xt')``, surge speed ``|(xt', yt')|``, sway 0, yaw rate the course
   rate ``(xt' yt'' - yt' xt'') / |v|^2``; ``uref`` the input that holds these
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from ..sim.common import reach_time, rms, wrap_angle
+from ..sim.loop import reach_time, rms, wrap_angle
 from .ocp import Ocp
 
 TRACK_ENTRY_BAND = 0.05  # m: as the Chapter 3 tracking report: converged = last entry into 5 cm ...

@@ -1,10 +1,10 @@
 """The four NMPC experiments of thesis Section 4.3 on the Chapter 3 plant.
 
 ``run_mpc`` runs one experiment (setpoint case 1 or 2, line or circle target)
-with the NMPC on the full nonlinear USV plant (:class:`nhgen.sim.usv.UsvPlant`,
-integrated by :func:`nhgen.sim.common.run_zoh`); ``run_smc`` runs the fixed-gain
+with the NMPC on the full nonlinear USV plant (:class:`nhgen.sim.plants.usv.UsvPlant`,
+integrated by :func:`nhgen.sim.loop.run_zoh`); ``run_smc`` runs the fixed-gain
 Chapter 3 sliding-mode controller on the same experiment through the public
-entry points of :mod:`nhgen.sim.usv_scenarios`, and scores it with the same
+entry points of :mod:`nhgen.sim.scenarios.usv`, and scores it with the same
 closed-loop cost.  The start poses, setpoints, target paths and durations are
 those of the Chapter 3 scenarios (``CASES``, ``target_expressions``).
 """
@@ -16,9 +16,9 @@ import time
 import numpy as np
 
 from ..errors import ArgumentError
-from ..sim.common import VelocityEstimator, run_zoh
-from ..sim.usv import UsvPlant, mismatched_parameters, pose_noise
-from ..sim.usv_scenarios import CASES, TargetJet, target_expressions
+from ..sim.loop import VelocityEstimator, run_zoh
+from ..sim.plants.usv import UsvPlant, mismatched_parameters, pose_noise
+from ..sim.scenarios.usv import CASES, TargetJet, target_expressions
 from .controller import MpcController
 from .ocp import Ocp, default_weights, parse_blocks
 from .reference import SetpointReference, TrackingReference, closed_loop_figures
@@ -146,7 +146,7 @@ def run_smc(target="setpoint", case=None, saturate=True, rate=100.0, drag="power
 
     Time per step: the controller object returned by the Chapter 3 runner replayed on the recorded
     measurements (law and supervisor, not the plant)."""
-    from ..sim.usv_scenarios import run_setpoint, run_track
+    from ..sim.scenarios.usv import run_setpoint, run_track
     start, setpoint, jet, dur, f_max = experiment_setup(target, case, speed, radius, duration)
     if target == "setpoint":
         _, ctl, plant, res, rep = run_setpoint(case=case, saturate=saturate, rate=rate, duration=dur, drag=drag,
