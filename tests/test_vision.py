@@ -11,23 +11,28 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("cv2")
-
-from nhgen.cli import main  # noqa: E402
-from nhgen.errors import ArgumentError, ModelError  # noqa: E402
-from nhgen.model.leds import load_leds  # noqa: E402
-from nhgen.model.load import load_model  # noqa: E402
-from nhgen.vision import CameraError, cv2  # noqa: E402
-from nhgen.vision import synth  # noqa: E402
-from nhgen.vision.calib import (Calibration, calibrate_images, fit_plane, load_calibration,  # noqa: E402
+from conftest import require_tool
+from nhgen.cli import main
+from nhgen.errors import ArgumentError, ModelError
+from nhgen.model.leds import load_leds
+from nhgen.model.load import load_model
+from nhgen.vision import CameraError, cv2
+from nhgen.vision import synth
+from nhgen.vision.calib import (Calibration, calibrate_images, fit_plane, load_calibration,
                                 plane_from_board)
-from nhgen.vision.detect import detect_blobs  # noqa: E402
-from nhgen.vision.pose import Tracker, wrap  # noqa: E402
-from nhgen.vision.video import VideoOut, VideoSource  # noqa: E402
+from nhgen.vision.detect import detect_blobs
+from nhgen.vision.pose import Tracker, wrap
+from nhgen.vision.video import VideoOut, VideoSource
 
 ROOT = Path(__file__).resolve().parent.parent
 BOARD, SQUARE = (9, 6), 0.04
 WRONG_M, WRONG_RAD = 0.01, math.radians(2.0)     # a pose off by more than this is a wrong pose
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _opencv():
+    """OpenCV (the camera extra) is needed; with CI=true its absence fails instead of skipping."""
+    require_tool("py:cv2")
 
 
 def _err(res, truth):
@@ -399,3 +404,14 @@ def test_cli_run_on_a_video_file(setup, tmp_path, capsys):
     _one_line_error(capsys, [*base, "--app", "robot"], "--app", "no pose mode")
     _one_line_error(capsys, [*base, "--pose-timeout", "0"], "--pose-timeout")
     _one_line_error(capsys, [*base, "--vehicle", "usv:a", "--vehicle", "usv:b"], "--vehicle", "one vehicle")
+
+
+def test_without_opencv_the_camera_verbs_say_what_to_install(setup, tmp_path, capsys, monkeypatch):
+    import sys
+    _, cal, _, _ = setup
+    calib = tmp_path / "c.json"
+    cal.save(calib)
+    monkeypatch.setitem(sys.modules, "cv2", None)          # import cv2 now raises ImportError
+    _one_line_error(capsys, ["camera", "pose", "--calib", str(calib), "--video", "x.avi", "--vehicle", "usv",
+                             "--json", str(tmp_path / "o.jsonl")], "pip install 'nhgen[camera]'")
+    assert not (tmp_path / "o.jsonl").exists()

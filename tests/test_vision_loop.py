@@ -12,22 +12,27 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("cv2")
-
-from nhgen.model.leds import load_leds  # noqa: E402
-from nhgen.vision import cv2  # noqa: E402
-from nhgen.vision.loop import run_loop  # noqa: E402
-from nhgen.vision.pose import Tracker, wrap  # noqa: E402
-from nhgen.vision.synth import calibration_from_truth, clutter, pool_camera, render_frame, vehicle_lights  # noqa: E402
-from nhgen.nxt.app import load_app  # noqa: E402
-from nhgen.runtime import load_bundle  # noqa: E402
-from nxt_harness import SimRun  # noqa: E402
+from conftest import require_tool
+from nhgen.model.leds import load_leds
+from nhgen.vision import cv2
+from nhgen.vision.loop import run_loop
+from nhgen.vision.pose import Tracker, wrap
+from nhgen.vision.synth import calibration_from_truth, clutter, pool_camera, render_frame, vehicle_lights
+from nhgen.nxt.app import load_app
+from nhgen.runtime import load_bundle
+from nxt_harness import SimRun
 
 START = (-0.45, -0.25, 0.5)          # x, y (m), psi (rad): at rest, pointing roughly at the setpoint
 SETPOINT = (0.25, 0.1, 0.0)
 DARK_AT = 2.6                         # s: the camera stops seeing the boat
 DURATION = 3.4
 POSE_TIMEOUT = 0.2
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _opencv():
+    """OpenCV (the camera extra) is needed; with CI=true its absence fails instead of skipping."""
+    require_tool("py:cv2")
 
 
 class UsvPlant:
