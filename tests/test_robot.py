@@ -88,6 +88,7 @@ def gains():
     return load_kanayama()
 
 
+@pytest.mark.slow
 def test_robot_track_closed_loop_cuts_error(gains):
     out, runs, obstacles = run_track(load_trajectory("tracking_demo"), gains, progress=False)
     assert out["closed_loop"]["max_error_encoder"] < 0.02
@@ -98,6 +99,7 @@ def test_robot_track_closed_loop_cuts_error(gains):
     assert out["max_reference_speed"] < out["robot_speed_limit"]
 
 
+@pytest.mark.slow
 def test_robot_coordinate_phase_spacing_holds(gains):
     out, runs, cyc, phases, slots = run_coordinate(load_trajectory("coordination"), gains, progress=False)
     # convergence: every reference within 1 cm of the ellipse from then on (independent of the phases)

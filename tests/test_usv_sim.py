@@ -342,6 +342,7 @@ def _homogeneous_norm(s, g):
     return abs(s[0]) ** (1 / (2 - g)) + abs(s[1])
 
 
+@pytest.mark.slow
 def test_3_26_finite_time_from_the_unit_sphere(case1_linear):
     """Bhat & Bernstein (2005, Th. 7.1): homogeneous of negative degree g - 1 (test_smc) and
     asymptotically stable implies finite-time stable.  Every sampled point of the homogeneous unit

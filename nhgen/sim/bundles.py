@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from .. import project
 from ..runtime import load_bundle
 
 __all__ = ["bundle", "LAW_SOURCE"]
@@ -12,7 +13,6 @@ LAW_SOURCE: dict[tuple[str, str], str] = {}
 
 
 def generated_root():
-    from .. import project
     return project.current().generated
 
 

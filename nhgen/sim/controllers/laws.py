@@ -65,10 +65,18 @@ def law_functions(model: str, name: str) -> dict[str, LawFunction]:
     return _functions(generated_root(), model, name)
 
 
+_LAWS: dict[tuple, LawFunction] = {}
+
+
 def law(model: str, name: str, function: str) -> LawFunction:
-    fns = law_functions(model, name)
-    if function not in fns:
-        from ...errors import ArgumentError
-        raise ArgumentError("function", f"{model}/{name} has no function {function!r} "
-                                        f"(functions: {', '.join(fns)})")
-    return fns[function]
+    """The generated function ``model/name/function`` of the current project (cached per project)."""
+    key = (generated_root(), model, name, function)
+    f = _LAWS.get(key)
+    if f is None:
+        fns = law_functions(model, name)
+        if function not in fns:
+            from ...errors import ArgumentError
+            raise ArgumentError("function", f"{model}/{name} has no function {function!r} "
+                                            f"(functions: {', '.join(fns)})")
+        f = _LAWS[key] = fns[function]
+    return f
