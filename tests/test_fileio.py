@@ -257,3 +257,27 @@ def test_simulate_refuses_bad_outputs_before_running(tmp_path, capsys, opts, arg
     assert rc == 2 and out == ""
     assert err.count("\n") == 1 and err.startswith(f"nhgen: error: {arg}: ") and words in err, err
     assert _tree_state(tmp_path) == before
+
+
+def test_concurrent_tree_writes_queue_on_the_lock(tmp_path):
+    """Three writers of the same tree at once: the result is one writer's tree, whole."""
+    import threading
+    names = [f"d{i % 2}/f{i}.txt" for i in range(6)]
+    errors = []
+
+    def writer(tag):
+        try:
+            for _ in range(2):
+                atomic_write_tree({tmp_path / n: f"{tag} {n}\n" for n in names}, "--out", root=tmp_path)
+        except BaseException as exc:   # noqa: BLE001 - reported below
+            errors.append(exc)
+    threads = [threading.Thread(target=writer, args=(f"w{k}",)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors
+    contents = _contents(tmp_path)
+    tags = {text.split()[0] for text in contents.values()}
+    assert sorted(contents) == sorted(names) and len(tags) == 1, contents
+    assert not stray_temporaries(tmp_path)
