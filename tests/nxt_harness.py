@@ -260,17 +260,21 @@ def check_bluetooth_reconnect(ev, app):
     back = [int(x[0]) for x in ev["L"] if x[1] == "1"]
     assert len(lost) == 1 and len(back) == 1 and back[0] > lost[0], ev["L"]
     t_lost, t_back = lost[0], back[0]
-    packets = [int(p[0]) for p in ev["P"]]
-    t_last = max(t for t in packets if t <= t_lost)
     # the status never left BT_STREAM on its own: every background step between the loss and
     # the app's own ecrobot_term_bt_connection saw BT_STREAM
     terms = [int(z[0]) for z in ev["Z"] if t_lost <= int(z[0]) <= t_back]
     assert len(terms) == 1, ev["Z"]
     t_term = terms[0]
     assert all(int(b[1]) == BT_STREAM for b in ev["B"] if t_lost <= int(b[0]) < t_term)
-    assert app.reconnect_ms < t_term - t_last <= app.reconnect_ms + 20, (t_last, t_term)
-    stop = first_stop_after(ev, t_last)
-    assert stop is not None and stop - t_last <= 200 and stop < t_term
+    # the last valid frame lies between the last applied command and the last frame parsed
+    # (a starved sim may still parse frames that were buffered before the loss)
+    last_p = max(int(p[0]) for p in ev["P"] if int(p[0]) <= t_term)
+    last_a = max(int(a[0]) for a in ev["A"] if int(a[0]) <= t_term)
+    # (a command is traced when the control step applies it, up to one period after it arrived)
+    assert t_term - last_a > app.reconnect_ms - app.period_ms and t_term - last_p <= app.reconnect_ms + 10, \
+        (last_a, last_p, t_term)
+    stop = first_stop_after(ev, last_p)
+    assert stop is not None and stop - last_p <= 200 and stop < t_term
     # re-init: the slave waits (BT_INITIALIZED) while the host is away, BT_STREAM after it is back
     seen = [int(b[1]) for b in ev["B"] if t_term < int(b[0]) < t_back]
     assert seen and set(seen) <= {BT_NO_INIT, BT_INITIALIZED} and BT_INITIALIZED in seen, seen
