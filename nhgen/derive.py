@@ -8,7 +8,7 @@ from pathlib import Path
 
 from . import project as _project
 from .errors import ArgumentError, NhgenError
-from .fileio import atomic_write_tree
+from .fileio import atomic_write_tree, recover_tree, stray_temporaries
 from .codegen.render import common_files, model_files, render_bundle
 
 #: files in generated/ never considered stale
@@ -90,11 +90,18 @@ def diff(files: dict[str, str], models: list[str], root: Path) -> dict[str, list
 
 def derive(models=(), all_models=False, check=False, root: Path | None = None, progress=True) -> int:
     root = Path(root) if root else _project.current().generated
+    if not check:
+        rep = recover_tree(root, argument="generated/")
+        for kind in ("completed", "rolled_back", "removed_temporaries"):
+            for rel in rep[kind]:
+                print(f"nhgen derive: interrupted earlier write: {kind.replace('_', ' ')}: {rel}", file=sys.stderr)
     names = resolve_models(list(models), all_models)
     files = render_models(names, progress=progress)
     d = diff(files, names, root)
     if check:
         bad = [(k, r) for k in ("stale", "missing", "extra") for r in d[k]]
+        # an interrupted earlier write (journal or temporaries): the next `nhgen derive` completes or undoes it
+        bad += [("unfinished write", str(p.relative_to(root))) for p in stray_temporaries(root)]
         for kind, rel in bad:
             print(f"nhgen derive --check: {kind}: generated/{rel}", file=sys.stderr)
         if bad:
@@ -105,9 +112,8 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
               f"in {root}", file=sys.stderr)
         return 0
     changed = {root / rel: files[rel] for rel in d["stale"] + d["missing"]}
-    atomic_write_tree(changed, argument="generated/")
-    for rel in d["extra"]:
-        (root / rel).unlink()
+    # one journalled transaction: a kill leaves the old tree, or a journal the next run completes
+    atomic_write_tree(changed, argument="generated/", root=root, remove=[root / rel for rel in d["extra"]])
     for rel in d["stale"] + d["missing"]:
         print(f"nhgen derive: wrote generated/{rel}", file=sys.stderr)
     for rel in d["extra"]:

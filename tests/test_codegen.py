@@ -215,3 +215,30 @@ def test_spow_pair_shares_one_pow(tmp_path):
         want = math.copysign(abs(xv) ** pv, xv) + 3 * pv * abs(xv) ** (pv - 1)
         (got,), status = f([xv], [pv])
         assert status == 0 and math.isclose(got, want, rel_tol=1e-12, abs_tol=1e-300), (xv, pv)
+
+
+def test_interrupted_derive_is_completed_by_the_next_run(tmp_path, monkeypatch, capsys):
+    """A kill in derive's write phase (after the journal's commit) leaves a tree that `derive --check`
+    reports as unfinished, and that the next `nhgen derive` completes; no temporary survives."""
+    from nhgen import cli, fileio, laws
+
+    monkeypatch.setattr(laws, "registry", lambda project=None: {"demo": {"toy": sample_bundle}})
+    out = ["--out", str(tmp_path)]
+    real_apply = fileio._apply
+
+    def killed(root, writes, removes):
+        real_apply(root, writes[:2], [])          # two files renamed, then the process dies
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fileio, "_apply", killed)
+    with pytest.raises(KeyboardInterrupt):
+        from nhgen.derive import derive
+        derive(["demo"], progress=False, root=tmp_path)
+    monkeypatch.setattr(fileio, "_apply", real_apply)
+    assert list(tmp_path.rglob("*.tmp")) and (tmp_path / fileio.JOURNAL).exists()
+    assert cli.main(["derive", "--check", *out]) == 1
+    assert "unfinished write" in capsys.readouterr().err
+    assert cli.main(["derive", "demo", *out]) == 0
+    assert "interrupted earlier write: completed" in capsys.readouterr().err
+    assert cli.main(["derive", "--check", *out]) == 0
+    assert not list(tmp_path.rglob("*.tmp")) and not (tmp_path / fileio.JOURNAL).exists()
