@@ -86,7 +86,7 @@ hostile_expr = st.sampled_from([
     "x if y else 0", "[x]", "{x}", "x.real", "abs(x, y)", "spow(x, 1000)", "log(-1)", "acos(2)",
 ])
 scalars = st.one_of(
-    st.booleans(), st.integers(-2 ** 70, 2 ** 70), st.sampled_from([0, -1, 1, 10 ** 31, 2 ** 63]),
+    st.booleans(), st.integers(-2 ** 70, 2 ** 70), st.sampled_from([0, -1, 1, 10 ** 31, 2 ** 63, 10 ** 400]),
     st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1e300, 1e-300]),
     st.text(max_size=12), hostile_expr, st.dates(),
 )

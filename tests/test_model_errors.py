@@ -126,6 +126,8 @@ CASES = [
      "equations.theta", "constant larger in magnitude"),
     ("constant-big-float", _replace(DIFF, 'theta = "omega"', 'theta = "omega*1e300"'),
      "equations.theta", "larger in magnitude than 1e+30"),
+    ("parameter-huge-integer", _replace(DIFF, "l = { value = 0.12,  uncertainty = 0.002,", "l = { value = 1" + "0" * 400 + ","),
+     "parameters.l.value", "magnitude of about 1e400 is above the limit"),
     ("parameter-big-value", _replace(DIFF, "l = { value = 0.12,  uncertainty = 0.002,", "l = { value = 1e300,"),
      "parameters.l.value", "above the limit 1e+30"),
     # (21) complex constants

@@ -77,7 +77,8 @@ def _number(value):
         raise TypeError("booleans are not numbers")
     if isinstance(value, int):
         if abs(value) > MAX_MAGNITUDE:
-            raise ValueError(f"constant {value} is larger in magnitude than {MAX_MAGNITUDE:g}")
+            shown = value if abs(value) < 10 ** 40 else f"of about 1e{int(math.log10(abs(value)))}"
+            raise ValueError(f"constant {shown} is larger in magnitude than {MAX_MAGNITUDE:g}")
         return sp.Integer(value)
     if isinstance(value, float):
         _check_magnitude(value, "constant")

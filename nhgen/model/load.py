@@ -169,6 +169,9 @@ def _string(value, file, key, required=False):
 def _real(value, file, key):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ModelError(file, key, f"expected a number, got {type(value).__name__} {value!r}")
+    if isinstance(value, int) and abs(value) > MAX_MAGNITUDE:   # before float(): 10**400 overflows it
+        shown = value if abs(value) < 10 ** 40 else f"of about 1e{int(math.log10(abs(value)))}"
+        raise ModelError(file, key, f"magnitude {shown} is above the limit {MAX_MAGNITUDE:g}")
     if not math.isfinite(value):
         raise ModelError(file, key, f"must be finite, got {value!r}")
     if abs(value) > MAX_MAGNITUDE:
