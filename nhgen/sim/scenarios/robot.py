@@ -54,7 +54,14 @@ def _positive(argument, text):
 #: reference gains each scenario accepts in ``--gain`` (TOML key ``gains.<name>``), besides kx, ky, ktheta
 REFERENCE_GAINS = {"robot-track": ("k1", "k2"), "robot-coordinate": ("k1", "k2", "kappa"),
                    "robot-avoid": ("k",)}
-KANAYAMA_GAINS = ("kx", "ky", "ktheta")
+KANAYAMA_GAINS = ("kx", "ky", "ktheta")        # the fields of the gains file (nhgen.model.settings)
+
+
+def kanayama_gain_names() -> tuple[str, ...]:
+    """The Kanayama gains the generated law takes, from the ``diffdrive/kanayama`` manifest."""
+    from ..bundles import bundle
+    names = tuple((bundle("diffdrive", "kanayama").data.get("controller") or {}).get("gains") or ())
+    return tuple(n for n in KANAYAMA_GAINS if n in names) + tuple(n for n in names if n not in KANAYAMA_GAINS)
 CAMERA_RATE = 20.0      # Hz; the control rate must be a whole multiple of it
 MIN_SAMPLES = 10        # a run shorter than this many control periods has no meaningful figures
 #: robot-track convergence: the closed-loop encoder error stays within this band over the last TRACK_HOLD s
@@ -113,6 +120,7 @@ def apply_options(args, scenario):
     runs = {"robot-track": 3, "robot-coordinate": len(spec.get("coordination.robots", [])) or 1}.get(scenario, 1)
     check_steps(dur, rate, runs=runs, floats_per_step=FLOATS_PER_STEP)
     kan, ref = {}, {}
+    kan_names = kanayama_gain_names()
     for item in args.gain:
         name, sep, value = item.partition("=")
         name = name.strip()
@@ -122,7 +130,7 @@ def apply_options(args, scenario):
             v = float(value)
         except ValueError:
             raise ArgumentError("--gain", f"{name}: not a number: {value!r}") from None
-        if name in KANAYAMA_GAINS:
+        if name in kan_names:
             _finite_positive("--gain", name, v)
             kan[name] = v
         elif name in REFERENCE_GAINS[scenario]:
@@ -132,7 +140,7 @@ def apply_options(args, scenario):
             ref[f"gains.{name}" if name != "kappa" else "coordination.kappa"] = v
         else:
             raise ArgumentError("--gain", f"unknown gain {name!r} (allowed: "
-                                          f"{', '.join(KANAYAMA_GAINS + REFERENCE_GAINS[scenario])})")
+                                          f"{', '.join(kan_names + REFERENCE_GAINS[scenario])})")
     if kan:
         gains = replace(gains, **kan)
     if ref:
