@@ -105,11 +105,11 @@ def _point(model, system, checks, point_arg):
 def _nominal_checks(model, system, params, acc):
     """Problems at the nominal parameter values: undefined fields, rank lost, zero parameters."""
     problems = []
-    sub = {s: sp.Rational(repr(float(v))) for s, v in params.items()}
+    sub = {s: sp.nsimplify(float(v), rational=True) for s, v in params.items()}
     zero = sorted(str(s) for s, v in params.items() if v == 0)
     seen = set()
     exprs = [*system.drift, *(e for g in system.fields for e in g), *model.rhs]
-    msub = {p.symbol: sp.Rational(repr(float(p.value))) for p in model.parameters.values()}
+    msub = {p.symbol: sp.nsimplify(float(p.value), rational=True) for p in model.parameters.values()}
     for e in exprs:
         den = sp.denom(sp.together(sp.sympify(e)))
         if den.is_number:
@@ -151,7 +151,7 @@ def _actuator_check(model):
         failures.append(f"the actuator map is singular: det d({', '.join(names)})/d({', '.join(map(str, a_syms))}) "
                         "= 0, the inputs cannot be produced independently")
     else:
-        nom = {p.symbol: sp.Rational(repr(float(p.value))) for p in model.parameters.values()}
+        nom = {p.symbol: sp.nsimplify(float(p.value), rational=True) for p in model.parameters.values()}
         d0 = bounded_simplify(det.xreplace(nom))
         if is_zero(d0) is True:
             failures.append(f"the actuator map is singular at the nominal parameters: det = {sp.sstr(det)} = 0")

@@ -492,7 +492,7 @@ def filtration(system: ControlAffineSystem, kind: str, max_depth: int, point: di
     return res
 
 
-def _display(basis, seconds=1.5):
+def _display(basis, seconds=1.0):
     """The spanning fields, simplified for the report within one shared budget."""
     step("simplifying the spanning fields")
     out = [Bracket(b.label, b.depth, b.field.applyfunc(lambda e: bounded(lambda: sp.cancel(e), lambda: e, 0.2)))
@@ -563,8 +563,9 @@ def _det(columns):
     d = bounded(lambda: sp.factor(sp.cancel(d)), lambda: d, 2.0)
     if d.has(sp.sin, sp.cos, sp.tan):
         # sin^2 + cos^2 = 1 inside the factors
-        d = sp.Mul(*[bounded(lambda: sp.factor(sp.trigsimp(f)), lambda: f, 1.0) for f in sp.Mul.make_args(d)])
-    if d.has(sp.Abs, sp.Pow) and not d.is_polynomial():
+        d = sp.Mul(*[bounded(lambda: sp.factor(sp.trigsimp(f)), lambda: f, 1.0) if f.has(sp.sin, sp.cos, sp.tan)
+                     else f for f in sp.Mul.make_args(d)])
+    if d.has(sp.Abs) or any(not p.exp.is_Integer for p in d.atoms(sp.Pow)):
         d = bounded_simplify(d, 1.0)
     if len(_DET_CACHE) > 256:
         _DET_CACHE.clear()
@@ -732,6 +733,11 @@ def real_zero(f, states) -> bool | None:
     if P is not None:
         if _even_definite(P):
             return None if undecided else False
+        if len(gs) == 1 and not others:
+            # one variable: the exact Sturm count decides
+            if P.degree() >= 1 and P.count_roots() > 0:
+                return True
+            return None if undecided else (P.degree() >= 1 and False)
         for _ in range(8):
             sub = {s: _random_value(s, rng) for s in others}
             for v in gs:
@@ -914,7 +920,8 @@ class BrockettResult:
 
 def _exact(v):
     if isinstance(v, float):
-        return sp.Rational(repr(v))
+        # the nearest simple rational (0.8166666666666667 -> 49/60): nominal values are decimals
+        return sp.nsimplify(v, rational=True)
     return sp.nsimplify(v, rational=True) if not isinstance(v, sp.Basic) else v
 
 
