@@ -8,16 +8,37 @@ and integrates the plant with ``scipy.integrate.solve_ivp``; integral states of
 the law are integrated with it.
 
 Format (``[scenario]`` model, controller, duration (s), rate (Hz);
-``[plant] mismatch`` factors on nominal parameters, each within the model's
-declared uncertainty; ``[initial] state``; ``[target]`` constant exogenous
-signals (their derivatives are zero) or ``[setpoint]``; ``[report]`` per-surface
-``tolerance`` and ``hold`` (s)).  *Converged* means every surface stays within
-its tolerance over the last ``hold`` seconds; the exit code is 0 when the run
-converged, 1 when it ran but did not, 2 on bad input.
+``[plant] mismatch`` factors on nominal parameters, or ``[plant] parameters``
+absolute values, each within the model's declared uncertainty;
+``[initial] state`` and optionally ``integrals = "zero"|"surface"``
+(``surface``: the law's integral states start where its surfaces are zero,
+solved from the generated law itself); ``[target]`` constant exogenous signals
+(their derivatives are zero), or a path in closed form (below), or
+``[setpoint]``; ``[report]`` per-surface ``tolerance``, ``hold`` (s) and, with a
+path, ``tracking_tolerance`` (m)).  *Converged* means every surface (and, with
+a path, the distance to the target) stays within its tolerance over the last
+``hold`` seconds; the exit code is 0 when the run converged, 1 when it ran but
+did not, 2 on bad input.
+
+Target paths (``[target] path = ...``), with their time derivatives to any
+order in closed form, filled into the law's target argument (a base signal
+``xt`` and its derivatives ``xt_d1``, ``xt_d2``, ...; the path's two
+coordinates go to the first two base signals, or to ``coordinates = [...]``):
+
+* ``path = "line"``: ``origin = [x0, y0]`` (m), ``heading`` (deg), ``speed`` (m/s);
+  ``p(t) = origin + speed t (cos heading, sin heading)``;
+* ``path = "circle"``: ``centre = [cx, cy]`` (m), ``radius`` (m), ``speed`` (m/s),
+  ``phase`` (deg, default -90: the start below the centre), ``direction = "ccw"|"cw"``;
+  ``p(t) = c + r (cos(phase + w t), sin(phase + w t))``, ``w = +-speed/r``, and
+  the k-th derivative is ``r w^k (cos(. + k pi/2), sin(. + k pi/2))``.
+
+``follows = ["x", "y"]`` names the states that track the path (default: the
+model's first two states); the report gives their distance to the target.
 """
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 import tomllib
@@ -67,8 +88,10 @@ def load_scenario(path: str | Path) -> dict:
     return {"file": file, "name": str(sc.get("name", file.stem)), "model": sc["model"],
             "controller": sc["controller"], "duration": duration, "rate": rate,
             "mismatch": dict((data.get("plant") or {}).get("mismatch") or {}),
+            "parameters": dict((data.get("plant") or {}).get("parameters") or {}),
             "plant_keys": data.get("plant") or {},
             "initial": dict((data.get("initial") or {}).get("state") or {}),
+            "initial_keys": dict(data.get("initial") or {}),
             "target": dict(data.get("target") or {}), "setpoint": dict(data.get("setpoint") or {}),
             "report": dict(data.get("report") or {})}
 
@@ -88,13 +111,135 @@ def _vector(names, given: dict, file, key, default=None):
     return np.array(out)
 
 
-def run_scenario(sc: dict, progress=True) -> dict:
+PATHS = ("line", "circle")
+_PATH_KEYS = {"line": {"path", "origin", "heading", "speed", "coordinates", "follows"},
+              "circle": {"path", "centre", "radius", "speed", "phase", "direction", "coordinates", "follows"}}
+_DERIV = re.compile(r"^(.*)_d([0-9]+)$")
+
+
+def _pair(v, file, key):
+    if not isinstance(v, list) or len(v) != 2:
+        raise ModelError(file, key, f"expected two numbers [x, y], got {v!r}")
+    return tuple(_num(a, file, f"{key}[{i}]") for i, a in enumerate(v))
+
+
+class PathJet:
+    """A target path of the scenario file in closed form: ``jet(t)`` is the law's target vector
+    (each coordinate and its time derivatives, in the order of the law's target symbols)."""
+
+    def __init__(self, kind, coords, layout, origin=(0.0, 0.0), heading=0.0, speed=0.0, centre=(0.0, 0.0),
+                 radius=1.0, phase=-math.pi / 2, omega=0.0):
+        self.kind, self.coords, self.layout = kind, tuple(coords), tuple(layout)   # layout: (coord index, order)
+        self.origin, self.heading, self.speed = origin, heading, speed
+        self.centre, self.radius, self.phase, self.omega = centre, radius, phase, omega
+
+    def derivative(self, t: float, k: int) -> tuple[float, float]:
+        """k-th time derivative of the path position at time t."""
+        if self.kind == "line":
+            if k == 0:
+                return (self.origin[0] + self.speed * t * math.cos(self.heading),
+                        self.origin[1] + self.speed * t * math.sin(self.heading))
+            if k == 1:
+                return self.speed * math.cos(self.heading), self.speed * math.sin(self.heading)
+            return 0.0, 0.0
+        a = self.phase + self.omega * t + k * math.pi / 2
+        g = self.radius * self.omega ** k
+        base = self.centre if k == 0 else (0.0, 0.0)
+        return base[0] + g * math.cos(a), base[1] + g * math.sin(a)
+
+    def __call__(self, t: float) -> np.ndarray:
+        cache = {}
+        out = np.empty(len(self.layout))
+        for j, (c, k) in enumerate(self.layout):
+            if k not in cache:
+                cache[k] = self.derivative(t, k)
+            out[j] = cache[k][c]
+        return out
+
+    def position(self, t: float) -> tuple[float, float]:
+        return self.derivative(t, 0)
+
+
+def _target_path(file, tgt: dict, syms: list[str], states: list[str]):
+    """(PathJet, indices of the follower states) from a ``[target] path = ...`` table."""
+    kind = tgt.get("path")
+    if kind not in PATHS:
+        raise ModelError(file, "target.path", f"unknown path {kind!r} (known: {', '.join(PATHS)})")
+    for k in tgt:
+        if k not in _PATH_KEYS[kind]:
+            raise ModelError(file, f"target.{k}", f"unknown key for a {kind} (known: "
+                                                  f"{', '.join(sorted(_PATH_KEYS[kind]))})")
+    bases = [s for s in syms if not _DERIV.match(s)]
+    coords = tgt.get("coordinates", bases[:2])
+    if (not isinstance(coords, list) or len(coords) != 2 or any(c not in bases for c in coords)):
+        raise ModelError(file, "target.coordinates", f"expected two of the law's target signals {bases}, "
+                                                     f"got {coords!r}")
+    layout = []
+    for s in syms:
+        m = _DERIV.match(s)
+        base, order = (m.group(1), int(m.group(2))) if m else (s, 0)
+        if base not in coords:
+            raise ModelError(file, f"target.{s}", f"the law's target signal {s} is not a coordinate of the path "
+                                                  f"({', '.join(coords)})")
+        layout.append((coords.index(base), order))
+    follows = tgt.get("follows", states[:2])
+    if not isinstance(follows, list) or len(follows) != 2 or any(f not in states for f in follows):
+        raise ModelError(file, "target.follows", f"expected two states of the model {states}, got {follows!r}")
+    speed = _num(tgt.get("speed"), file, "target.speed", positive=True)
+    if kind == "line":
+        jet = PathJet("line", coords, layout, origin=_pair(tgt.get("origin"), file, "target.origin"),
+                      heading=math.radians(_num(tgt.get("heading", 0.0), file, "target.heading")), speed=speed)
+    else:
+        radius = _num(tgt.get("radius"), file, "target.radius", positive=True)
+        direction = tgt.get("direction", "ccw")
+        if direction not in ("ccw", "cw"):
+            raise ModelError(file, "target.direction", f"expected \"ccw\" or \"cw\", got {direction!r}")
+        jet = PathJet("circle", coords, layout, centre=_pair(tgt.get("centre"), file, "target.centre"),
+                      radius=radius, phase=math.radians(_num(tgt.get("phase", -90.0), file, "target.phase")),
+                      omega=(1.0 if direction == "ccw" else -1.0) * speed / radius)
+    return jet, [states.index(f) for f in follows]
+
+
+def plant_parameters(sc: dict, plant_b) -> dict[str, float]:
+    """The plant's parameters of a scenario: nominal, times ``[plant] mismatch`` factors or replaced by
+    ``[plant] parameters`` values, each within the declared uncertainty (Table 3.2 for the USV)."""
+    file = sc["file"]
+    pp = plant_b.params()
+    nominal = dict(pp)
+
+    def check(k, value, key):
+        unc = plant_b.symbols.get(k, {}).get("uncertainty", 0.0)
+        if abs(value - nominal[k]) > unc * (1 + 1e-9) + 1e-15 * abs(nominal[k]):
+            raise ModelError(file, key, f"{value:g} is outside the declared bounds {nominal[k]:g} +- {unc:g}")
+        return value
+
+    for k, fac in sc["mismatch"].items():
+        if k not in pp:
+            raise ModelError(file, f"plant.mismatch.{k}", f"unknown parameter (known: {', '.join(pp)})")
+        fac = _num(fac, file, f"plant.mismatch.{k}", positive=True)
+        pp[k] = check(k, nominal[k] * fac, f"plant.mismatch.{k}")
+    for k, val in sc.get("parameters", {}).items():
+        if k not in pp:
+            raise ModelError(file, f"plant.parameters.{k}", f"unknown parameter (known: {', '.join(pp)})")
+        if k in sc["mismatch"]:
+            raise ModelError(file, f"plant.parameters.{k}", "also given in plant.mismatch")
+        pp[k] = check(k, _num(val, file, f"plant.parameters.{k}"), f"plant.parameters.{k}")
+    return pp
+
+
+def prepare(sc: dict) -> dict:
+    """Everything a run of the scenario needs, resolved and checked against the generated bundles:
+    the runtime bundles, the plant's parameter vector, the initial state, the law's fixed arguments,
+    the target path, the integral start and the report tolerances."""
     from .. import runtime
 
     file = sc["file"]
     for k in sc["plant_keys"]:
-        if k != "mismatch":
-            raise ModelError(file, f"plant.{k}", "unknown key (known: mismatch)")
+        if k not in ("mismatch", "parameters"):
+            raise ModelError(file, f"plant.{k}", "unknown key (known: mismatch, parameters)")
+    for k in sc.get("initial_keys", {}):
+        if k not in ("state", "integrals"):
+            raise ModelError(file, f"initial.{k}", "unknown key (known: state, integrals)")
     try:
         plant_b = runtime.load_bundle(sc["model"], "dynamics")
         law_b = runtime.load_bundle(sc["model"], sc["controller"])
@@ -105,53 +250,108 @@ def run_scenario(sc: dict, progress=True) -> dict:
     law = law_b.function(law_name)
     states = plant_b.data["model"]["states"]
     angles = set(plant_b.data["model"].get("angles", []))
-    # plant parameters: nominal x mismatch factor, each within the declared uncertainty
-    pp = plant_b.params()
-    for k, fac in sc["mismatch"].items():
-        if k not in pp:
-            raise ModelError(file, f"plant.mismatch.{k}", f"unknown parameter (known: {', '.join(pp)})")
-        fac = _num(fac, file, f"plant.mismatch.{k}", positive=True)
-        unc = plant_b.symbols.get(k, {}).get("uncertainty", 0.0)
-        if abs(fac - 1.0) * abs(pp[k]) > unc * (1 + 1e-9):
-            raise ModelError(file, f"plant.mismatch.{k}", f"{pp[k] * fac:g} is outside the declared bounds "
-                                                          f"{pp[k]:g} +- {unc:g}")
-        pp[k] *= fac
+    pp = plant_parameters(sc, plant_b)
     pvec = tuple(pp[n] for n in plant_b.param_names)
     x0 = _vector(states, sc["initial"], file, "initial.state")
     # exogenous inputs of the law
     args = {a["name"]: a for a in law.inputs}
     fixed = {}
+    path, follows = None, None
     if "target" in args:
         syms = args["target"]["symbols"]
-        bases = sorted({s for s in syms if not any(s.startswith(b + "_d") and s != b for b in syms if b != s)})
-        tv = []
-        for s in syms:
-            if s in sc["target"]:
-                tv.append(_num(sc["target"][s], file, f"target.{s}"))
-            elif any(s.startswith(b + "_d") for b in sc["target"]):
-                tv.append(0.0)      # derivatives of a constant target
-            else:
-                raise ModelError(file, f"target.{s}", "missing")
-        unknown = sorted(set(sc["target"]) - set(syms))
-        if unknown:
-            raise ModelError(file, f"target.{unknown[0]}", f"unknown signal (known: {', '.join(bases)})")
-        fixed["target"] = tuple(tv)
+        if "path" in sc["target"]:
+            path, follows = _target_path(file, sc["target"], syms, states)
+        else:
+            bases = sorted({s for s in syms if not any(s.startswith(b + "_d") and s != b for b in syms if b != s)})
+            tv = []
+            for s in syms:
+                if s in sc["target"]:
+                    tv.append(_num(sc["target"][s], file, f"target.{s}"))
+                elif any(s.startswith(b + "_d") for b in sc["target"]):
+                    tv.append(0.0)      # derivatives of a constant target
+                else:
+                    raise ModelError(file, f"target.{s}", "missing")
+            unknown = sorted(set(sc["target"]) - set(syms))
+            if unknown:
+                raise ModelError(file, f"target.{unknown[0]}", f"unknown signal (known: {', '.join(bases)})")
+            fixed["target"] = tuple(tv)
+    elif "path" in sc["target"]:
+        raise ModelError(file, "target.path", f"the law {law_name} takes no target argument")
     if "setpoint" in args:
         fixed["setpoint"] = tuple(_vector(args["setpoint"]["symbols"], sc["setpoint"], file, "setpoint"))
     n_int = len(args["integrals"]["symbols"]) if "integrals" in args else 0
+    start = sc.get("initial_keys", {}).get("integrals", "zero")
+    if start not in ("zero", "surface"):
+        raise ModelError(file, "initial.integrals", f"expected \"zero\" or \"surface\", got {start!r}")
+    if start == "surface" and not n_int:
+        raise ModelError(file, "initial.integrals", f"the law {law_name} has no integral states")
     snames = next(o["names"] for o in law.outputs if o["name"] == "surfaces")
-    rep = sc["report"]
+    rep = dict(sc["report"])
+    for k in rep:
+        if k not in ("tolerance", "hold", "tracking_tolerance"):
+            raise ModelError(file, f"report.{k}", "unknown key (known: tolerance, hold, tracking_tolerance)")
     tol = _vector(snames, rep.get("tolerance", {}), file, "report.tolerance", default=0.01)
     hold = _num(rep.get("hold", 0.1 * sc["duration"]), file, "report.hold", positive=True)
+    track_tol = None
+    if "tracking_tolerance" in rep:
+        if path is None:
+            raise ModelError(file, "report.tracking_tolerance", "needs a [target] path")
+        track_tol = _num(rep["tracking_tolerance"], file, "report.tracking_tolerance", positive=True)
+    return {"plant_b": plant_b, "law_b": law_b, "rhs": rhs, "law": law, "law_name": law_name, "states": states,
+            "angles": angles, "plant_params": pp, "pvec": pvec, "x0": x0, "fixed": fixed, "path": path,
+            "follows": follows, "n_int": n_int, "integrals_start": start, "surfaces": snames, "tol": tol,
+            "hold": hold, "tracking_tolerance": track_tol, "inputs": plant_b.data["model"]["inputs"]}
+
+
+def surface_integrals(call, law_fn, n_int: int, file) -> np.ndarray:
+    """Integral states that put the law's surfaces at zero at the first sample.
+
+    The surfaces are affine in the integral states (each integral enters its surface with a gain,
+    e.g. (3.35), (3.44)); the map is read off the generated law (at I = 0 and unit I) and solved.
+    ``call(I)`` evaluates the law's surfaces at integral states I."""
+    s0 = np.asarray(call(np.zeros(n_int)), dtype=float)[:n_int]
+    J = np.empty((n_int, n_int))
+    for j in range(n_int):
+        e = np.zeros(n_int)
+        e[j] = 1.0
+        J[:, j] = np.asarray(call(e), dtype=float)[:n_int] - s0
+    try:
+        I = np.linalg.solve(J, -s0)
+    except np.linalg.LinAlgError:
+        raise ModelError(file, "initial.integrals", "the surfaces do not depend on the integral states") from None
+    check = np.asarray(call(I), dtype=float)[:n_int]
+    if not np.all(np.abs(check) <= 1e-9 * (1 + np.abs(s0))):
+        raise ModelError(file, "initial.integrals", "the surfaces are not affine in the integral states")
+    return I
+
+
+def run_scenario(sc: dict, progress=True) -> dict:
+    file = sc["file"]
+    P = prepare(sc)
+    rhs, law, states, fixed, n_int = P["rhs"], P["law"], P["states"], P["fixed"], P["n_int"]
+    pvec, x0, snames, tol, hold, path = P["pvec"], P["x0"], P["surfaces"], P["tol"], P["hold"], P["path"]
+    plant_b = P["plant_b"]
+    angles = P["angles"]
+    if path is not None:
+        fixed = dict(fixed, target=path(0.0))
+    I0 = np.zeros(n_int)
+    if P["integrals_start"] == "surface":
+        st = tuple(x0)
+        I0 = surface_integrals(lambda I: law(**dict(fixed, state=st, integrals=tuple(I)))["surfaces"], law, n_int,
+                               file)
 
     dt = 1.0 / sc["rate"]
     nsteps = int(round(sc["duration"] * sc["rate"]))
-    x = np.concatenate([x0, np.zeros(n_int)])
-    T, X, U, S, status = [], [], [], [], []
+    x = np.concatenate([x0, I0])
+    T, X, U, S, status, E = [], [], [], [], [], []
     t0 = time.perf_counter()
     shown = -1
     for k in range(nsteps):
         t = k * dt
+        if path is not None:
+            fixed["target"] = tuple(path(t))
+            pos = path.position(t)
+            E.append(math.hypot(x[P["follows"][0]] - pos[0], x[P["follows"][1]] - pos[1]))
         call = dict(fixed, state=tuple(x[:len(states)]))
         if n_int:
             call["integrals"] = tuple(x[len(states):])
@@ -180,9 +380,10 @@ def run_scenario(sc: dict, progress=True) -> dict:
         print(file=sys.stderr)
     T, X, U, S = np.array(T), np.array(X), np.array(U), np.array(S)
     last = T >= T[-1] - hold
-    within = np.all(np.abs(S[last]) <= tol, axis=1)
-    converged = bool(np.all(within))
     inside = np.all(np.abs(S) <= tol, axis=1)
+    if path is not None and P["tracking_tolerance"] is not None:
+        inside &= np.asarray(E) <= P["tracking_tolerance"]
+    converged = bool(np.all(inside[last]))
     reach = None
     for i in range(len(T)):
         if inside[i:].all():
@@ -191,12 +392,14 @@ def run_scenario(sc: dict, progress=True) -> dict:
     return {
         "scenario": sc["name"], "file": str(file), "model": sc["model"], "controller": sc["controller"],
         "duration_s": sc["duration"], "rate_hz": sc["rate"], "steps": nsteps, "mismatch": sc["mismatch"],
-        "converged": converged, "reach_time_s": reach,
+        "plant_parameters": dict(P["plant_params"]), "converged": converged, "reach_time_s": reach,
         "final_state": {n: float(v) for n, v in zip(states, X[-1])},
         "final_surfaces": {n: float(v) for n, v in zip(snames, S[-1])},
         "max_abs_input": {n: float(v) for n, v in zip(plant_b.data["model"]["inputs"], np.max(np.abs(U), axis=0))},
         "singular_steps": int(sum(1 for s in status if s == 1)),
         "wall_time_s": time.perf_counter() - t0,
+        **({} if path is None else {"tracking_error_final_m": float(E[-1]),
+                                    "tracking_error_max_hold_m": float(np.max(np.asarray(E)[last]))}),
         "_series": {"t": T, "x": X, "u": U, "s": S, "states": states, "inputs": plant_b.data["model"]["inputs"],
                     "surfaces": snames, "tol": tol, "angles": angles,
                     "units": {n: plant_b.symbols.get(n, {}).get("unit", "") for n in
