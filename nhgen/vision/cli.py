@@ -161,6 +161,8 @@ def _pose(args) -> int:
             k += 1
             if k % 200 == 0 and not args.quiet:
                 print(f"  {k} frames", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:           # Ctrl-C ends a device run; what was measured is kept
+        print(f"interrupted after {len(lines)} frames", file=sys.stderr)
     except BaseException:
         if out is not None:
             out.abort()
@@ -262,15 +264,26 @@ def _run(args) -> int:
     src = _source(args, cal, realtime=True)
     link = Link(args.port, manifest)
     link.open()
+    last = [time.monotonic()]
+
+    def progress(frame, res, entry):
+        now = time.monotonic()
+        if now - last[0] >= 2.0 and not args.quiet:
+            last[0] = now
+            pose = (f"x={entry['x']:+.3f} y={entry['y']:+.3f} psi={entry['psi']:+.3f}"
+                    if entry["status"] == "ok" else "no pose")
+            print(f"  t={entry['loop_t']:7.2f} s {entry['status']:9s} {pose}"
+                  + (" (stopped)" if entry["stopped"] else ""), file=sys.stderr, flush=True)
+
     try:
         rep = run_loop(src, tracker, vehicles[0][0], link, setpoint, pose_timeout=pose_timeout,
-                       tau=args.tau, duration=duration, settings=settings)
+                       tau=args.tau, duration=duration, settings=settings, on_frame=progress)
     finally:
         link.close()
         src.close()
     s = rep.summary()
     print(f"{s['frames']} frames, {s['poses']} poses, {s['commands']} pose commands, {s['stops']} stops "
-          f"({rep.ended}); telemetry frames {len(link.telemetry)}, gaps {link.gaps}")
+          f"({rep.ended}); telemetry frames {len(link.telemetry)}, gaps {link.gaps}, reconnects {rep.reconnects}")
     for stage, v in s["latency"].items():
         print(f"  {stage:8s} median {v['median_ms']:.2f} ms, p95 {v['p95_ms']:.2f} ms, max {v['max_ms']:.2f} ms")
     if args.json:
@@ -350,4 +363,5 @@ def register(subparsers) -> None:
     p.add_argument("--tau", type=float, default=0.05, metavar="S", help="velocity low-pass time constant (0.05 s)")
     p.add_argument("--duration", default=60.0, metavar="S", help="stop after S seconds (default 60)")
     p.add_argument("--json", metavar="FILE", help="per-frame log and the latency summary")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_run, vehicle=None)

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ArgumentError
+from ..nxt.link import LinkError
 from .detect import DetectorSettings, detect_blobs
 from .pose import Tracker, wrap
 
@@ -67,6 +68,7 @@ class LoopReport:
     latency_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in (*STAGES, "total")})
     log: list[dict] = field(default_factory=list)
     ended: str = ""
+    reconnects: int = 0
 
     def summary(self) -> dict:
         lat = {}
@@ -76,7 +78,18 @@ class LoopReport:
                 lat[k] = {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
                           "max_ms": float(a.max()), "n": len(a)}
         return {"frames": self.frames, "poses": self.poses, "commands": self.commands, "stops": len(self.stops),
-                "resumes": len(self.resumes), "latency": lat, "ended": self.ended}
+                "resumes": len(self.resumes), "reconnects": self.reconnects, "latency": lat, "ended": self.ended}
+
+
+def _send(link, rep, action):
+    """One link action; a failed port is reopened (HELLO, fresh sequence numbers above the NXT's
+    last accepted one, docs/nxt.md) and the action is not repeated: the next frame supersedes it."""
+    try:
+        return action()
+    except LinkError:
+        rep.reconnects += 1
+        link.reconnect()
+        return None
 
 
 def check_setpoint(text) -> tuple[float, float, float]:
@@ -93,7 +106,8 @@ def run_loop(source, tracker: Tracker, vehicle: str, link, setpoint, *, pose_tim
              tau: float = 0.05, duration: float = math.inf, max_frames: int = 1_000_000,
              settings: DetectorSettings = DetectorSettings(), heartbeat: float = 0.05, on_frame=None,
              clock=time.monotonic) -> LoopReport:
-    """Run until the source ends, ``duration`` s pass or ``max_frames`` frames; STOP at the end."""
+    """Run until the source ends, ``duration`` s pass, ``max_frames`` frames or Ctrl-C; STOP at the
+    end, however the loop ends."""
     ids = [t.id for t in tracker.tracks]
     if vehicle not in ids:
         raise ArgumentError("--vehicle", f"{vehicle!r} is not a tracked vehicle ({', '.join(ids)})")
@@ -107,54 +121,61 @@ def run_loop(source, tracker: Tracker, vehicle: str, link, setpoint, *, pose_tim
     stopped = False
     last_sent = start
     xs, ys, psis = setpoint
-    while rep.frames < max_frames and clock() - start < duration:
-        if hasattr(source, "wait"):
-            source.wait()                       # a camera's frame period, or a file played in real time
-        t0 = clock()
-        item = source.read()
-        t1 = clock()
-        if item is None:
-            rep.ended = "end of video"
-            break
-        frame, t_frame = item
-        rep.frames += 1
-        res = tracker.update(detect_blobs(frame, settings), t_frame)
-        t2 = clock()
-        r = res[k]
-        entry = {"t": t_frame, "loop_t": t1 - start, "status": r.status}
-        if r.status == "ok":
-            rep.poses += 1
-            v = filt(r.pose, t_frame)
-            t3 = clock()
-            link.command("pose", [*r.pose, *v.tolist(), xs, ys, psis])
-            rep.commands += 1
-            last_sent = t4 = clock()
-            if stopped:
-                rep.resumes.append(t4 - start)
-                stopped = False
-            last_ok = t4
-            entry.update(x=r.pose[0], y=r.pose[1], psi=r.pose[2], vx=float(v[0]), vy=float(v[1]),
-                         omega=float(v[2]))
-            for name, a, b in (("capture", t0, t1), ("pose", t1, t2), ("filter", t2, t3), ("send", t3, t4)):
-                rep.latency_ms[name].append(1000 * (b - a))
-            rep.latency_ms["total"].append(1000 * (t4 - t0))
+    try:
+        while rep.frames < max_frames and clock() - start < duration:
+            if hasattr(source, "wait"):
+                source.wait()                       # a camera's frame period, or a file played in real time
+            t0 = clock()
+            item = source.read()
+            t1 = clock()
+            if item is None:
+                rep.ended = "end of video"
+                break
+            frame, t_frame = item
+            rep.frames += 1
+            res = tracker.update(detect_blobs(frame, settings), t_frame)
+            t2 = clock()
+            r = res[k]
+            entry = {"t": t_frame, "loop_t": t1 - start, "status": r.status}
+            if r.status == "ok":
+                rep.poses += 1
+                v = filt(r.pose, t_frame)
+                t3 = clock()
+                _send(link, rep, lambda: link.command("pose", [*r.pose, *v.tolist(), xs, ys, psis]))
+                rep.commands += 1
+                last_sent = t4 = clock()
+                if stopped:
+                    rep.resumes.append(t4 - start)
+                    stopped = False
+                last_ok = t4
+                entry.update(x=r.pose[0], y=r.pose[1], psi=r.pose[2], vx=float(v[0]), vy=float(v[1]),
+                             omega=float(v[2]))
+                for name, a, b in (("capture", t0, t1), ("pose", t1, t2), ("filter", t2, t3), ("send", t3, t4)):
+                    rep.latency_ms[name].append(1000 * (b - a))
+                rep.latency_ms["total"].append(1000 * (t4 - t0))
+            else:
+                now = clock()
+                if not stopped and now - last_ok >= pose_timeout:
+                    _send(link, rep, link.stop)
+                    rep.stops.append(now - start)
+                    stopped = True
+                    last_sent = now
+                elif now - last_sent >= heartbeat:
+                    _send(link, rep, link.heartbeat)
+                    last_sent = now
+            _send(link, rep, link.poll)
+            entry["stopped"] = stopped
+            rep.log.append(entry)
+            if on_frame is not None:
+                on_frame(frame, res, entry)
         else:
-            now = clock()
-            if not stopped and now - last_ok >= pose_timeout:
-                link.stop()
-                rep.stops.append(now - start)
-                stopped = True
-                last_sent = now
-            elif now - last_sent >= heartbeat:
-                link.heartbeat()
-                last_sent = now
-        link.poll()
-        entry["stopped"] = stopped
-        rep.log.append(entry)
-        if on_frame is not None:
-            on_frame(frame, res, entry)
-    else:
-        rep.ended = "duration" if clock() - start >= duration else "max frames"
-    link.stop()
-    rep.stops.append(clock() - start)
+            rep.ended = "duration" if clock() - start >= duration else "max frames"
+    except KeyboardInterrupt:
+        rep.ended = "interrupted"
+    finally:
+        try:                                    # the vehicle is stopped however the loop ends
+            link.stop()
+        except LinkError:
+            pass
+        rep.stops.append(clock() - start)
     return rep
