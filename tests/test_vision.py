@@ -282,6 +282,23 @@ def test_three_robots_keep_their_identities(setup, tmp_path):
     assert ok >= 0.95 * 3 * len(truth)
 
 
+def test_a_boat_and_two_robots_at_once(setup):
+    """Two layouts in one pool: every pose right, at least 90 % of them given."""
+    cam, cal, usv, bot = setup
+    rng = np.random.default_rng(13)
+    lays, ok = [usv, bot, bot], 0
+    for _ in range(10):
+        poses = synth.random_poses(rng, lays)
+        tr = Tracker(cal, [(f"v{i}", lay, p[:2]) for i, (lay, p) in enumerate(zip(lays, poses))])
+        for r, p in zip(tr.update(detect_blobs(synth.draw(cam, synth.clean_frame(rng, cam, lays, poses), rng)), 0.0),
+                        poses):
+            if r.pose is not None:
+                ok += 1
+                e = _err(r, p)
+                assert e[0] < 0.003 and e[1] < math.radians(1.0), (r, p)
+    assert ok >= 27
+
+
 def test_continuity_refuses_a_flip_and_a_jump(setup):
     """The same LEDs seen with bow and stern sizes swapped (the pose flipped end for end), or
     the boat 0.5 m away one frame later, give no pose: the gate of max_speed and max_yaw_rate."""

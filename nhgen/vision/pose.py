@@ -204,12 +204,20 @@ class Tracker:
     def update(self, blobs: Blobs, t: float) -> list[VehiclePose]:
         plane = {z: self.cal.to_plane(blobs.uv, z) if len(blobs) else np.zeros((0, 2)) for z in self.heights}
         results: dict[str, VehiclePose] = {}
+        pairs = {key: layout_pairs(lay, blobs, plane, self.gsd[lay.bow.z]) for key, lay in self.layouts.items()}
+        if len(pairs) > 1:                   # a blob claimed by candidates of two layouts belongs to neither
+            use = np.zeros(len(blobs), int)
+            for ps in pairs.values():
+                for b in {k for p in ps if p.ok for k in p.blobs}:
+                    use[b] += 1
+            for ps in pairs.values():
+                for p in ps:
+                    if p.ok and (use[list(p.blobs)] > 1).any():
+                        p.ok, p.reason = False, "an LED is also claimed by another vehicle type"
         for key, lay in self.layouts.items():
             tracks = [tr for tr in self.tracks if str(tr.layout.file) == key]
-            gsd = self.gsd[lay.bow.z]
-            pairs = layout_pairs(lay, blobs, plane, gsd)
-            cands = [p for p in pairs if p.ok]
-            rejected = [p for p in pairs if not p.ok]
+            cands = [p for p in pairs[key] if p.ok]
+            rejected = [p for p in pairs[key] if not p.ok]
             self._assign(tracks, cands, rejected, t, blobs, results)
         return [results[tr.id] for tr in self.tracks]
 
