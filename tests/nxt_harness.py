@@ -14,7 +14,8 @@ from pathlib import Path
 
 from conftest import require_tool
 from nhgen.nxt.app import render_app
-from nhgen.nxt.build import build_host, build_replay_arm, run_qemu
+from nhgen.nxt.build import build_host, build_replay_arm
+from nhgen.toolchain import qemu
 from nhgen.nxt.link import Link
 
 TX_DROP_EVERY = 7
@@ -239,7 +240,7 @@ def check_arm_replay_matches_host(run: SimRun, ev, min_steps: int):
     host = build_host(d, "replay", tmp / "replay_host")
     arm = build_replay_arm(d, tmp / "replay_arm.elf")
     out_host = subprocess.run([str(host)], input=recorded, capture_output=True, text=True, check=True).stdout
-    out_arm = run_qemu(arm, recorded)
+    out_arm = qemu.run(arm, recorded, timeout=60)
     lines_host, lines_arm = out_host.splitlines(), out_arm.splitlines()
     sim_outputs = [" ".join(["O", *o]) for o in ev["O"]]
     assert len(lines_arm) == len(sim_outputs) > min_steps

@@ -17,12 +17,12 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..toolchain import ToolError, elf, gcc, qemu
+from ..toolchain import ToolError, elf, gcc
 from ..toolchain.gcc import NXTOSEK_FLAGS, NXTOSEK_INLINE_FLAGS, STRICT_FLAGS
 from .app import HOST_DIR, STUB_INCLUDE
 
 __all__ = ["NXTOSEK_FLAGS", "NXTOSEK_INLINE_FLAGS", "STRICT_FLAGS", "ToolError", "CrossReport", "cross_compile",
-           "build_host", "build_replay_arm", "run_qemu", "RXE_LIMIT"]
+           "build_host", "build_replay_arm", "RXE_LIMIT"]
 
 RXE_LIMIT = 64 * 1024
 
@@ -154,6 +154,3 @@ def build_replay_arm(app_dir: Path, out: Path) -> Path:
           "-Wl,--gc-sections", "-lm", "-o", str(out)], "ARM replay build")
     return Path(out)
 
-
-def run_qemu(elf_path: Path, stdin: str, timeout: float = 60.0) -> str:
-    return qemu.run(elf_path, stdin, timeout)
