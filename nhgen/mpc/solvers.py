@@ -76,8 +76,14 @@ class RtiSolver:
             raise ArgumentError("--qp", f"the CasADi build here has no {qp!r} conic plugin")
         self.ocp, self.qp = ocp, qp
         self.max_qp_iter = max_qp_iter
-        self.solver = ca.conic("rti_qp", qp, {"h": ocp.H_sparsity, "a": ocp.A_sparsity},
-                               _qp_options(qp, max_qp_iter))
+        try:
+            self.solver = ca.conic("rti_qp", qp, {"h": ocp.H_sparsity, "a": ocp.A_sparsity},
+                                   _qp_options(qp, max_qp_iter))
+        except RuntimeError as exc:
+            # e.g. hpipm: its interface needs a stage-wise Hessian, which the input-change penalty
+            # across blocks does not have
+            msg = str(exc).strip().splitlines()[-1][:200]
+            raise ArgumentError("--qp", f"{qp} cannot take this QP's structure: {msg}") from None
         self.lam_x = np.zeros(ocp.nw)
         self.lam_a = np.zeros(ocp.ng)
 
