@@ -39,6 +39,8 @@ from .reference import feedback_guess, rest_guess
 
 
 FIRST_GUESSES = ("los", "rest")
+#: a solver's first input is accepted within this distance of the input set, then projected onto it
+ACCEPT_TOL = 1e-4
 
 
 class MpcController:
@@ -94,7 +96,8 @@ class MpcController:
         if idx in self.fail_next:
             ok, status = False, "injected failure"
         u = ocp.block_inputs(res.w)[0] if ok else None
-        if ok and not (np.all(np.isfinite(res.w)) and v.input_feasible(u, tol=1e-5)):
+        # the QP meets its constraints to its tolerance: accept 1e-4 (N, N m) and project below
+        if ok and not (np.all(np.isfinite(res.w)) and v.input_feasible(u, tol=ACCEPT_TOL)):
             ok, status = False, f"{status}; first input {np.asarray(u).tolist()} not finite or outside the input set"
         self.times.append(res.time)
         self.cpu_times.append(res.cpu_time)
@@ -116,7 +119,7 @@ class MpcController:
         else:
             # fallback 1: the previous plan's input for this interval (shifted previous solution)
             cand = ocp.block_inputs(ocp.shift(self.w))[0] if self.w is not None else None
-            if cand is not None and v.input_feasible(cand, tol=1e-5):
+            if cand is not None and v.input_feasible(cand, tol=ACCEPT_TOL):
                 u, source, used = v.project_input(cand), 1.0, "shifted previous solution"
                 self.w = ocp.shift(self.w)
             else:

@@ -45,7 +45,8 @@ def _qp_options(qp: str, max_iter: int) -> dict:
     if qp == "osqp":
         # ADMM to 1e-5, then polishing on the detected active set: the solution of the QP to the accuracy
         # of an active-set solver (closed-loop costs equal to qpOASES' to 1e-9 relative, docs/mpc.md);
-        # 1e-7 without a better result hits the iteration limit near steady state
+        # 1e-7 without a better result hits the iteration limit near steady state; 4000 iterations: with the
+        # propeller constraints (3.29) (rows f/2 +- T/B) 1000 ended 'solved inaccurate' on setpoint case 2
         base["osqp"] = {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5, "max_iter": max_iter,
                         "polish": True}
         base["warm_start_primal"] = True
@@ -68,7 +69,7 @@ class RtiSolver:
 
     name = "rti"
 
-    def __init__(self, ocp: Ocp, qp: str = DEFAULT_QP, max_qp_iter: int = 1000):
+    def __init__(self, ocp: Ocp, qp: str = DEFAULT_QP, max_qp_iter: int = 4000):
         import casadi as ca
         if qp not in QP_SOLVERS:
             raise ArgumentError("--qp", f"unknown QP solver {qp!r} ({', '.join(QP_SOLVERS)})")
