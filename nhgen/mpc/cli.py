@@ -194,7 +194,7 @@ def plot_mpc(ctl, res, rep, path):
     a.set_xlabel("time (s)"), a.legend(fontsize=8), a.set_title("control inputs (Figs. 4.6, 4.8, 4.11, 4.13)")
     a = ax[1, 0]
     err = np.hypot(res.x[:, 0] - Xr[:, 0], res.x[:, 1] - Xr[:, 1])
-    a.semilogy(res.t, np.maximum(err, 1e-6), label="position error (floored at 1e-6 m for the log axis)")
+    a.semilogy(res.t, np.where(err > 0, err, np.nan), label="position error to the setpoint / target")
     a.set_xlabel("time (s)"), a.set_ylabel("position error (m)"), a.legend(fontsize=8)
     a.set_title("errors (Fig. 4.14)")
     a = ax[1, 1]
