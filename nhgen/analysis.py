@@ -102,8 +102,8 @@ def _point(model, system, checks, point_arg):
     return {str(s): 0 for s in (*system.states, *system.inputs)}, None
 
 
-def _nominal_checks(model, system, params, acc):
-    """Problems at the nominal parameter values: undefined fields, rank lost, zero parameters."""
+def _nominal_undefined(model, system, params):
+    """Denominators of the fields that vanish at the nominal parameter values."""
     problems = []
     sub = {s: sp.nsimplify(float(v), rational=True) for s, v in params.items()}
     zero = sorted(str(s) for s, v in params.items() if v == 0)
@@ -120,8 +120,14 @@ def _nominal_checks(model, system, params, acc):
             hits = sorted(str(s) for s in den.free_symbols if str(s) in zero)
             problems.append(f"the fields are undefined at the nominal parameters: the denominator {sp.sstr(den)} "
                             f"vanishes ({', '.join(f'{z} = 0' for z in hits) or 'for every state'})")
-    if problems:
-        return problems, None, None
+    return problems
+
+
+def _nominal_ranks(system, params, acc):
+    """The generic ranks with the parameters at their nominal values (a zero value can kill them)."""
+    problems = []
+    sub = {s: sp.nsimplify(float(v), rational=True) for s, v in params.items()}
+    zero = sorted(str(s) for s, v in params.items() if v == 0)
     ranks = []
     for filt in (acc.full, acc.strong):
         pts = lie._Points(lie._symbols_of(system), fixed=sub, seed=5,
@@ -179,20 +185,26 @@ def check_model(name_or_path, depth: int | None = None, point: dict | None = Non
         if "expect_rank_drop" in checks:
             expected_drop = parse_rank_drop(checks["expect_rank_drop"], system, params, model.path)
         pt_values, pt_from = _point(model, system, checks, point)
-        acc = accessibility(system, depth, pt_values, progress)
-        nominal_problems, nominal_rank, nominal_strong = _nominal_checks(model, system, params, acc)
-        actuator, actuator_failures = _actuator_check(model)
+        nominal_problems = _nominal_undefined(model, system, params)
         try:
             br = brockett(system, pt_values, params)
         except ValueError as exc:
             raise ModelError(model.path, "checks.equilibrium", str(exc)) from None
-        if pt_from is not None and br.status in ("undefined", "not_equilibrium"):
+        if nominal_problems and br.status == "undefined":
+            br.reason = "the fields are undefined at the nominal parameters: no verdict"
+        elif pt_from is not None and br.status in ("undefined", "not_equilibrium"):
             msg = br.reason.replace(": no verdict", "")
             if pt_from == "--point":
                 br.reason = f"{msg} (--point): no verdict"
             else:
                 raise ModelError(model.path, pt_from, f"{msg}; Brockett's test needs an equilibrium "
                                                       "where the fields are defined")
+        acc = accessibility(system, depth, pt_values, progress)
+        nominal_rank = nominal_strong = None
+        if not nominal_problems:
+            more, nominal_rank, nominal_strong = _nominal_ranks(system, params, acc)
+            nominal_problems += more
+        actuator, actuator_failures = _actuator_check(model)
 
     strong, full = acc.strong, acc.full
     sysname = checks.get("system", "model")

@@ -23,13 +23,13 @@ def register(sub):
     p.add_argument("models", nargs="*", metavar="MODEL", help="model name (models/NAME.toml) or path")
     p.add_argument("--all", action="store_true", help="every model in models/")
     p.add_argument("--json", action="store_true", help="one JSON object per model, one per line")
-    p.add_argument("--depth", type=_depth, default=None,
+    p.add_argument("--depth", default=None,
                    help=f"largest bracket depth, 1..{MAX_DEPTH} (default: the model's checks.bracket_depth); "
                         "the search stops earlier at full rank")
-    p.add_argument("--point", type=_point, default=None, metavar="NAME=VALUE,...",
+    p.add_argument("--point", default=None, metavar="NAME=VALUE,...",
                    help="point of the rank report and of Brockett's test (default: checks.equilibrium); "
                         "inputs default to 0")
-    p.add_argument("--timeout", type=_timeout, default=DEFAULT_TIMEOUT, metavar="SECONDS",
+    p.add_argument("--timeout", default=None, metavar="SECONDS",
                    help=f"time budget of one model's check (default {DEFAULT_TIMEOUT:g} s)")
     p.set_defaults(func=run)
 
@@ -142,17 +142,21 @@ def _table(rec) -> str:
 
 
 class _Progress:
-    """Progress lines on stderr, once a check has run for more than a second."""
+    """Progress lines on a terminal's stderr, once a check has run for more than a second."""
 
     def __init__(self, name):
         self.name, self.t0 = name, time.monotonic()
+        self.tty = sys.stderr.isatty()
 
     def __call__(self, msg):
-        if time.monotonic() - self.t0 > 1.0:
+        if self.tty and time.monotonic() - self.t0 > 1.0:
             print(f"nhgen check {self.name}: {msg}", file=sys.stderr, flush=True)
 
 
 def run(args) -> int:
+    depth = None if args.depth is None else _depth(str(args.depth))
+    point = None if args.point is None else _point(str(args.point))
+    timeout = DEFAULT_TIMEOUT if args.timeout is None else _timeout(str(args.timeout))
     names = list(args.models)
     if args.all:
         if names:
@@ -164,7 +168,7 @@ def run(args) -> int:
     codes = []
     for name in names:
         try:
-            rec = check_model(name, args.depth, args.point, args.timeout, _Progress(name))
+            rec = check_model(name, depth, point, timeout, _Progress(name))
         except NhgenError as exc:
             if single:
                 raise

@@ -30,12 +30,15 @@ def _sys(F, gs, xs, us, name="probe"):
 def _hand_bracket(f, g, x):
     """[f, g]_i = sum_j (dg_i/dx_j f_j - df_i/dx_j g_j), written component by component."""
     n = len(x)
-    return sp.Matrix([sp.simplify(sum(sp.diff(g[i], x[j]) * f[j] - sp.diff(f[i], x[j]) * g[j] for j in range(n)))
+    return sp.Matrix([sum(sp.diff(g[i], x[j]) * f[j] - sp.diff(f[i], x[j]) * g[j] for j in range(n))
                       for i in range(n)])
 
 
 def _numeric_rank(cols, x, point):
-    M = np.array([[float(sp.N(c[i].subs(point))) for c in cols] for i in range(len(x))])
+    syms = sorted(set().union(*(c.free_symbols for c in cols)), key=str)
+    f = sp.lambdify(syms, sp.Matrix.hstack(*cols), "numpy")
+    by_name = {str(k): v for k, v in point.items()}
+    M = np.array(f(*[float(by_name[str(s)]) for s in syms]), dtype=float)
     return int(np.linalg.matrix_rank(M, tol=1e-9))
 
 

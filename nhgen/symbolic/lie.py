@@ -898,7 +898,7 @@ def accessibility(system: ControlAffineSystem, depth: int, point: dict | None = 
     pt = None
     if point is not None:
         by_name = {str(k): v for k, v in point.items()}
-        pt = {s: sp.nsimplify(by_name[str(s)], rational=True) for s in system.states if str(s) in by_name}
+        pt = {s: _point_value(by_name[str(s)]) for s in system.states if str(s) in by_name}
     strong = filtration(system, "strong accessibility", depth, pt, progress)
     if all(is_zero(e) is True for e in system.drift):
         full = strong      # F = 0: the two distributions coincide
@@ -929,6 +929,15 @@ def _undefined(e) -> bool:
     return bool(e.has(sp.zoo, sp.nan, sp.oo, -sp.oo)) or e.is_finite is False
 
 
+def _point_value(v):
+    """A point's coordinate, exact: a float within 1e-12 of a multiple of pi/12 is taken as that multiple."""
+    if isinstance(v, float):
+        k = round(v / (sp.pi.evalf(20) / 12))
+        if k != 0 and abs(v - float(k * sp.pi / 12)) < 1e-12:
+            return k * sp.pi / 12
+    return _exact(v)
+
+
 def brockett(system: ControlAffineSystem, equilibrium: dict, parameters: dict | None = None) -> BrockettResult:
     """Brockett's (1983) necessary condition for continuous stabilisation at an equilibrium.
 
@@ -955,7 +964,7 @@ def brockett(system: ControlAffineSystem, equilibrium: dict, parameters: dict | 
     by_name = {str(k): v for k, v in equilibrium.items()}
     for s in (*x, *u):
         if str(s) in by_name:
-            sub[s] = _exact(by_name[str(s)])
+            sub[s] = _point_value(by_name[str(s)])
     missing = [s for s in (*x, *u) if s not in sub]
     if missing:
         raise ValueError(f"equilibrium misses {', '.join(map(str, missing))}")
