@@ -36,6 +36,7 @@ VERBS = {
     "link": "nhgen.nxt.cli",
     "camera": "nhgen.vision.cli",
     "run": "nhgen.vision.cli",
+    "study": "nhgen.study.cli",
 }
 #: scenario -> the module whose ``register_scenarios(subparsers)`` defines it.
 SCENARIOS = {
@@ -47,6 +48,7 @@ SCENARIOS = {
     "robot-avoid": "nhgen.sim.robot_scenarios",
     "usv-mpc": "nhgen.mpc.cli",
     "usv-mpc-compare": "nhgen.mpc.cli",
+    "robot-ekf": "nhgen.estimate.cli",
 }
 VERB_MODULES = list(dict.fromkeys(VERBS.values()))
 SCENARIO_MODULES = list(dict.fromkeys(SCENARIOS.values()))

@@ -11,6 +11,7 @@ One file per vehicle declares, as data, what its EKF assumes (docs/estimation.md
     [process]                       # odometry: slip (1) and sigma (rad per increment)
     slip = 0.02                     # euler: sigma = { <state> = std density, ... }
     sigma = 0.0015
+    surface = { low = 0.02, high = 0.2 }   # optional: slip assumed per surface
     [camera]
     measures = ["x", "y", "theta"]  # model states the camera measures
     latency = 0.05                  # s, a whole number of control periods, at most `buffer`
@@ -38,7 +39,7 @@ ESTIMATOR_KEYS = {"model", "description", "process"}
 RATE_KEYS = {"control", "camera"}
 CAMERA_KEYS = {"measures", "latency", "buffer", "sigma", "gate"}
 INITIAL_KEYS = {"sigma"}
-PROCESS_KINDS = {"odometry": {"slip", "sigma"}, "euler": {"sigma"}}
+PROCESS_KINDS = {"odometry": {"slip", "sigma", "surface"}, "euler": {"sigma"}}
 #: bounds on a declaration (resources: the history buffer and the rates)
 MAX_BUFFER_STEPS = 1000
 MAX_RATE = 10000.0
@@ -54,7 +55,7 @@ class EstimatorSpec:
     angles: tuple[str, ...]               # states flagged angle = true
     control_rate: float                   # Hz
     camera_rate: float                    # Hz
-    process_noise: dict                   # odometry: {"slip", "sigma"}; euler: {state: std density}
+    process_noise: dict                   # odometry: {"slip", "sigma", "surface"}; euler: {state: std density}
     measures: tuple[str, ...]
     camera_sigma: dict                    # measured state -> std
     latency: float                        # s
@@ -196,6 +197,10 @@ def load_estimator(name_or_path: str | Path) -> EstimatorSpec:
                  "sigma": _positive(proc.get("sigma"), path, "process.sigma")}
         if noise["slip"] < 0:
             raise ModelError(path, "process.slip", f"must be >= 0, got {noise['slip']}")
+        surface = proc.get("surface", {})
+        if not isinstance(surface, dict):
+            raise ModelError(path, "process.surface", "expected a table: surface name = relative slip std")
+        noise["surface"] = {str(k): _positive(v, path, f"process.surface.{k}") for k, v in surface.items()}
     else:
         noise = _sigmas(proc.get("sigma"), states, path, "process.sigma")
 

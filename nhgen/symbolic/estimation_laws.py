@@ -47,7 +47,8 @@ def _estimator_data(spec) -> dict:
             "camera_every": spec.camera_every, "latency": spec.latency, "latency_steps": spec.latency_steps,
             "buffer_steps": spec.buffer_steps, "measures": list(spec.measures), "gate": spec.gate,
             "gate_threshold": spec.gate_threshold, "initial_sigma": dict(spec.initial_sigma),
-            "states": list(spec.states), "angles": list(spec.angles), "file": spec.path.name}
+            "states": list(spec.states), "angles": list(spec.angles), "file": spec.path.name,
+            "surface_slip": dict(spec.process_noise.get("surface", {})) if spec.process == "odometry" else {}}
 
 
 def ekf_bundle(name: str) -> Bundle:

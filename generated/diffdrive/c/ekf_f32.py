@@ -28,7 +28,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json).
-MANIFEST_SHA256 = "d232b6c99286df890311fae12e0b3a2dbbaf590a1d82eccc6852d5f35d744c26"
+MANIFEST_SHA256 = "04ce1dbb8d8749a9c12e222e166a55d176458a451bdbdb3608db7cae91c1b7fb"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32

@@ -1,0 +1,153 @@
+"""Robot tracking on the EKF estimate (no SymPy): slip, 100 Hz encoders, a delayed 20 Hz camera.
+
+The robot of :class:`nhgen.sim.plants.robot.RobotConfig` (wheel-speed regulators with gain
+mismatch, slip ``s0 + s_turn |omega| + noise``, 1-degree encoders) follows the
+``tracking_demo`` orbit (Section 2.1.4) with the Kanayama law (2.6)-(2.7) fed by one of:
+
+* ``fused``   the EKF ``diffdrive/ekf`` (encoder odometry (2.4) + camera pose, delayed);
+* ``encoder`` the odometry (2.4) alone, as in the thesis;
+* ``camera``  the latest delivered camera frame alone (20 Hz, delayed, noisy).
+
+The camera frame is the true pose plus Gaussian noise at its exposure; it reaches the
+controller ``latency`` later (the estimator file's ``camera.latency``).  Every law and the
+filter are generated code, loaded through :mod:`nhgen.runtime`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import ArgumentError
+from ..runtime import load_bundle
+from ..sim.controllers.reference import Cycle, Ramp, ReferenceGenerator
+from ..sim.loop import run_zoh, wrap_angle
+from ..sim.plants.robot import RobotConfig
+from .filter import DelayedEKF
+
+FEEDBACK = ("fused", "encoder", "camera")
+
+
+def _orbit(spec, high_slip: bool):
+    centre = tuple(spec["orbit.centre"])
+    d = spec.get("ellipse.direction", 1.0)
+    if high_slip:
+        radius, Omega = spec.get("slip.radius", 0.3), spec.get("slip.Omega", 0.5)
+    else:
+        radius, Omega = spec["orbit.radius"], spec["rate.Omega"]
+    return Cycle(a=radius, b=radius, direction=d, centre=centre, Omega=Omega,
+                 k1=spec["gains.k1"], k2=spec["gains.k2"])
+
+
+def simulate_tracking(spec, gains, *, slip="low", feedback="fused", seed=1, duration=None, rate=100.0,
+                      camera_sigma=None, progress=True, label="robot-ekf", dropout=0.0, filter_params=None) -> dict:
+    """One closed-loop run; returns the time series and the filter report."""
+    if feedback not in FEEDBACK:
+        raise ArgumentError("--feedback", f"expected one of {', '.join(FEEDBACK)}, got {feedback!r}")
+    dur = float(duration or spec["scenario.duration"])
+    cfg = RobotConfig.with_slip(slip, seed=seed, dt=1.0 / rate)
+    if camera_sigma is not None:
+        cfg.camera_sigma, cfg.camera_sigma_theta = camera_sigma
+    dt = cfg.dt
+    start = tuple(spec["scenario.start"])
+    ref = ReferenceGenerator(start, _orbit(spec, slip == "high"), Ramp(period=spec.get("ramp.period", 5.0),
+                                                                        floor=spec.get("ramp.floor", 0.01)))
+    kan_b = load_bundle("diffdrive", "kanayama")
+    kan = kan_b.function("kanayama_wheels").impl
+    kan_p = kan_b.param_vector({"kx": gains.kx, "ky": gains.ky, "ktheta": gains.ktheta, "r": cfg.r, "l": cfg.l})
+    odo_b = load_bundle("diffdrive", "odometry")
+    odo = odo_b.function("odometry_update").impl
+    odo_p = odo_b.param_vector({"r": cfg.r, "l": cfg.l})
+    _, _, th_r, _, _ = ref.posture(0.0)
+    th0 = spec.get("scenario.heading", th_r)
+    x0 = np.array([start[0], start[1], th0, 0.0, 0.0, 0.0, 0.0])
+    ekf = DelayedEKF("diffdrive", x0[:3], params={"r": cfg.r, "l": cfg.l, **(filter_params or {})})
+    est = ekf.settings
+    if abs(est["control_rate"] - rate) > 1e-9:
+        raise ArgumentError("--rate", f"the estimator is derived for {est['control_rate']:g} Hz "
+                                      f"(models/estimators/diffdrive.toml rates.control); got {rate:g}")
+    cam_every, lat = int(est["camera_every"]), int(est["latency_steps"])
+    rng = np.random.default_rng(cfg.seed)
+    n = int(round(dur / dt)) + 2
+    slip_noise = rng.normal(0.0, cfg.slip_noise, size=(n, 2))
+    cam_noise = rng.normal(0.0, 1.0, size=(n, 3)) * [cfg.camera_sigma, cfg.camera_sigma, cfg.camera_sigma_theta]
+    drop = rng.random(n) < dropout
+    tick = 2 * math.pi / cfg.counts_per_rev
+    logs = {k: np.full((n, w), np.nan) for k, w in (("est", 3), ("odo", 3), ("cam", 3), ("ref", 5), ("sigma", 3))}
+    st = {"enc": (0.0, 0.0), "odo": x0[:3].copy(), "cam": x0[:3].copy(), "pending": []}
+
+    def plant(tt, x, u):
+        k = min(int(tt / dt + 1e-9), n - 1)
+        wR, wL = x[3], x[4]
+        om = cfg.r_true * (wR - wL) / cfg.l_true
+        sR = cfg.slip0 + cfg.slip_turn * abs(om) + slip_noise[k, 0]
+        sL = cfg.slip0 + cfg.slip_turn * abs(om) + slip_noise[k, 1]
+        vR, vL = cfg.r_true * wR * (1.0 - sR), cfg.r_true * wL * (1.0 - sL)
+        v, w = (vR + vL) / 2.0, (vR - vL) / cfg.l_true          # (2.3) on the ground speeds
+        return np.array([v * math.cos(x[2]), v * math.sin(x[2]), w, (cfg.gain_R * u[0] - wR) / cfg.tau_motor,
+                         (cfg.gain_L * u[1] - wL) / cfg.tau_motor, wR, wL])
+
+    def measure(tt, x):
+        k = int(round(tt / dt))
+        if k % cam_every == 0 and not drop[k]:                  # exposure now, delivery `lat` steps later
+            z = x[:3] + cam_noise[min(k, n - 1)]
+            z[2] = float(wrap_angle(z[2]))
+            st["pending"].append((k + lat, k, z))
+        return np.array([math.floor(x[5] / tick) * tick, math.floor(x[6] / tick) * tick])
+
+    def controller(tt, y, k):
+        inc = (y[0] - st["enc"][0], y[1] - st["enc"][1])
+        st["enc"] = (y[0], y[1])
+        pose, _ = odo(tuple(st["odo"]), inc, odo_p)[:2]
+        st["odo"] = np.array(pose)
+        ekf.predict(inc, tt)
+        while st["pending"] and st["pending"][0][0] <= k:
+            _, exposed, z = st["pending"].pop(0)
+            ekf.camera(z, exposed, tt)
+            st["cam"] = z
+        fb = {"fused": ekf.x, "encoder": st["odo"], "camera": st["cam"]}[feedback]
+        if k > 0:
+            ref.step(tt - dt, dt)
+        _, _, th_r, v_r, w_r = ref.posture(tt)
+        r5 = (ref.p[0], ref.p[1], th_r, v_r, w_r)
+        wheels, status = kan(tuple(float(v) for v in fb), r5, kan_p)
+        logs["est"][k], logs["odo"][k], logs["cam"][k], logs["ref"][k] = ekf.x, st["odo"], st["cam"], r5
+        logs["sigma"][k] = ekf.sigma
+        return np.array(wheels, dtype=float), {}
+
+    res = run_zoh(plant, controller, x0, dur, dt, measure=measure,
+                  actuator=lambda u: np.clip(u, -cfg.w_max, cfg.w_max),
+                  state_names=("x", "y", "theta", "wR", "wL", "phiR", "phiL"), label=label,
+                  progress=progress, method="RK23", rtol=1e-6, atol=1e-8)
+    N = len(res.t)
+    out = {k: v[:N].copy() for k, v in logs.items()}
+    out["t"], out["true"], out["filter"] = res.t, res.x[:, :3], ekf.report()
+    return out
+
+
+def tracking_error(ref, pose):
+    """Robot-frame distance (2.5) of ``pose`` to the reference position, (N,)."""
+    dx, dy = ref[:, 0] - pose[:, 0], ref[:, 1] - pose[:, 1]
+    return np.hypot(dx, dy)
+
+
+def summarise(run) -> dict:
+    t, true, ref = run["t"], run["true"], run["ref"]
+    err_true = tracking_error(ref, true)
+    est_gap = np.hypot(*(run["est"][:, :2] - true[:, :2]).T)
+    head_gap = np.abs(wrap_angle(run["est"][:, 2] - true[:, 2]))
+    return {
+        "true": {"max_error": float(err_true.max()), "rms_error": float(np.sqrt(np.mean(err_true ** 2))),
+                 "final_error": float(err_true[-1])},
+        "belief": {
+            "ekf": {"max_error": float(tracking_error(ref, run["est"]).max()),
+                    "max_position_error_vs_true": float(est_gap.max()),
+                    "rms_position_error_vs_true": float(np.sqrt(np.mean(est_gap ** 2))),
+                    "max_heading_error_vs_true": float(head_gap.max()),
+                    "final_sigma_xy": float(np.hypot(*run["sigma"][-1, :2]))},
+            "encoder": {"max_error": float(tracking_error(ref, run["odo"]).max()),
+                        "max_position_error_vs_true": float(np.hypot(*(run["odo"][:, :2] - true[:, :2]).T).max())},
+            "camera": {"max_error": float(tracking_error(ref, run["cam"]).max())},
+        },
+        "filter": run["filter"],
+    }
