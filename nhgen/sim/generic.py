@@ -8,6 +8,7 @@ and integrates the plant with ``scipy.integrate.solve_ivp``; integral states of
 the law are integrated with it.
 
 Format (``[scenario]`` model, controller, duration (s), rate (Hz);
+``[controller] gains`` overrides of the law's gains by name;
 ``[plant] mismatch`` factors on nominal parameters, or ``[plant] parameters``
 absolute values, each within the model's declared uncertainty;
 ``[initial] state`` and optionally ``integrals = "zero"|"surface"``
@@ -51,7 +52,7 @@ from ..errors import ArgumentError, ModelError, SimulationError
 from ..fileio import atomic_write_bytes, check_writable, write_json
 
 MAX_STEPS = 1_000_000
-_SECTIONS = {"scenario", "plant", "initial", "target", "setpoint", "report"}
+_SECTIONS = {"scenario", "controller", "plant", "initial", "target", "setpoint", "report"}
 
 
 def _num(v, file, key, positive=False):
@@ -93,7 +94,8 @@ def load_scenario(path: str | Path) -> dict:
             "initial": dict((data.get("initial") or {}).get("state") or {}),
             "initial_keys": dict(data.get("initial") or {}),
             "target": dict(data.get("target") or {}), "setpoint": dict(data.get("setpoint") or {}),
-            "report": dict(data.get("report") or {})}
+            "report": dict(data.get("report") or {}),
+            "controller_keys": dict(data.get("controller") or {})}
 
 
 def _vector(names, given: dict, file, key, default=None):
@@ -285,6 +287,17 @@ def prepare(sc: dict) -> dict:
         raise ModelError(file, "initial.integrals", f"expected \"zero\" or \"surface\", got {start!r}")
     if start == "surface" and not n_int:
         raise ModelError(file, "initial.integrals", f"the law {law_name} has no integral states")
+    gains = {}
+    for k, v in sc.get("controller_keys", {}).items():
+        if k != "gains" or not isinstance(v, dict):
+            raise ModelError(file, f"controller.{k}", "unknown key (known: gains, a table)")
+        for g, val in v.items():
+            if law_b.symbols.get(g, {}).get("kind") != "gain" or g not in law_b.param_names:
+                known = [n for n in law_b.param_names if law_b.symbols.get(n, {}).get("kind") == "gain"]
+                raise ModelError(file, f"controller.gains.{g}", f"not a gain of {sc['controller']} "
+                                                                f"(gains: {', '.join(known)})")
+            gains[g] = _num(val, file, f"controller.gains.{g}")
+    law_params = law_b.param_vector(gains)
     snames = next(o["names"] for o in law.outputs if o["name"] == "surfaces")
     rep = dict(sc["report"])
     for k in rep:
@@ -299,7 +312,7 @@ def prepare(sc: dict) -> dict:
         track_tol = _num(rep["tracking_tolerance"], file, "report.tracking_tolerance", positive=True)
     return {"plant_b": plant_b, "law_b": law_b, "rhs": rhs, "law": law, "law_name": law_name, "states": states,
             "angles": angles, "plant_params": pp, "pvec": pvec, "x0": x0, "fixed": fixed, "path": path,
-            "follows": follows, "n_int": n_int, "integrals_start": start, "surfaces": snames, "tol": tol,
+            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "integrals_start": start, "surfaces": snames, "tol": tol,
             "hold": hold, "tracking_tolerance": track_tol, "inputs": plant_b.data["model"]["inputs"]}
 
 
@@ -337,8 +350,8 @@ def run_scenario(sc: dict, progress=True) -> dict:
     I0 = np.zeros(n_int)
     if P["integrals_start"] == "surface":
         st = tuple(x0)
-        I0 = surface_integrals(lambda I: law(**dict(fixed, state=st, integrals=tuple(I)))["surfaces"], law, n_int,
-                               file)
+        I0 = surface_integrals(lambda I: law(**dict(fixed, state=st, integrals=tuple(I),
+                                                    params=P["law_params"]))["surfaces"], law, n_int, file)
 
     dt = 1.0 / sc["rate"]
     nsteps = int(round(sc["duration"] * sc["rate"]))
@@ -352,7 +365,7 @@ def run_scenario(sc: dict, progress=True) -> dict:
             fixed["target"] = tuple(path(t))
             pos = path.position(t)
             E.append(math.hypot(x[P["follows"][0]] - pos[0], x[P["follows"][1]] - pos[1]))
-        call = dict(fixed, state=tuple(x[:len(states)]))
+        call = dict(fixed, state=tuple(x[:len(states)]), params=P["law_params"])
         if n_int:
             call["integrals"] = tuple(x[len(states):])
         out = law(**call)
