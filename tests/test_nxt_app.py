@@ -346,7 +346,7 @@ def test_onboard_heading_wrap_matches_the_simulation(tmp_path):
     wrap = re.search(r"static float nh_wrap_pi\(float a\)\n\{.*?\n\}\n", src, re.S).group(0)
     vals = [0.0, 1.0, -1.0, 3.0, -3.0, 3.2, -3.2, 6.0, -6.0, 6.3, -6.3, 10.0, -10.0, 20.0, -25.0, 100.0]
     c = tmp_path / "w.c"
-    c.write_text("#include <stdio.h>\n#define NH_PI_F 0x1.921fb6p+1F\n" + fin + wrap +
+    c.write_text("#include <stdio.h>\n#include <string.h>\n#define NH_PI_F 0x1.921fb6p+1F\n" + fin + wrap +
                  "int main(void) { static const float v[] = {" + ", ".join(f"{x!r}F" for x in vals) + "};\n"
                  "unsigned i; for (i = 0; i < sizeof v / sizeof v[0]; i++) printf(\"%.9g\\n\", (double)nh_wrap_pi(v[i]));"
                  " return 0; }\n")

@@ -356,3 +356,28 @@ def test_a_stack_without_margin_fails_the_deploy(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip()
     assert code == 2 and "task Background" in err and "below the 25% margin" in err and "\n" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_nxt_crc_equals_the_host_crc(tmp_path):
+    """The NXT's nibble-table CRC-16/CCITT-FALSE (nh_proto.c), built for the host, against the
+    host's bitwise one (nhgen.nxt.protocol.crc16) and the standard check value."""
+    import random
+    from nhgen.nxt import protocol as P
+    from nhgen.nxt.app import NXT_TEMPLATES
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.fail("no host C compiler")
+    rng = random.Random(7)
+    cases = [b"123456789", b"", b"\x00", b"\xff" * 126] + [bytes(rng.randrange(256) for _ in range(rng.randrange(130)))
+                                                          for _ in range(200)]
+    main_c = tmp_path / "crc.c"
+    main_c.write_text('#include <stdio.h>\n#include "nh_proto.h"\nint main(void) { static unsigned char b[256]; '
+                      'unsigned int n, i, v; while (scanf("%u", &n) == 1) { for (i = 0; i < n; i++) { '
+                      'scanf("%u", &v); b[i] = (unsigned char)v; } printf("%u\\n", nh_crc16(b, n)); } return 0; }\n')
+    exe = tmp_path / "crc"
+    subprocess.run([cc, "-std=gnu99", "-O2", "-Wall", "-Werror", "-I", str(NXT_TEMPLATES), str(main_c),
+                    str(NXT_TEMPLATES / "nh_proto.c"), "-o", str(exe)], check=True)
+    stdin = "".join(f"{len(c)} " + " ".join(map(str, c)) + "\n" for c in cases)
+    got = [int(x) for x in subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, check=True).stdout.split()]
+    assert got == [P.crc16(c) for c in cases]
+    assert got[0] == 0x29B1

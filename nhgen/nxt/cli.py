@@ -22,6 +22,10 @@ def _deploy_nxt(args) -> int:
         for mode, c in t["cycles"].items():
             print(f"  mode {mode:10s} {t['instructions'][mode]['max']:7d} instructions {c['max']:7d} cycles "
                   f"{c['time_us']:8.1f} us = {c['utilisation']:6.2%} of {res.app.period_ms} ms")
+        c = t["comm_task"]
+        print(f"  Comm task: {c['worst_cycles']} cycles at most ({c['step_cycles']} for a step with telemetry + "
+              f"{c['packets']} x {c['packet_cycles']} per frame) = {c['time_us']:.1f} us = {c['utilisation']:.2%} of "
+              f"{res.app.comm_period_ms} ms")
     else:
         print("control step timing not measured (needs arm-none-eabi-gcc, unicorn, pyelftools)")
     if res.stacks:

@@ -88,5 +88,45 @@ def count_control_step(elf_path: Path, manifest: dict, steps: int = 20, code_in_
     return out
 
 
+@dataclass
+class CommCount:
+    """The communication task: one ``nh_app_comm_step`` that sends telemetry, and one
+    ``nh_app_handle_packet`` per frame (the worst over every message type the host sends);
+    the task's worst case reads ``packets`` frames in one step."""
+    step_cycles: int
+    packet_cycles: int
+    packets: int = 8
+
+    @property
+    def worst_cycles(self) -> int:
+        return self.step_cycles + self.packets * self.packet_cycles
+
+
+def count_comm_step(elf_path: Path, manifest: dict) -> CommCount:
+    """ARM7TDMI cycles of the communication task's work (see :class:`CommCount`)."""
+    uc = UnicornCaller(Path(elf_path), memory_map(Path(elf_path), False))
+    for need in ("nh_app_init", "nh_app_handle_packet", "nh_app_comm_step"):
+        if need not in uc.symbols:
+            raise ToolError(f"{elf_path}: symbol {need} missing")
+    scratch = uc.DATA
+    uc.call_args("nh_app_init", 0)
+    now, seq, packet = 0, 0, 0
+    msgs = [(P.HELLO, b""), (P.HEARTBEAT, b""), (P.STOP, b"")]
+    msgs += [(P.COMMAND, P.command_body(m["id"], [0.3 + 0.1 * i for i in range(len(m["sets"]))]))
+             for m in manifest["modes"]]
+    if manifest["params"]:
+        n = min(len(manifest["params"]), (P.MAX_TO_NXT - 9) // 5)
+        msgs.append((P.PARAM_SET, P.param_body([(p["index"], float(p["default"])) for p in manifest["params"][:n]])))
+    for mtype, body in msgs:
+        seq += 1
+        now += 5
+        pkt = P.encode_payload(mtype, 0 if mtype == P.HELLO else seq, body)
+        uc.write(scratch, pkt)
+        packet = max(packet, uc.call_args("nh_app_handle_packet", scratch, len(pkt), now).cycles)
+    # a step that sends telemetry (the HELLO above requested it); the replay stubs read no bytes
+    step = uc.call_args("nh_app_comm_step", now + manifest.get("telemetry_period_ms", 50)).cycles
+    return CommCount(step, packet)
+
+
 def step_time_s(cycles: float, timing: dict) -> float:
     return cycles / timing["cpu_hz"]

@@ -73,6 +73,7 @@ def measure_timing(app: App, files: dict[str, str]) -> dict | None:
             (d / name).write_text(text)
         elf = build.build_replay_arm(d, Path(tmp) / "replay.elf")
         counts = cycles.count_control_step(elf, app.manifest(), code_in_flash=app.timing["code_in_flash"])
+        comm = cycles.count_comm_step(elf, app.manifest())
     worst = max(counts, key=lambda c: c.cycles_max)
     t = cycles.step_time_s(worst.cycles_max, app.timing)
     period = app.period_ms / 1000.0
@@ -84,6 +85,11 @@ def measure_timing(app: App, files: dict[str, str]) -> dict | None:
                             "utilisation": round(cycles.step_time_s(c.cycles_max, app.timing) / period, 4)}
                    for c in counts},
         "stack_bytes": {c.mode: c.stack_max for c in counts},
+        "comm_task": {"step_cycles": comm.step_cycles, "packet_cycles": comm.packet_cycles, "packets": comm.packets,
+                      "worst_cycles": comm.worst_cycles,
+                      "time_us": round(cycles.step_time_s(comm.worst_cycles, app.timing) * 1e6, 1),
+                      "utilisation": round(cycles.step_time_s(comm.worst_cycles, app.timing)
+                                           / (app.comm_period_ms / 1000.0), 4)},
         "worst_mode": worst.mode,
         "worst_instructions": worst.max,
         "worst_cycles": worst.cycles_max,
