@@ -281,6 +281,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore")
     exps = EXPERIMENTS if args.only is None else (_EXP_NAMES[args.only],)
+    if not args.no_dompc and not args.nxt:
+        try:
+            import do_mpc  # noqa: F401
+        except ImportError:
+            print("bench_mpc: error: do-mpc is not installed (.venv/bin/pip install 'do-mpc>=5.1,<6'), "
+                  "or pass --no-dompc", file=sys.stderr)
+            return 2
     if args.nxt:
         for row in nxt_estimate():
             print(json.dumps(row), flush=True)
