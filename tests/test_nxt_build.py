@@ -381,3 +381,43 @@ def test_nxt_crc_equals_the_host_crc(tmp_path):
     got = [int(x) for x in subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, check=True).stdout.split()]
     assert got == [P.crc16(c) for c in cases]
     assert got[0] == 0x29B1
+
+
+def test_a_toolchain_too_old_for_the_flags_is_named(tmp_path, monkeypatch, capsys, stand_in_tree):
+    """An arm-none-eabi-gcc that rejects -fcallgraph-info (gcc 9 and older) stops the deploy
+    before anything is written."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    fake = bindir / "arm-none-eabi-gcc"
+    fake.write_text("#!/bin/sh\nif [ \"$1\" = -dumpversion ]; then echo 9.2.1; exit 0; fi\n"
+                    "echo \"arm-none-eabi-gcc: error: unrecognized command-line option '-fcallgraph-info=su'\" >&2\n"
+                    "exit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bindir}{os.pathsep}{os.environ['PATH']}")
+    out = tmp_path / "o"
+    code = main(["deploy", "nxt", "--app", str(FIX_APPS / "robot.toml"), "--generated", str(FIX_GEN), "--out", str(out),
+                 "--nxtosek", str(stand_in_tree)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "arm-none-eabi-gcc 9.2.1 is too old" in err and "-fcallgraph-info" in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_upload_without_a_brick_is_a_clear_message(tmp_path, monkeypatch):
+    import sys
+    import types
+    from nhgen.errors import NhgenError
+    from nhgen.nxt.deploy import upload_rxe
+
+    class BrickNotFoundError(Exception):
+        pass
+
+    def find():
+        raise BrickNotFoundError()
+
+    locator = types.SimpleNamespace(find=find, BrickNotFoundError=BrickNotFoundError)
+    monkeypatch.setitem(sys.modules, "nxt", types.SimpleNamespace(locator=locator))
+    monkeypatch.setitem(sys.modules, "nxt.locator", locator)
+    rxe = tmp_path / "robot.rxe"
+    rxe.write_bytes(b"\0" * 16)
+    with pytest.raises(NhgenError, match="no NXT brick found over USB or Bluetooth"):
+        upload_rxe(rxe)

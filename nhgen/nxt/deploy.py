@@ -217,6 +217,12 @@ def deploy_nxt(app_name: str, out: str | Path, *, dry_run: bool = False, upload:
             f"{timing['worst_instructions']} instructions, {timing['worst_cycles']} ARM7TDMI cycles "
             f"(mode {timing['worst_mode']}) = {timing['step_time_us']:.0f} us at {timing['cpu_hz'] / 1e6:g} MHz, "
             f"over the {timing['budget_us']:.0f} us budget ({app.timing['max_utilisation']:.0%} of the period)")
+    if timing is not None and timing["comm_task"]["utilisation"] > app.timing["max_utilisation"]:
+        c = timing["comm_task"]
+        raise ArgumentError(
+            "app.comm_period_ms", f"{app.comm_period_ms} ms is too short for app {app.name}'s communication task: "
+            f"up to {c['worst_cycles']} ARM7TDMI cycles ({c['packets']} frames and a telemetry send) = "
+            f"{c['time_us']:.0f} us, over {app.timing['max_utilisation']:.0%} of the period")
     stacks, stack_note = prove_stacks(app, files) if check_timing else ([], "not checked")
     res = DeployResult(app=app, out=out, files=sorted(files), timing=timing, stacks=stacks, stack_note=stack_note)
 
