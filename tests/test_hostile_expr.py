@@ -72,7 +72,14 @@ def assert_clean(text):
         assert abs(a) <= E.MAX_MAGNITUDE, (text, a)
     for p in r.atoms(sp.Pow):
         assert not (p.exp.is_Number and abs(p.exp) > E.MAX_EXPONENT), (text, p)
+    # independent of the parser's own measure: SymPy's traversal of the tree as written out
+    assert sum(1 for _ in sp.preorder_traversal(r)) <= E.MAX_TREE_NODES
+    assert _height(r) <= E.MAX_TREE_HEIGHT
     return r
+
+
+def _height(e):
+    return 1 + max((_height(a) for a in e.args), default=0)
 
 
 # --------------------------------------------------------------------------- grammar
@@ -168,6 +175,9 @@ def test_arbitrary_text_ends_cleanly(text):
     ("asin(2)*x", "complex constant"),
     ("\ufb01 + x", "NFKC"),
     ("1/(x - x)", "not finite"),
+    ("(theta + x + y + m)**64", "expand to more than 10000 terms"),
+    ("(x + sin(x) + cos(x) + tan(x) + exp(x) + y)**10*(m + theta + sqrt(m) + log(m))**10",
+     "expand to more than 10000 terms"),                     # 3003 * 286 terms
 ])
 def test_listed_hostile_expressions(text, words):
     r = assert_clean(text)
@@ -185,5 +195,7 @@ def test_limits_accept_what_they_declare():
     n_terms = (E.MAX_TOKENS + 1) // 2                         # a + a + ... with n terms: 2n - 1 tokens
     assert assert_clean("+".join(["x"] * n_terms)) == n_terms * x
     assert isinstance(assert_clean("+".join(["x"] * (n_terms + 1))), ModelError)
+    assert assert_clean("(x + y)**64") == (x + y) ** 64                 # 65 terms
+    assert assert_clean("(x + 1)**64*(x + 2)**64") == (x + 1) ** 64 * (x + 2) ** 64   # 129 terms in x
     depth_ok = "-(" * (E.MAX_DEPTH // 2 - 1) + "x" + ")" * (E.MAX_DEPTH // 2 - 1)
     assert assert_clean(depth_ok) == (x if (E.MAX_DEPTH // 2 - 1) % 2 == 0 else -x)

@@ -98,6 +98,20 @@ CASES = [
      "equations.theta", "function calls nested deeper than 8"),
     ("simplify-folded-power", _replace(DIFF, 'theta = "omega"', 'theta = "omega + ((theta + x + y + r)**64)**64"'),
      "equations.theta", "exponent 4096 is too large"),
+    ("simplify-power-of-sum", _replace(DIFF, 'theta = "omega"', 'theta = "omega + (theta + x + y + r)**64"'),
+     "equations.theta", "expand to more than 10000 terms"),
+    ("definitions-doubling", _replace(DIFF, 'v     = "r*(wR + wL)/2"', 'v     = "r*(wR + wL)/2"\nd0 = "x + 1"\n'
+                                      + "".join(f'd{i + 1} = "d{i}*(d{i} + 1)"\n' for i in range(40))),
+     "definitions.d13", "more than 20000 nodes"),
+    ("definitions-nested-sin", _replace(DIFF, 'v     = "r*(wR + wL)/2"', 'v     = "r*(wR + wL)/2"\ns0 = "x"\n'
+                                        + "".join(f's{i + 1} = "sin(s{i})"\n' for i in range(60))),
+     "definitions.s9", "function calls nested deeper than 8 once its definitions are substituted"),
+    ("definitions-numeric-doubling", _replace(DIFF, 'v     = "r*(wR + wL)/2"', 'v     = "r*(wR + wL)/2"\nc0 = "sin(1)"\n'
+                                              + "".join(f'c{i + 1} = "sin(c{i}) + cos(c{i})"\n' for i in range(30))),
+     "definitions.c8", "function calls nested deeper than 8"),
+    ("definitions-deep-fraction", _replace(DIFF, 'v     = "r*(wR + wL)/2"', 'v     = "r*(wR + wL)/2"\nh0 = "x"\n'
+                                           + "".join(f'h{i + 1} = "1/(1 + h{i})"\n' for i in range(60))),
+     "definitions.h32", "nested deeper than 64 levels"),
     # (6) a zero or complex abbreviation value
     ("abbreviation-division-by-zero", _replace(USV, 'abbreviations = { dr = "d2/m22", mr = "m11/m22" }',
                                                'abbreviations = { dr = "d2/(m22 - 2.4)", mr = "m11/m22" }'),

@@ -53,6 +53,15 @@ MAX_CALL_DEPTH = 8
 MAX_LITERAL = 40
 #: magnitude of any numeric literal or constant subexpression (float32 overflows at 3.4e38)
 MAX_MAGNITUDE = 1e30
+#: height of the SymPy tree once the definitions it names are substituted (SymPy spells
+#: ``a - b`` and ``a/b`` with one more level than the syntax tree)
+MAX_TREE_HEIGHT = 2 * MAX_DEPTH
+#: nodes of the SymPy tree once the definitions it names are substituted, counted as a tree
+#: (a definition used twice counts twice); ``d2 = "d1*(d1 + 1)"`` repeated doubles it
+MAX_TREE_NODES = 20_000
+#: terms the expression would have if fully expanded, an upper bound from its powers and
+#: products of sums: ``(a + b + c + d)**64`` has 47,905 and makes every derivation crawl
+MAX_EXPANDED_TERMS = 10_000
 
 _BINOPS = {
     ast.Add: lambda a, b: a + b,
@@ -163,6 +172,81 @@ def _check_constant(value: sp.Expr, file, key, shown: str) -> None:
         raise ModelError(file, key, f"constant larger in magnitude than {MAX_MAGNITUDE:g} in {shown}")
 
 
+def _post_order(expr):
+    """Distinct subexpressions of ``expr``, children before parents, without recursion.
+
+    SymPy shares equal subtrees, so this visits each once even when the tree, written
+    out, is exponentially larger."""
+    seen, order, stack = set(), [], [(expr, False)]
+    while stack:
+        e, ready = stack.pop()
+        if ready:
+            order.append(e)
+            continue
+        if e in seen:
+            continue
+        seen.add(e)
+        stack.append((e, True))
+        stack.extend((a, False) for a in e.args if a not in seen)
+    return order
+
+
+def _sizes(expr) -> tuple[int, int, int, int]:
+    """(tree nodes, upper bound on the terms of the full expansion, tree height, depth of
+    nested function calls) of the SymPy tree, definitions substituted; the first two capped.
+
+    The term bound is the smaller of two: sums add and products multiply the bounds of
+    their parts, a power ``b**n`` has at most C(n + k - 1, k - 1) terms for ``k`` terms of
+    ``b``; and a polynomial of degree ``d`` in ``v`` generators (symbols, and function
+    calls or other powers taken whole) has at most C(d + v, v) monomials."""
+    nodes, terms, degree, gens, height, calls = {}, {}, {}, {}, {}, {}
+    cap_n, cap_t = MAX_TREE_NODES + 1, MAX_EXPANDED_TERMS + 1
+    for e in _post_order(expr):
+        nodes[e] = min(cap_n, 1 + sum(nodes[a] for a in e.args))
+        height[e] = 1 + max((height[a] for a in e.args), default=0)
+        calls[e] = isinstance(e, sp.Function) + max((calls[a] for a in e.args), default=0)
+        if e.is_Symbol:
+            t, d, g = 1, 1, frozenset([e])
+        elif e.is_number:
+            t, d, g = 1, 0, frozenset()
+        elif e.is_Add:
+            t = sum(terms[a] for a in e.args)
+            d = max(degree[a] for a in e.args)
+            g = frozenset().union(*(gens[a] for a in e.args))
+        elif e.is_Mul:
+            t = 1
+            for a in e.args:
+                t = min(cap_t, t * terms[a])
+            d = sum(degree[a] for a in e.args)
+            g = frozenset().union(*(gens[a] for a in e.args))
+        elif e.is_Pow and e.exp.is_Integer and e.exp > 0:
+            k, n = terms[e.base], int(e.exp)            # monomials of degree n in k terms
+            t = math.comb(n + k - 1, k - 1) if k < cap_t else cap_t
+            d, g = n * degree[e.base], gens[e.base]
+        else:                                           # sin(x), sqrt(x), 1/x: one generator
+            t, d, g = 1, 1, frozenset([e])
+        d = min(d, cap_t)
+        terms[e] = min(cap_t, t, math.comb(d + len(g), len(g)) if len(g) < 64 else cap_t)
+        degree[e], gens[e] = d, g
+    return nodes[expr], terms[expr], height[expr], calls[expr]
+
+
+def _check_size(expr, file, key, shown: str) -> None:
+    nodes, terms, height, calls = _sizes(expr)
+    if calls > MAX_CALL_DEPTH:
+        raise ModelError(file, key, f"function calls nested deeper than {MAX_CALL_DEPTH} once its definitions "
+                                    f"are substituted, in {shown}")
+    if height > MAX_TREE_HEIGHT:
+        raise ModelError(file, key, f"expression nested deeper than {MAX_TREE_HEIGHT} levels once its definitions "
+                                    f"are substituted, in {shown}")
+    if nodes > MAX_TREE_NODES:
+        raise ModelError(file, key, f"expression has more than {MAX_TREE_NODES} nodes once its definitions "
+                                    f"are substituted, in {shown}")
+    if terms > MAX_EXPANDED_TERMS:
+        raise ModelError(file, key, f"expression would expand to more than {MAX_EXPANDED_TERMS} terms "
+                                    f"(a power or product of sums), in {shown}")
+
+
 def _check_exponent(exponent: sp.Expr, file, key, shown: str) -> None:
     if exponent.is_Number and abs(exponent) > MAX_EXPONENT:
         raise ModelError(file, key, f"exponent {exponent} is too large (at most {MAX_EXPONENT}) in {shown}")
@@ -250,12 +334,15 @@ def parse_expr(text, names: Mapping[str, sp.Expr], file, key: str) -> sp.Expr:
         expr = build(tree)
     except (ArithmeticError, RecursionError, MemoryError) as exc:
         raise ModelError(file, key, f"expression cannot be built ({type(exc).__name__}) in {shown}") from None
-    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+    # Each distinct subexpression once: a definition used twice is not walked twice.
+    parts = _post_order(expr)
+    if any(e in (sp.zoo, sp.oo, -sp.oo, sp.nan) for e in parts):
         raise ModelError(file, key, f"expression is not finite (division by zero?): {shown}")
-    for p in expr.atoms(sp.Pow):
-        _check_exponent(p.exp, file, key, shown)
-    for c in expr.atoms(sp.Number):          # coefficients SymPy folded, e.g. (3*x)**64 = 3**64*x**64
-        if abs(c) > MAX_MAGNITUDE:
+    for e in parts:
+        if e.is_Pow:
+            _check_exponent(e.exp, file, key, shown)
+        elif e.is_Number and abs(e) > MAX_MAGNITUDE:   # coefficients SymPy folded: (3*x)**64 = 3**64*x**64
             raise ModelError(file, key, f"constant larger in magnitude than {MAX_MAGNITUDE:g} "
                                         f"(after folding) in {shown}")
+    _check_size(expr, file, key, shown)
     return expr
