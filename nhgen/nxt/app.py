@@ -131,10 +131,6 @@ class App:
         return dict(next(p for p in self.params if p["var"] == var)["fields"])[f]
 
     @property
-    def mode_ids(self) -> dict[str, int]:
-        return {m["name"]: m["id"] for m in self.modes}
-
-    @property
     def max_sets(self) -> int:
         return max([len(m["sets"]) for m in self.modes] + [1])
 
@@ -598,8 +594,6 @@ _DOUBLE_PATTERNS = [
 _DYNAMIC = re.compile(r"\b(malloc|calloc|realloc|free|alloca|new)\s*\(")
 _COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
 _STRING = re.compile(r'"(?:\\.|[^"\\])*"')
-#: libm functions whose newlib and glibc results may differ by an ulp
-INEXACT_LIBM = re.compile(r"\b(sinf|cosf|tanf|atan2f|atanf|asinf|acosf|expf|logf|powf|sinhf|coshf|tanhf)\s*\(")
 
 
 def scan_controller_c(name: str, text: str) -> None:
@@ -737,10 +731,3 @@ def render_app(app: App, generated: Path | None = None) -> dict[str, str]:
 
     files["nhgen_app.json"] = json.dumps(app.manifest(), indent=2, sort_keys=True) + "\n"
     return files
-
-
-def controller_uses_inexact_libm(files: dict[str, str]) -> bool:
-    """True if the controller calls libm functions whose results differ between
-    newlib and glibc (then host and ARM builds agree only to about an ulp)."""
-    return any(INEXACT_LIBM.search(_COMMENT.sub(" ", t)) for n, t in files.items()
-               if n.endswith((".c", ".h")) and not n.startswith(("nh_app", "nh_proto")))
