@@ -59,6 +59,11 @@ def check_out_dir(out: Path) -> None:
         probe = probe.parent
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ArgumentError("--out", f"directory {probe} is not writable")
+    try:    # access() says yes to root everywhere, also in /proc: try it (the probe file vanishes)
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as exc:
+        raise ArgumentError("--out", f"directory {probe} is not writable ({exc.strerror or exc})") from None
 
 
 def measure_timing(app: App, files: dict[str, str]) -> dict | None:
