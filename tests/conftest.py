@@ -7,6 +7,7 @@ or use the ``tool`` fixture: ``def test_x(tool): tool("qemu-arm")``.
 """
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 import shutil
@@ -45,3 +46,30 @@ def toy_root(tmp_path_factory):
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(text)
     return root
+
+
+@functools.lru_cache(maxsize=None)
+def derived(model: str, bundle: str):
+    """The derived Bundle of ``model/bundle``, derived once per test session (never at import)."""
+    from nhgen.laws import registry
+
+    return registry()[model][bundle]()
+
+
+def registered_bundles() -> list[tuple[str, str]]:
+    """(model, bundle) of every registered law; lists the registry without deriving anything."""
+    from nhgen.laws import registry
+
+    return [(m, b) for m, bs in registry().items() for b in bs]
+
+
+def guarded_bundles() -> list[tuple[str, str]]:
+    """The registered bundles with a guarded denominator, read from their manifests (no derivation)."""
+    from nhgen import runtime
+
+    out = []
+    for m, b in registered_bundles():
+        _, man = runtime.read_manifest(m, b)
+        if any(f["guards"] for f in man["functions"]):
+            out.append((m, b))
+    return out

@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-from conftest import require_tool
+from conftest import derived, require_tool
 from nhgen.codegen.sample import sample_bundle
 from nhgen.toolchain import elf, gcc, qemu
 from nhgen.toolchain import unicorn
@@ -45,8 +45,8 @@ def registered_arm(tmp_path_factory):
     work = tmp_path_factory.mktemp("arm_registered")
     out = {}
     for model, bundles in registry().items():
-        for name, fn in bundles.items():
-            b = fn()
+        for name in bundles:
+            b = derived(model, name)
             out[(model, name)] = (b, build_c(b, GENERATED_DIR, work / f"{model}_{name}", "arm"))
     return out
 

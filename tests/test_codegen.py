@@ -8,7 +8,7 @@ import sys
 import pytest
 import sympy as sp
 
-from conftest import require_tool
+from conftest import derived, require_tool
 from nhgen.codegen.render import common_files, render_bundle
 from nhgen.codegen.sample import sample_bundle
 from nhgen.spec.ir import Argument, Bundle, FunctionSpec, Output
@@ -129,7 +129,7 @@ def test_model_amalgamation_one_source_per_model(tmp_path):
         files = model_files(model, list(bundles))
         for rel, text in files.items():
             assert (GENERATED_DIR / rel).read_text() == text, f"generated/{rel} stale: run nhgen derive {model}"
-        fns = [n for fn in bundles.values() for n in c_names(fn())["functions"].values()]
+        fns = [n for b in bundles for n in c_names(derived(model, b))["functions"].values()]
         main = tmp_path / f"main_{model}.c"
         main.write_text(f'#include "{model}.h"\n#include <stddef.h>\n'
                         "int main(void) {\n    void *fns[] = {" + ", ".join(f"(void *){n}" for n in fns)

@@ -121,23 +121,6 @@ def test_pfl_power_form_keeps_the_power_law_sway_drag():
     assert sp.simplify(f.zdot[2] - (-z2 * z5 + z4)) == 0
 
 
-def test_setpoint_power_s4_carries_the_drag_residual():
-    """On the power form s4 = s3dot = -mr z5 s2 + dr (z4 - spow(z4, a2)) ((3.24) plus the drag residual)."""
-    from nhgen.spec.functions import spow
-    ctl, L = setpoint_law("usv_setpoint_power")
-    z1, z2, z3, z4, z5, z6 = ctl.states
-    dr, mr = (next(a for a in ctl.abbreviations if str(a) == n) for n in ("dr", "mr"))
-    a2 = ctl.model.parameters["a2"].symbol
-    expected = -mr * z5 * ctl.surfaces["s2"] + dr * (z4 - spow(z4, a2))
-    assert sp.simplify(L.surfaces["s4"] - expected) == 0
-
-
-# Table 3.2 nominal values and uncertainties, typed from the thesis (not read from the model file)
-_TABLE_3_2 = {"m11": (1.96, 0.019), "m22": (2.40, 0.12), "m33": (0.0430, 0.0068),
-              "d1": (2.44, 0.023), "d2": (13.0, 0.30), "d3": (0.0564, 0.00085)}
-_EXPONENTS = {"a1": 1.51, "a2": 1.75, "a3": 1.59}
-
-
 def _independent_s2dot():
     """s2dot of (3.44) along the model (3.1)-(3.8), written out here from the thesis equations and
     differentiated directly (not through nhgen.symbolic.smc): a function of (state, f, T, target jet, p)."""

@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+
+from nhgen import project
 import sympy as sp
 from scipy.integrate import solve_ivp
 
@@ -155,7 +157,7 @@ def test_derivatives_match_finite_differences_along_trajectory(bundle, prefix, s
     ("period", "period = 0", "must be positive"),
 ])
 def test_bad_trajectory_files(tmp_path, key, text, msg):
-    src = (T.TRAJECTORIES_DIR / "coordination.toml").read_text()
+    src = (project.current().trajectories / "coordination.toml").read_text()
     lines = [text if ln.split("=")[0].strip() == key else ln for ln in src.splitlines()]
     p = tmp_path / "bad.toml"
     p.write_text("\n".join(lines) + "\n")
@@ -166,7 +168,7 @@ def test_bad_trajectory_files(tmp_path, key, text, msg):
 
 def test_bad_trajectory_unknown_key_and_cli_exit(tmp_path, capsys):
     p = tmp_path / "bad.toml"
-    p.write_text((T.TRAJECTORIES_DIR / "avoidance.toml").read_text() + "\n[rate]\nOmegaa = 1\n")
+    p.write_text((project.current().trajectories / "avoidance.toml").read_text() + "\n[rate]\nOmegaa = 1\n")
     with pytest.raises(ModelError, match="unknown key"):
         T.load_trajectory(p)
     assert main(["simulate", "robot-avoid", "--trajectory", str(p), "--quiet"]) == 2

@@ -6,9 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from conftest import require_tool
-from nhgen import GENERATED_DIR
-from nhgen.codegen import load_casadi, load_mirror, load_numpy
+from conftest import derived, guarded_bundles, registered_bundles, require_tool
+from nhgen import project
+
+GENERATED_DIR = project.current().generated
+from nhgen.runtime import load_casadi, load_mirror, load_numpy
 from nhgen.codegen.render import render_bundle
 from nhgen.codegen.sample import sample_bundle
 from nhgen.verify.compare import eval_batch, eval_casadi, eval_scalar, format_report, run_c, build_c, verify_bundle
@@ -80,8 +82,8 @@ def test_guard_value_at_zero_is_plus_eps(toy_root):
     # u1 = -k spow(s, gamma) - lambda cos^3(theta) v / guard(v): with v = 0 the second term is 0
     # whatever the guard returns, so probe through a bundle whose output is 1/guard(d)
     import sympy as sp
-    from nhgen.codegen.spec import Argument, Bundle, FunctionSpec, Output
-    from nhgen.symbolic.functions import guard
+    from nhgen.spec.ir import Argument, Bundle, FunctionSpec, Output
+    from nhgen.spec.functions import guard
 
     d = sp.Symbol("d")
     spec = FunctionSpec("inv", (Argument("a", (d,)),), (Output("y", (1 / guard(d, sp.Float(0.25)),)),))
@@ -94,19 +96,11 @@ def test_guard_value_at_zero_is_plus_eps(toy_root):
     assert mod.STATUS_SINGULAR == 1
 
 
-def _registered():
-    from nhgen.laws import registry
-
-    return [(m, b) for m, bs in registry().items() for b in bs]
-
-
-@pytest.mark.parametrize("model,bundle", _registered())
+@pytest.mark.parametrize("model,bundle", registered_bundles())
 def test_registered_laws_verify(model, bundle):
     """Every registered law, every double backend and the host C, at 1000 random points."""
-    from nhgen.laws import registry
-
     require_tool("gcc")
-    b = registry()[model][bundle]()
+    b = derived(model, bundle)
     rep = verify_bundle(b, points=1000, arm=False)
     lines = format_report(b, rep, 1000)
     bad = [line for line in lines if not line.startswith("ok")]
@@ -123,20 +117,7 @@ def test_registered_laws_verify(model, bundle):
     assert not bad, "\n".join(bad)
 
 
-def _guarded_bundles():
-    from nhgen.laws import registry
-    from nhgen.symbolic.functions import guards_in
-
-    out = []
-    for m, bs in registry().items():
-        for name, fn in bs.items():
-            b = fn()
-            if any(guards_in(e) for f in b.functions for o in f.outputs for e in o.exprs):
-                out.append((m, name))
-    return out
-
-
-@pytest.mark.parametrize("model,bundle", _guarded_bundles())
+@pytest.mark.parametrize("model,bundle", guarded_bundles())
 def test_registered_laws_on_their_singular_set(model, bundle, tmp_path):
     """Points exactly on d = 0 for every guard (brentq along random lines, or least squares
     for a norm; rounded to float32).  Every backend gives the same status, SINGULAR (or
@@ -147,12 +128,11 @@ def test_registered_laws_on_their_singular_set(model, bundle, tmp_path):
     by that value plus the output's range over regular points.  The float backends are not
     accurate there in general: a numerator that also vanishes on the singular set is divided
     by eps (docs/codegen.md, "Singular-set points")."""
-    from nhgen.laws import registry
     from nhgen.verify.compare import (build_shared, reference_with_guard, run_ctypes, sample,
                                       singular_set_points)
 
     require_tool("gcc")
-    b = registry()[model][bundle]()
+    b = derived(model, bundle)
     scal = load_numpy(model, bundle)
     bat = load_numpy(model, bundle, batch=True)
     cas = load_casadi(model, bundle)
@@ -201,10 +181,10 @@ def test_verify_cli_reports_arm_instructions_and_fails_on_unaligned(capsys, monk
     """``nhgen verify`` runs every function under Unicorn (TI925T): one line per function with
     the instructions per call; an unaligned access makes the run fail (exit 1)."""
     from nhgen.laws import registry
-    from nhgen.verify import arm
+    from nhgen.toolchain import gcc, qemu, unicorn
     from nhgen.verify.compare import verify_cli
 
-    for t in ("gcc", arm.ARM_CC, arm.QEMU, "py:unicorn", "py:elftools"):
+    for t in ("gcc", gcc.ARM_CC, qemu.QEMU, "py:unicorn", "py:elftools"):
         require_tool(t)
     assert verify_cli(["diffdrive"], points=20) == 0
     out = capsys.readouterr().out.splitlines()
@@ -214,9 +194,9 @@ def test_verify_cli_reports_arm_instructions_and_fails_on_unaligned(capsys, monk
             assert len(line) == 1 and line[0].startswith("ok") and "instructions/call min" in line[0], out
 
     def unaligned(self, name, *a, **k):
-        raise arm.UnalignedAccess(f"{name}: unaligned 4-byte access at 0x70000002")
+        raise unicorn.UnalignedAccess(f"{name}: unaligned 4-byte access at 0x70000002")
 
-    monkeypatch.setattr(arm.UnicornCaller, "call", unaligned)
+    monkeypatch.setattr(unicorn.UnicornCaller, "call", unaligned)
     assert verify_cli(["diffdrive"], points=20) == 1
     out = capsys.readouterr().out.splitlines()
     fails = [ln for ln in out if ln.startswith("FAIL")]

@@ -41,11 +41,11 @@ VERBS = {
 #: scenario -> the module whose ``register_scenarios(subparsers)`` defines it.
 SCENARIOS = {
     "scenario": "nhgen.sim.generic",
-    "usv-setpoint": "nhgen.sim.usv_scenarios",
-    "usv-track": "nhgen.sim.usv_scenarios",
-    "robot-track": "nhgen.sim.robot_scenarios",
-    "robot-coordinate": "nhgen.sim.robot_scenarios",
-    "robot-avoid": "nhgen.sim.robot_scenarios",
+    "usv-setpoint": "nhgen.sim.scenarios.usv",
+    "usv-track": "nhgen.sim.scenarios.usv",
+    "robot-track": "nhgen.sim.scenarios.robot",
+    "robot-coordinate": "nhgen.sim.scenarios.robot",
+    "robot-avoid": "nhgen.sim.scenarios.robot",
     "usv-mpc": "nhgen.mpc.cli",
     "usv-mpc-compare": "nhgen.mpc.cli",
     "robot-ekf": "nhgen.estimate.cli",

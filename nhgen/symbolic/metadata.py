@@ -15,6 +15,25 @@ def _clean(d: dict) -> dict:
     return {k: v for k, v in d.items() if v not in (None, "")}
 
 
+def _json_value(v):
+    """A TOML value as JSON (nested tables and lists kept), or None if it holds a non-finite number."""
+    if isinstance(v, bool) or isinstance(v, str) or isinstance(v, int):
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, (list, tuple)):
+        items = [_json_value(x) for x in v]
+        return None if any(x is None for x in items) else items
+    if isinstance(v, dict):
+        items = {str(k): _json_value(x) for k, x in v.items()}
+        return None if any(x is None for x in items.values()) else items
+    return None
+
+
+def _bound(x):
+    return float(x) if math.isfinite(x) else None   # JSON has no infinity: null is unbounded
+
+
 def _finite(v):
     try:
         f = float(v)
@@ -48,11 +67,13 @@ def model_metadata(model, controller=None) -> dict:
                                 if isinstance(v, (list, tuple)) and all(_finite(x) is not None for x in v)}
     if controller is not None:
         for g in controller.gains.values():
+            lo, hi, lc, hc = g.interval
             symbols[str(g.symbol)] = _clean({"kind": "gain", "unit": g.unit, "nominal": float(g.value),
-                                             "doc": g.description})
+                                             "doc": g.description,
+                                             "interval": [_bound(lo), _bound(hi), bool(lc), bool(hc)]})
         data["controller"] = {"name": controller.name, "gains": {k: float(g.value) for k, g in controller.gains.items()}}
-        hybrid = {k: v for k, v in (controller.hybrid or {}).items()
-                  if isinstance(v, (bool, int, float, str)) and (not isinstance(v, float) or math.isfinite(v))}
+        hybrid = {k: _json_value(v) for k, v in (controller.hybrid or {}).items()}
+        hybrid = {k: v for k, v in hybrid.items() if v is not None}
         if hybrid:
             data["controller"]["hybrid"] = hybrid
     return {"symbols": symbols, "data": data}

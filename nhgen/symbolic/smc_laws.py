@@ -2,9 +2,9 @@
 
 * ``usv/setpoint_smc``  (3.20)-(3.29) from ``models/controllers/usv_setpoint.toml``,
   derived on the PFL form (:func:`nhgen.symbolic.pfl.derive_pfl`).
-* ``usv/setpoint_smc_power``  the same surfaces and reaching laws from
-  ``models/controllers/usv_setpoint_power.toml``, derived on the power-law drag
-  form ``[transforms.pfl_power]`` ((3.9)-(3.17) with the drag of (3.8)).
+* any other controller file of the project: :func:`controller_bundle` (no Python).
+  (The power-law-form setpoint trial is a study, ``studies/power_setpoint/``,
+  outside the product registry.)
 * ``usv/tracking_smc``  (3.33)-(3.56) from ``models/controllers/usv_tracking.toml``,
   derived on the model itself (power-law drag).
 

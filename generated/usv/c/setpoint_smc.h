@@ -63,7 +63,7 @@ static const nh_usv_setpoint_smc_params_t nh_usv_setpoint_smc_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json). */
-#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "2bc0042ddf1e04a4b368bc118227cb3f7177f8ddd984d3ccef1246419fe13e4a"
+#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "6f3a868428fceaece2f946c30913c50c4ee3fc8084cafe0da86719c58fe92099"
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega

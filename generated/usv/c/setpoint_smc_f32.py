@@ -26,7 +26,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json).
-MANIFEST_SHA256 = "2bc0042ddf1e04a4b368bc118227cb3f7177f8ddd984d3ccef1246419fe13e4a"
+MANIFEST_SHA256 = "6f3a868428fceaece2f946c30913c50c4ee3fc8084cafe0da86719c58fe92099"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32

@@ -23,7 +23,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("tracking_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json).
-MANIFEST_SHA256 = "64d42b9848d16c893dfd99c1339f70add282438d5ee2513473a157893a704d48"
+MANIFEST_SHA256 = "146d6d1a42dfa29e08db128afd7eae15b73c88775fd51d56506108d3457b3e88"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
