@@ -48,7 +48,7 @@ MAX_GROEBNER_VARS = 12
 
 _DPS = 40                 # digits of the rank decisions
 _TOL = mpmath.mpf(10) ** -18
-_POINTS = 12              # random points of the generic rank
+_POINTS = 8               # random points of the generic rank
 
 
 def lie_derivative(h: sp.Expr, f: sp.Matrix, x) -> sp.Expr:
@@ -243,12 +243,12 @@ class _FieldValues:
         return out
 
 
-def _generic_rank(brackets, values: _FieldValues, points: _Points) -> int:
+def _generic_rank(brackets, values: _FieldValues, points: _Points, npts: int | None = None) -> int:
     if not brackets or not len(points):
         return 0
     cols = [values.at(b, points) for b in brackets]
     cols = [c for c in cols if c is not None]
-    return max(_rank_at([c[i] for c in cols]) for i in range(len(points)))
+    return max(_rank_at([c[i] for c in cols]) for i in range(min(len(points), npts or len(points))))
 
 
 # -- results ------------------------------------------------------------------------------
@@ -370,7 +370,7 @@ def _complexity(b: Bracket):
 
 
 def filtration(system: ControlAffineSystem, kind: str, max_depth: int, point: dict | None = None,
-               progress=None, seed: int = 7) -> Filtration:
+               progress=None, seed: int = 7, display: bool = True) -> Filtration:
     """The fields of the (strong) accessibility distribution up to ``max_depth``, with early stop.
 
     ``kind`` is ``"strong accessibility"`` (depth 1: the g_i) or ``"accessibility"``
@@ -483,7 +483,7 @@ def filtration(system: ControlAffineSystem, kind: str, max_depth: int, point: di
         res.rank_drop = drop
         basis = _choose_basis(kept, n, values, points)
         res.determinant = _det([b.field for b in basis])
-        res.basis = _display(basis)
+        res.basis = _display(basis) if display else basis
     res.undefined = undefined_factors_of([*system.drift, *(e for g in system.fields for e in g),
                                           *(e for b in res.basis for e in b.field)], x)
     res._values = values
@@ -516,7 +516,7 @@ def _choose_basis(kept, n, values, points):
     for b in sorted(kept, key=lambda b: (_complexity(b), kept.index(b))):
         if len(basis) == n:
             break
-        if _generic_rank(basis + [b], values, points) > len(basis):
+        if _generic_rank(basis + [b], values, points, 3) > len(basis):
             basis.append(b)
     order = {id(b): i for i, b in enumerate(kept)}
     basis.sort(key=lambda b: order[id(b)])
@@ -903,7 +903,7 @@ def accessibility(system: ControlAffineSystem, depth: int, point: dict | None = 
     if all(is_zero(e) is True for e in system.drift):
         full = strong      # F = 0: the two distributions coincide
     else:
-        full = filtration(system, "accessibility", depth, pt, progress)
+        full = filtration(system, "accessibility", depth, pt, progress, display=False)
     return AccessibilityResult(system.name, system.dimension, depth, strong, full)
 
 
