@@ -36,6 +36,8 @@ ACTUATOR_KEYS = {"description", "inputs", "map", "limits", "thrust_table"}
 THRUST_TABLE_KEYS = {"description", "pwm", "thrust", "unit"}
 CHECK_KEYS = {"system", "bracket_depth", "equilibrium", "expect_rank", "expect_brockett",
               "expect_accessible", "expect_strongly_accessible", "expect_rank_drop", "expect_growth"}
+#: largest bracket depth of ``nhgen check`` (the search stops at full rank long before)
+MAX_BRACKET_DEPTH = 12
 
 # Declared limits on a model file (docs/models.md, "Limits and bad input").
 #: size of a model, controller or trajectory file, in bytes
@@ -496,8 +498,6 @@ def _load(path: Path, data: dict, variant: str | None) -> Model:
 
 def _checks(checks, file, states, inputs, transforms) -> dict:
     """The ``[checks]`` table of ``nhgen check`` (docs/check.md), validated."""
-    from ..symbolic.lie import MAX_DEPTH
-
     check_keys(checks, CHECK_KEYS, file, "checks")
 
     def positive_int(key, limit=None):
@@ -508,7 +508,7 @@ def _checks(checks, file, states, inputs, transforms) -> dict:
             raise ModelError(file, f"checks.{key}", f"at most {limit} (the search stops at full rank), got {d}")
 
     if "bracket_depth" in checks:
-        positive_int("bracket_depth", MAX_DEPTH)
+        positive_int("bracket_depth", MAX_BRACKET_DEPTH)
     sysname = "model"
     if "system" in checks:
         sysname = _string(checks["system"], file, "checks.system")

@@ -38,8 +38,7 @@ import sympy as sp
 from ..spec.functions import sat, spow
 from .dynamics import ControlAffineSystem, bounded, bounded_simplify, is_zero, step
 
-#: Bracket depth accepted by :func:`filtration` (the search stops at full rank long before).
-MAX_DEPTH = 12
+from ..model.load import MAX_BRACKET_DEPTH as MAX_DEPTH  # noqa: E402 - the bound of checks.bracket_depth
 #: Brackets computed per distribution; fields kept (independent over the reals).
 MAX_BRACKETS = 600
 MAX_FIELDS = 64
