@@ -69,12 +69,14 @@ SLOW_ROWS = {
         rf"both cases converge \({_NUM} m, {_NUM} m\)",
         [(("usv-setpoint", "--case", c, "--saturate"), "final_position_error", 1.0) for c in ("1", "2")]),
     "robot tracking, open loop / closed loop max error": (
-        rf"{_NUM} / {_NUM} cm \(ratio {_NUM}x\)",
-        [(("robot-track",), "open_loop.max_error_encoder", 100.0), (("robot-track",), "closed_loop.max_error_encoder",
-                                                                   100.0), (("robot-track",), "error_ratio_encoder", 1.0)]),
+        rf"true pose {_NUM} / {_NUM} cm \(ratio {_NUM}x\); the encoders believe {_NUM} / {_NUM} cm",
+        [(("robot-track",), "open_loop.max_error_true", 100.0), (("robot-track",), "closed_loop.max_error_true", 100.0),
+         (("robot-track",), "error_ratio_true", 1.0), (("robot-track",), "open_loop.max_error_encoder", 100.0),
+         (("robot-track",), "closed_loop.max_error_encoder", 100.0)]),
     "coordination of three robots": (
-        rf"deviation {_NUM} cm \(encoder\); min distance {_NUM} m",
-        [(("robot-coordinate",), "max_deviation_measured_encoder", 100.0),
+        rf"true deviation {_NUM} cm \(the encoders believe {_NUM} cm\); min distance {_NUM} m",
+        [(("robot-coordinate",), "max_deviation_true", 100.0),
+         (("robot-coordinate",), "max_deviation_measured_encoder", 100.0),
          (("robot-coordinate",), "min_inter_robot_distance", 1.0)]),
 }
 
