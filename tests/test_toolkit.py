@@ -237,11 +237,11 @@ def test_wheel_outside_checkout(tmp_path):
     steps = [
         ([nh, "check", "diffdrive"], 0),
         ([nh, "check", "vessel"], 0),
-        ([nh, "derive", "diffdrive", "vessel", "reference"], 0),
-        ([nh, "derive", "--check", "diffdrive", "vessel", "reference"], 0),
+        ([nh, "derive", "usv", "vessel"], 0),
+        ([nh, "derive", "--check", "usv", "vessel"], 0),
         ([nh, "verify", "vessel", "--points", "20", "--no-arm"], 0),
         ([nh, "simulate", str(proj / "models/scenarios/vessel_surge_heading.toml")], 0),
-        ([nh, "deploy", "nxt", "--app", "robot", "--out", str(tmp_path / "app"), "--dry-run"], 0),
+        ([nh, "deploy", "nxt", "--app", "usv", "--out", str(tmp_path / "app"), "--dry-run"], 0),
     ]
     for args, want in steps:
         p = run(args, cwd=proj / "models", timeout=600)      # found by walking up from a subfolder
