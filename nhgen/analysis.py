@@ -199,7 +199,7 @@ def check_model(name_or_path, depth: int | None = None, point: dict | None = Non
             else:
                 raise ModelError(model.path, pt_from, f"{msg}; Brockett's test needs an equilibrium "
                                                       "where the fields are defined")
-        acc = accessibility(system, depth, pt_values, progress)
+        acc = accessibility(system, depth, pt_values, progress, {str(k): v for k, v in params.items()})
         nominal_rank = nominal_strong = None
         if not nominal_problems:
             more, nominal_rank, nominal_strong = _nominal_ranks(system, params, acc)

@@ -369,7 +369,7 @@ def _complexity(b: Bracket):
 
 
 def filtration(system: ControlAffineSystem, kind: str, max_depth: int, point: dict | None = None,
-               progress=None, seed: int = 7, display: bool = True) -> Filtration:
+               progress=None, seed: int = 7, display: bool = True, parameters: dict | None = None) -> Filtration:
     """The fields of the (strong) accessibility distribution up to ``max_depth``, with early stop.
 
     ``kind`` is ``"strong accessibility"`` (depth 1: the g_i) or ``"accessibility"``
@@ -452,7 +452,7 @@ def filtration(system: ControlAffineSystem, kind: str, max_depth: int, point: di
                 continue
             drop = _drop_set(kept, n, syms, values, seed)
             drop_done_at = depth
-            pt_full = point is None or _point_rank(kept, x, syms, point)[0] == n
+            pt_full = point is None or _point_rank(kept, x, syms, point, parameters)[0] == n
             if drop == [] and pt_full:
                 reason = f"full rank everywhere the fields are defined at depth {depth}"
                 break
@@ -487,7 +487,7 @@ def filtration(system: ControlAffineSystem, kind: str, max_depth: int, point: di
                                           *(e for b in res.basis for e in b.field)], x)
     res._values = values
     if point is not None:
-        res.point_growth, res.point_undefined = _point_growth(kept, x, syms, point, depth)
+        res.point_growth, res.point_undefined = _point_growth(kept, x, syms, point, depth, parameters)
     return res
 
 
@@ -574,46 +574,49 @@ def _det(columns):
 
 # -- rank at a point ---------------------------------------------------------------------
 
-def _point_values(kept, x, point):
-    sub = {s: sp.sympify(v) for s, v in point.items() if s in set(x)}
-    out = []
-    for b in kept:
-        col = [e.xreplace(sub) for e in b.field]
-        out.append(col)
-    return out
-
-
-def _point_rank(kept, x, syms, point):
-    g, und = _point_growth(kept, x, syms, point, max((b.depth for b in kept), default=1))
+def _point_rank(kept, x, syms, point, parameters=None):
+    g, und = _point_growth(kept, x, syms, point, max((b.depth for b in kept), default=1), parameters)
     return (g[-1] if g else 0), und
 
 
-def _point_growth(kept, x, syms, point, depth):
-    """Ranks at ``point`` of the fields of depth <= d; parameters generic (random positive)."""
-    cols = _point_values(kept, x, point)
-    undefined = []
-    good = []
-    for b, col in zip(kept, cols):
-        if any(e.has(sp.zoo, sp.nan, sp.oo, -sp.oo) for e in col):
-            undefined.append(b.label)
-            continue
-        good.append((b, col))
+def _point_growth(kept, x, syms, point, depth, parameters=None):
+    """Ranks at ``point`` of the fields of depth <= d; parameters at ``parameters`` (by name), else generic.
+
+    A field whose expression is undefined at the point is left out (and listed): the
+    brackets of the power-law drag (3.8) hold |v|^(a-2) at v = 0.
+    """
     others = [s for s in syms if s not in set(x)]
-    pts = _Points(others, count=3, seed=11) if others else None
+    given = {str(k): v for k, v in (parameters or {}).items()}
+    fixed = {s: _exact(given[str(s)]) for s in others if str(s) in given}
+    sub = {s: sp.sympify(v) for s, v in point.items() if s in set(x)}
+    rest = [s for s in others if s not in fixed]
+    pts = _Points(rest, count=3, seed=11) if rest else None
     plist = pts.points if pts is not None and len(pts) else [[]]
-    # each column evaluated on its own: a field undefined at the point is left out
-    colvals = []
-    for b, col in good:
-        fn = _compile(col, others)
+
+    def values(field):
+        col = [e.xreplace(fixed).xreplace(sub) for e in field]
+        if any(e.has(sp.zoo, sp.nan, sp.oo, -sp.oo) for e in col):
+            return None
+        fn = _compile(col, rest)
         vals = [_real_values(fn, p) for p in plist]
-        if any(v is None for v in vals):
-            undefined.append(b.label)
-            continue
-        colvals.append((b.depth, vals))
+        return None if any(v is None for v in vals) else vals
+
+    undefined, colvals = [], []
+    for b in kept:
+        step("rank at the point")
+        vals = values(b.field)
+        if vals is None:
+            undefined.append(b)
+        else:
+            colvals.append((b.depth, vals))
+
+    def rank(cols):
+        return max((_rank_at([v[i] for v in cols]) for i in range(len(plist))), default=0) if cols else 0
+
+    undefined = [b.label for b in undefined]
     growth = []
     for d in range(1, depth + 1):
-        sel = [vals for dd, vals in colvals if dd <= d]
-        growth.append(max((_rank_at([v[i] for v in sel]) for i in range(len(plist))), default=0) if sel else 0)
+        growth.append(rank([vals for dd, vals in colvals if dd <= d]))
     return growth, undefined
 
 
@@ -888,8 +891,11 @@ def _branches(f, free, field_exprs):
 # -- the analysis ---------------------------------------------------------------------
 
 def accessibility(system: ControlAffineSystem, depth: int, point: dict | None = None,
-                  progress=None) -> AccessibilityResult:
-    """Both distributions up to ``depth`` (an upper bound: the search stops at full rank)."""
+                  progress=None, parameters: dict | None = None) -> AccessibilityResult:
+    """Both distributions up to ``depth`` (an upper bound: the search stops at full rank).
+
+    ``point`` adds the rank there, with the parameters at ``parameters`` (name -> value) if given.
+    """
     if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
         raise ValueError(f"bracket depth must be a positive integer, got {depth!r}")
     if depth > MAX_DEPTH:
@@ -898,11 +904,11 @@ def accessibility(system: ControlAffineSystem, depth: int, point: dict | None = 
     if point is not None:
         by_name = {str(k): v for k, v in point.items()}
         pt = {s: _point_value(by_name[str(s)]) for s in system.states if str(s) in by_name}
-    strong = filtration(system, "strong accessibility", depth, pt, progress)
+    strong = filtration(system, "strong accessibility", depth, pt, progress, parameters=parameters)
     if all(is_zero(e) is True for e in system.drift):
         full = strong      # F = 0: the two distributions coincide
     else:
-        full = filtration(system, "accessibility", depth, pt, progress, display=False)
+        full = filtration(system, "accessibility", depth, pt, progress, display=False, parameters=parameters)
     return AccessibilityResult(system.name, system.dimension, depth, strong, full)
 
 
