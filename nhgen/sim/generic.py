@@ -33,6 +33,12 @@ coordinates go to the first two base signals, or to ``coordinates = [...]``):
   ``p(t) = c + r (cos(phase + w t), sin(phase + w t))``, ``w = +-speed/r``, and
   the k-th derivative is ``r w^k (cos(. + k pi/2), sin(. + k pi/2))``.
 
+The hybrid setpoint law (Section 3.3.4): ``[controller] supervisor = "hybrid"``
+(and ``approach = true`` for the approach start) runs the bundle's supervisor
+(:class:`HybridSupervisor`) with its ``[hybrid]`` settings; ``[report]
+position_tolerance`` (m) and ``heading_tolerance`` (deg) judge the pose against
+the setpoint (then the surfaces are checked only with an explicit ``tolerance``).
+
 ``follows = ["x", "y"]`` names the states that track the path (default: the
 model's first two states); the report gives their distance to the target.
 """
@@ -202,6 +208,101 @@ def _target_path(file, tgt: dict, syms: list[str], states: list[str]):
     return jet, [states.index(f) for f in follows]
 
 
+def wrap(a):
+    """Angle wrapped to (-pi, pi]."""
+    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+class HybridSupervisor:
+    """The supervisor of the hybrid setpoint law (Section 3.3.4) on arrays of runs, shape (N, ...).
+
+    The setpoint law's own supervisor, with the bundle's ``[hybrid]`` settings
+    (``data.controller.hybrid`` of its manifest):
+
+    * equal headings (``|z1| < z1_min`` at the start): first turn in place to
+      ``psis +- perturbation``, towards the bearing of the setpoint, with the
+      current position as setpoint; switch to the true setpoint within
+      ``switch_tolerance x perturbation`` of that heading;
+    * re-trigger: heading converged, ``|z5| < z5_switch``, lateral error
+      ``|z3| > retrigger_z3`` (3.11) and the vessel settled (``|vx|, |vy| <
+      settle_speed``): the equal-headings turn again, at most ``max_retriggers``;
+    * approach (``approach = true``): run to ``(xs, ys, bearing)`` first, at most
+      ``approach_legs`` legs, then to the setpoint within ``approach_radius``;
+    * surge mode (:meth:`mode`): while ``|z5| < z5_switch`` the surge function of
+      the bundle is used instead of the main law (3.26) (which divides by ``mr z5``).
+
+    Phases per run: 0 approach, 1 perturb (equal-headings turn), 2 main.
+    The state layout is the USV law's (x, y, psi, vx, vy, omega)."""
+
+    def __init__(self, hybrid: dict, z5_switch: float, setpoint, x0, approach: bool = False):
+        self.hy = hybrid
+        self.z5s = float(z5_switch)
+        self.sp = np.asarray(setpoint, dtype=float)
+        x0 = np.atleast_2d(np.asarray(x0, dtype=float))
+        N = x0.shape[0]
+        self.z1_min = hybrid.get("z1_min", 0.05)
+        self.phase = np.full(N, 2, dtype=np.int8)
+        self.active = np.tile(self.sp, (N, 1))
+        self.tol = np.zeros(N)
+        self.retriggers = np.zeros(N, dtype=np.int64)
+        self.legs = np.zeros(N, dtype=np.int64)
+        xs, ys, psis = self.sp
+        dist = np.hypot(xs - x0[:, 0], ys - x0[:, 1])
+        R = hybrid.get("approach_radius", 0.03)
+        app = np.full(N, bool(approach)) & (dist > R)
+        self.phase[app] = 0
+        self.active[app, 2] = np.arctan2(ys - x0[app, 1], xs - x0[app, 0])
+        self._perturb(~app & (np.abs(wrap(x0[:, 2] - psis)) < self.z1_min) & (dist > 1e-3), x0)
+
+    def _perturb(self, mask, y):
+        if not mask.any():
+            return
+        xs, ys, psis = self.sp
+        bearing = np.arctan2(ys - y[mask, 1], xs - y[mask, 0])
+        delta = np.where(wrap(bearing - psis) >= 0, 1.0, -1.0) * self.hy.get("perturbation", 0.5)
+        self.phase[mask] = 1
+        self.active[mask, 0], self.active[mask, 1], self.active[mask, 2] = y[mask, 0], y[mask, 1], psis + delta
+        self.tol[mask] = self.hy.get("switch_tolerance", 0.1) * np.abs(delta)
+
+    def update(self, y) -> np.ndarray:
+        """Advance the phases on the measured states y (N, 6); the law's setpoint argument (N, 3)."""
+        hy, z5s, z1_min = self.hy, self.z5s, self.z1_min
+        xs, ys, psis = self.sp
+        v = hy.get("settle_speed", 0.005)
+        ph0 = self.phase.copy()
+        still = (np.abs(y[:, 3]) < v) & (np.abs(y[:, 4]) < v)
+        A = ph0 == 0
+        if A.any():
+            dist = np.hypot(y[:, 0] - xs, y[:, 1] - ys)
+            R = hy.get("approach_radius", 0.03)
+            settled = still & (np.abs(y[:, 5]) < z5s) & (np.abs(wrap(y[:, 2] - self.active[:, 2])) < z1_min)
+            leg = A & (dist >= R) & (self.legs < hy.get("approach_legs", 0)) & settled
+            self.legs += leg
+            self.active[leg, 2] = np.arctan2(ys - y[leg, 1], xs - y[leg, 0])
+            main = A & ~leg & ((dist < R) | settled)
+            self.phase[main] = 2
+            self.active[main] = self.sp
+            self._perturb(main & (np.abs(wrap(y[:, 2] - psis)) < z1_min), y)
+        B = (ph0 == 1) & (np.abs(wrap(y[:, 2] - self.active[:, 2])) < self.tol)
+        self.phase[B] = 2
+        self.active[B] = self.sp
+        z1 = wrap(y[:, 2] - psis)
+        z3 = -(y[:, 0] - xs) * np.sin(y[:, 2]) + (y[:, 1] - ys) * np.cos(y[:, 2])      # (3.11)
+        C = ((ph0 == 2) & (self.retriggers < hy.get("max_retriggers", 0)) & (np.abs(z1) < z1_min)
+             & (np.abs(y[:, 5]) < z5s) & (np.abs(z3) > hy.get("retrigger_z3", 0.005)) & still)
+        self.retriggers += C
+        self._perturb(C, y)
+        out = self.active.copy()
+        # heading error wrapped to (-pi, pi] before it enters z1 (3.11)
+        out[:, 2] = y[:, 2] - wrap(y[:, 2] - self.active[:, 2])
+        return out
+
+    def surge_mode(self, pivot) -> np.ndarray:
+        """Rows in surge mode: ``|z5| < z5_switch`` (the hybrid law's switch)."""
+        return np.abs(np.asarray(pivot)[..., 0]) < self.z5s
+
+
 def plant_parameters(sc: dict, plant_b) -> dict[str, float]:
     """The plant's parameters of a scenario: nominal, times ``[plant] mismatch`` factors or replaced by
     ``[plant] parameters`` values, each within the declared uncertainty (Table 3.2 for the USV)."""
@@ -288,9 +389,30 @@ def prepare(sc: dict) -> dict:
     if start == "surface" and not n_int:
         raise ModelError(file, "initial.integrals", f"the law {law_name} has no integral states")
     gains = {}
-    for k, v in sc.get("controller_keys", {}).items():
+    ctl_keys = dict(sc.get("controller_keys", {}))
+    supervisor = ctl_keys.pop("supervisor", None)
+    approach = ctl_keys.pop("approach", False)
+    hybrid = None
+    if supervisor is not None:
+        hy = (law_b.data.get("controller") or {}).get("hybrid")
+        if supervisor != "hybrid":
+            raise ModelError(file, "controller.supervisor", f"unknown supervisor {supervisor!r} (known: hybrid)")
+        surge = "surge_law"
+        if not hy or "setpoint" not in args or surge not in law_b.functions:
+            raise ModelError(file, "controller.supervisor", f"{sc['controller']} is not a hybrid setpoint law "
+                                                            "(needs [hybrid] settings, a setpoint and surge_law)")
+        z5s = (law_b.data["controller"].get("gains") or {}).get("z5_switch")
+        if z5s is None:
+            raise ModelError(file, "controller.supervisor", f"{sc['controller']} declares no z5_switch")
+        if not isinstance(approach, bool):
+            raise ModelError(file, "controller.approach", f"expected true or false, got {approach!r}")
+        hybrid = {"settings": dict(hy), "z5_switch": float(z5s), "surge": law_b.function(surge),
+                  "approach": approach}
+    elif approach:
+        raise ModelError(file, "controller.approach", "needs supervisor = \"hybrid\"")
+    for k, v in ctl_keys.items():
         if k != "gains" or not isinstance(v, dict):
-            raise ModelError(file, f"controller.{k}", "unknown key (known: gains, a table)")
+            raise ModelError(file, f"controller.{k}", "unknown key (known: gains, a table; supervisor; approach)")
         for g, val in v.items():
             if law_b.symbols.get(g, {}).get("kind") != "gain" or g not in law_b.param_names:
                 known = [n for n in law_b.param_names if law_b.symbols.get(n, {}).get("kind") == "gain"]
@@ -300,10 +422,20 @@ def prepare(sc: dict) -> dict:
     law_params = law_b.param_vector(gains)
     snames = next(o["names"] for o in law.outputs if o["name"] == "surfaces")
     rep = dict(sc["report"])
+    known = ("tolerance", "hold", "tracking_tolerance", "position_tolerance", "heading_tolerance")
     for k in rep:
-        if k not in ("tolerance", "hold", "tracking_tolerance"):
-            raise ModelError(file, f"report.{k}", "unknown key (known: tolerance, hold, tracking_tolerance)")
+        if k not in known:
+            raise ModelError(file, f"report.{k}", f"unknown key (known: {', '.join(known)})")
     tol = _vector(snames, rep.get("tolerance", {}), file, "report.tolerance", default=0.01)
+    sp_tol = None
+    if "position_tolerance" in rep or "heading_tolerance" in rep:
+        if "setpoint" not in args:
+            raise ModelError(file, "report.position_tolerance", "needs a [setpoint]")
+        sp_tol = (_num(rep.get("position_tolerance", math.inf), file, "report.position_tolerance", positive=True),
+                  math.radians(_num(rep.get("heading_tolerance", math.inf) if rep.get("heading_tolerance") is not None
+                                    else math.inf, file, "report.heading_tolerance", positive=True)))
+        if "tolerance" not in rep:
+            tol = np.full(len(snames), math.inf)     # a setpoint reached is judged on the pose alone
     hold = _num(rep.get("hold", 0.1 * sc["duration"]), file, "report.hold", positive=True)
     track_tol = None
     if "tracking_tolerance" in rep:
@@ -312,7 +444,7 @@ def prepare(sc: dict) -> dict:
         track_tol = _num(rep["tracking_tolerance"], file, "report.tracking_tolerance", positive=True)
     return {"plant_b": plant_b, "law_b": law_b, "rhs": rhs, "law": law, "law_name": law_name, "states": states,
             "angles": angles, "plant_params": pp, "pvec": pvec, "x0": x0, "fixed": fixed, "path": path,
-            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "integrals_start": start, "surfaces": snames, "tol": tol,
+            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "hybrid": hybrid, "setpoint_tolerance": sp_tol, "integrals_start": start, "surfaces": snames, "tol": tol,
             "hold": hold, "tracking_tolerance": track_tol, "inputs": plant_b.data["model"]["inputs"]}
 
 
@@ -353,6 +485,11 @@ def run_scenario(sc: dict, progress=True) -> dict:
         I0 = surface_integrals(lambda I: law(**dict(fixed, state=st, integrals=tuple(I),
                                                     params=P["law_params"]))["surfaces"], law, n_int, file)
 
+    H, sup, sp_tol = P["hybrid"], None, P["setpoint_tolerance"]
+    if H is not None:
+        sup = HybridSupervisor(H["settings"], H["z5_switch"], fixed["setpoint"], x0[None, :], H["approach"])
+    target_sp = fixed.get("setpoint")
+    HE = []
     dt = 1.0 / sc["rate"]
     nsteps = int(round(sc["duration"] * sc["rate"]))
     x = np.concatenate([x0, I0])
@@ -368,7 +505,14 @@ def run_scenario(sc: dict, progress=True) -> dict:
         call = dict(fixed, state=tuple(x[:len(states)]), params=P["law_params"])
         if n_int:
             call["integrals"] = tuple(x[len(states):])
+        if sup is not None:
+            call["setpoint"] = tuple(sup.update(x[None, :len(states)])[0])
+        if sp_tol is not None:
+            E.append(math.hypot(x[0] - target_sp[0], x[1] - target_sp[1]))
+            HE.append(abs(float(wrap(x[2] - target_sp[2]))))
         out = law(**call)
+        if sup is not None and sup.surge_mode(np.asarray(out["pivot"], dtype=float)[None, :])[0]:
+            out = H["surge"](**call)
         u = np.asarray(out["input"], dtype=float)
         if out["status"] == 2 or not np.all(np.isfinite(u)):
             raise SimulationError(f"{file}: the law returned non-finite input at t = {t:.2f} s "
@@ -396,6 +540,8 @@ def run_scenario(sc: dict, progress=True) -> dict:
     inside = np.all(np.abs(S) <= tol, axis=1)
     if path is not None and P["tracking_tolerance"] is not None:
         inside &= np.asarray(E) <= P["tracking_tolerance"]
+    if sp_tol is not None:
+        inside &= (np.asarray(E) <= sp_tol[0]) & (np.asarray(HE) <= sp_tol[1])
     converged = bool(np.all(inside[last]))
     reach = None
     for i in range(len(T)):
@@ -413,6 +559,10 @@ def run_scenario(sc: dict, progress=True) -> dict:
         "wall_time_s": time.perf_counter() - t0,
         **({} if path is None else {"tracking_error_final_m": float(E[-1]),
                                     "tracking_error_max_hold_m": float(np.max(np.asarray(E)[last]))}),
+        **({} if sp_tol is None else {"position_error_final_m": float(E[-1]),
+                                      "position_error_max_hold_m": float(np.max(np.asarray(E)[last])),
+                                      "heading_error_final_deg": math.degrees(HE[-1])}),
+        **({} if sup is None else {"retriggers": int(sup.retriggers[0]), "approach_legs": int(sup.legs[0])}),
         "_series": {"t": T, "x": X, "u": U, "s": S, "states": states, "inputs": plant_b.data["model"]["inputs"],
                     "surfaces": snames, "tol": tol, "angles": angles,
                     "units": {n: plant_b.symbols.get(n, {}).get("unit", "") for n in

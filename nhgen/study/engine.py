@@ -49,6 +49,8 @@ class Batch:
         outs = [o["name"] for o in law.outputs]
         self.i_input, self.i_surf = outs.index("input"), outs.index("surfaces")
         self.i_int = outs.index("integrands") if "integrands" in outs else None
+        self.i_piv = outs.index("pivot") if "pivot" in outs else None
+        self.surge = law_b.function("surge_law").impl if P["hybrid"] is not None else None
         self.arg_names = [a["name"] for a in law.inputs]
         self.plant_names = plant_b.param_names
         self.law_names = law_b.param_names
@@ -56,7 +58,7 @@ class Batch:
         self.dt = 1.0 / sc["rate"]
         self.nsteps = int(round(sc["duration"] * sc["rate"]))
 
-    def _law(self, x, I, target, lp):
+    def _law(self, x, I, target, lp, setpoint=None, fn=None):
         args = []
         for name in self.arg_names:
             if name == "state":
@@ -66,10 +68,10 @@ class Batch:
             elif name == "target":
                 args.append(target)
             elif name == "setpoint":
-                args.append(np.asarray(self.P["fixed"]["setpoint"]))
+                args.append(np.asarray(self.P["fixed"]["setpoint"]) if setpoint is None else setpoint)
             else:
                 args.append(lp)
-        return self.law(*args)
+        return (fn or self.law)(*args)
 
     def _f(self, x, u, pp):
         return self.rhs(x, u, pp)[0]
@@ -107,6 +109,14 @@ class Batch:
                 res = self._law(x, I, tg, lp)[self.i_surf][:, :n_int]
             bad = ~ok | ~np.all(np.abs(res) <= 1e-9 * (1 + np.abs(s0)), axis=1)
             code[bad], t_fail[bad] = 4, 0.0
+        from ..sim.generic import HybridSupervisor, wrap
+
+        sup = None
+        if P["hybrid"] is not None:
+            H = P["hybrid"]
+            sup = HybridSupervisor(H["settings"], H["z5_switch"], P["fixed"]["setpoint"], x, H["approach"])
+        sp_tol = P["setpoint_tolerance"]
+        sp = np.asarray(P["fixed"].get("setpoint", (0.0, 0.0, 0.0)), dtype=float)
         tol = np.asarray(P["tol"], dtype=float)
         ttol = P["tracking_tolerance"]
         path, follows = P["path"], P["follows"]
@@ -131,14 +141,25 @@ class Batch:
         for k in range(nsteps):
             t = k * dt
             tg = self.target(t)
-            out = self._law(x, I, tg, lp)
+            spv = sup.update(x) if sup is not None else None
+            out = self._law(x, I, tg, lp, spv)
+            if sup is not None:
+                surge = sup.surge_mode(out[self.i_piv])
+                if surge.any():
+                    o2 = self._law(x, I, tg, lp, spv, self.surge)
+                    out = tuple(np.where(surge.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(out, o2))
             u, s, status = out[self.i_input], out[self.i_surf], out[-1]
             if (status == 2).any() or not np.isfinite(u).all():
                 nonfin = alive & ((status == 2) | ~np.isfinite(u).all(axis=1))
                 code[nonfin], t_fail[nonfin] = 3, t
                 alive = alive & ~nonfin
                 all_alive = bool(alive.all())
-            ratio = np.max(np.abs(s) * inv_tol, axis=1)
+            with np.errstate(invalid="ignore"):
+                ratio = np.max(np.abs(s) * inv_tol, axis=1)
+            if sp_tol is not None:
+                err = np.hypot(x[:, 0] - sp[0], x[:, 1] - sp[1])
+                np.maximum(ratio, err / sp_tol[0], out=ratio)
+                np.maximum(ratio, np.abs(wrap(x[:, 2] - sp[2])) / sp_tol[1], out=ratio)
             if path is not None:
                 px, py = path.position(t)
                 err = np.hypot(x[:, follows[0]] - px, x[:, follows[1]] - py)
@@ -157,14 +178,14 @@ class Batch:
                 hold_bad |= outside
                 live = ratio if all_alive else np.where(alive, ratio, 0.0)
                 np.maximum(hold_ratio, live, out=hold_ratio)
-                if path is not None:
+                if path is not None or sp_tol is not None:
                     e = err if all_alive else np.where(alive, err, 0.0)
                     np.maximum(err_max_hold, e, out=err_max_hold)
                     err_sq_hold += e * e
                 n_hold += 1
             if k == nsteps - 1:
                 final_x[alive], final_s[alive] = x[alive], s[alive]
-                if path is not None:
+                if path is not None or sp_tol is not None:
                     err_final[alive] = err[alive]
                 break
             # RK4 over one control period, input held (zero-order hold)
@@ -196,6 +217,7 @@ class Batch:
             if n_int:
                 I = np.where(alive[:, None], I + dt * out[self.i_int], I)
         failed = code != 0
+        has_err = path is not None or sp_tol is not None
         reach = np.where(last_out + 1 < nsteps, (last_out + 1) * dt, math.nan)
         reach[failed] = math.nan
         converged = ~hold_bad & ~failed
@@ -205,8 +227,9 @@ class Batch:
             "hold_ratio": np.where(failed, math.nan, hold_ratio),
             "final_state": final_x, "final_surfaces": final_s,
             "error_final": err_final,
-            "error_max_hold": np.where(failed | (path is None), math.nan, err_max_hold),
-            "error_rms_hold": np.where(failed | (path is None), math.nan, np.sqrt(err_sq_hold / max(n_hold, 1))),
+            "error_max_hold": np.where(failed | (not has_err), math.nan, err_max_hold),
+            "error_rms_hold": np.where(failed | (not has_err), math.nan, np.sqrt(err_sq_hold / max(n_hold, 1))),
+            "retriggers": sup.retriggers.copy() if sup is not None else np.zeros(N, dtype=np.int64),
         }
 
 
