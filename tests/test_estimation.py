@@ -327,3 +327,19 @@ def test_high_slip_fused_run_beats_its_own_odometry(tmp_path):
     with pytest.raises(ArgumentError):
         simulate_tracking(load_trajectory("tracking_demo"), load_kanayama(), feedback="gps", duration=1,
                           progress=False)
+
+
+def test_usv_ekf_tracking_on_pose_only_meets_the_rms_target(tmp_path):
+    """usv-ekf track line: velocities from the delayed 20 Hz pose; RMS after convergence <= 1 cm."""
+    from nhgen.cli import main
+    out = tmp_path / "u.json"
+    assert main(["simulate", "usv-ekf", "--task", "track", "--target", "line", "--duration", "20", "--quiet",
+                 "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["converged"] and d["rms_position_error"] <= 0.01 and d["guard_samples"] == 0
+    r = d["rms_estimate_error_last_half"]
+    assert r["vx"] < 0.01 and r["vy"] < 0.01 and r["omega"] < 0.03      # m/s, m/s, rad/s
+    assert d["filter"]["fused"] == 20 * 20 and d["filter"]["resets"] == 0
+    assert 2.0 < d["filter"]["mean_nis"] < 4.0                           # 3 expected for the pose
+    assert isinstance(d["force_increment_sign_changes_last_half"], int)
+    assert main(["simulate", "usv-ekf", "--seed", "-2"]) == 2

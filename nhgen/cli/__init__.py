@@ -49,6 +49,7 @@ SCENARIOS = {
     "usv-mpc": "nhgen.mpc.cli",
     "usv-mpc-compare": "nhgen.mpc.cli",
     "robot-ekf": "nhgen.estimate.cli",
+    "usv-ekf": "nhgen.estimate.cli",
 }
 VERB_MODULES = list(dict.fromkeys(VERBS.values()))
 SCENARIO_MODULES = list(dict.fromkeys(SCENARIOS.values()))

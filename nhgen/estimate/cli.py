@@ -1,8 +1,13 @@
-"""``nhgen simulate robot-ekf``: robot tracking on the generated EKF (docs/estimation.md).
+"""``nhgen simulate robot-ekf`` and ``usv-ekf``: closed loops on the generated EKFs (docs/estimation.md).
 
-Prints and records the TRUE pose error first, then what the estimator, the encoders and the
-camera believed.  Exit code 0 when the true max error is within the target of the issue
-(1 cm on ``--slip none|low``, 5 cm on ``--slip high``), 1 when not, 2 for bad input.
+Both print and record the TRUE pose error first, then what the estimator believed.
+
+* ``robot-ekf``: exit code 0 when the true max error is within the issue's target (1 cm on
+  ``--slip none|low``, 5 cm on ``--slip high``);
+* ``usv-ekf``: exit code 0 when the setpoint run stays within 2 cm and 2 deg over its last 5 s,
+  or the tracking run's RMS error after convergence is at most 1 cm;
+
+1 when not, 2 for bad input.
 """
 from __future__ import annotations
 
@@ -51,6 +56,7 @@ def register_scenarios(subparsers) -> None:
                    help="probability that a camera frame is lost, in [0, 1) (default 0)")
     add_output_arguments(p)
     p.set_defaults(func=cmd_robot_ekf)
+    register_usv(subparsers)
 
 
 def run(args) -> tuple[dict, dict]:
@@ -124,3 +130,91 @@ def cmd_robot_ekf(args) -> int:
           f"EKF vs true max {100 * b['ekf']['max_position_error_vs_true']:.2f} cm; frames fused {f['fused']}, "
           f"gated {f['gated']}, stale {f['stale']}, non-finite {f['nonfinite']}, resets {f['resets']}")
     return exit_code(out["within_target"])
+
+
+# --------------------------------------------------------------------------- usv-ekf
+#: USV targets of the issue: setpoint within 2 cm / 2 deg over the last 5 s; tracking RMS after convergence
+USV_TRACK_RMS = 0.01
+
+
+def register_usv(subparsers) -> None:
+    from ..sim.output import add_output_arguments
+    p = subparsers.add_parser("usv-ekf", help="USV setpoint or tracking law on the EKF of the pose-only camera "
+                                              "(velocities estimated; true pose error first)")
+    p.add_argument("--task", choices=("setpoint", "track"), default="setpoint", help="law (default setpoint)")
+    p.add_argument("--case", choices=("1", "2"), default="1", help="setpoint case of Section 3.3.5 (default 1)")
+    p.add_argument("--target", choices=("line", "circle"), default="line", help="tracking target (default line)")
+    p.add_argument("--drag", choices=("power", "linear"), default="power", help="plant drag (default power)")
+    p.add_argument("--seed", default="0", metavar="N", help="camera noise seed, >= 0 (default 0)")
+    p.add_argument("--duration", default=None, metavar="S",
+                   help="simulated time (default: 40 s setpoint and line, 60 s circle)")
+    add_output_arguments(p)
+    p.set_defaults(func=cmd_usv_ekf)
+
+
+def run_usv(args):
+    from .usv import run_setpoint_ekf, run_track_ekf
+    seed = _int("--seed", args.seed)
+    duration = None if args.duration is None else _float("--duration", args.duration, lo=0.1, hi=3600.0)
+    if args.task == "setpoint":
+        rep, res, loop = run_setpoint_ekf(args.case, duration or 40.0, args.drag, noise_seed=seed,
+                                          progress=not args.quiet)
+        ok = rep["converged"]
+        rep["target"] = "within 2 cm and 2 deg over the last 5 s"
+    else:
+        rep, res, loop = run_track_ekf(args.target, duration=duration, drag=args.drag, noise_seed=seed,
+                                       progress=not args.quiet)
+        ok = bool(rep["converged"] and rep["rms_position_error"] <= USV_TRACK_RMS)
+        rep["target"] = f"RMS position error after convergence <= {100 * USV_TRACK_RMS:g} cm"
+    rep.update({"task": args.task, "seed": seed, "within_target": bool(ok), "feedback": "ekf"})
+    return rep, res, loop
+
+
+def plot_usv(rep, res, loop):
+    import numpy as np
+    from ..sim.output import new_figure
+    fig, axes = new_figure(1, 2, figsize=(13.0, 5.5))
+    ax, bx = axes[0]
+    N = len(res.t)
+    est = loop.est[:N]
+    ax.plot(res.x[:, 0], res.x[:, 1], "C0", label="true path")
+    ax.plot(est[:, 0], est[:, 1], "C1", lw=0.8, label="EKF estimate")
+    if rep["task"] == "setpoint":
+        ax.plot(*rep["setpoint"][:2], "k*", ms=12, label="setpoint")
+    else:
+        ax.plot(res.info["xt"], res.info["yt"], "k--", lw=1, label="target path")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(rep["scenario"])
+    for i, (name, c) in enumerate((("vx (m/s)", "C0"), ("vy (m/s)", "C2"), ("omega (rad/s)", "C3")), start=3):
+        bx.plot(res.t, res.x[:, i], c, lw=1.5, label=f"true {name}")
+        bx.plot(res.t, est[:, i], c, lw=0.7, ls=":", label=f"EKF {name}")
+    bx.set_xlabel("time (s)")
+    bx.set_ylabel("velocity (m/s, rad/s)")
+    bx.legend(loc="best", fontsize=7, ncol=2)
+    r = rep["rms_estimate_error_last_half"]
+    bx.set_title(f"estimate RMS (last half): vx {100 * r['vx']:.2f} cm/s, omega {r['omega']:.4f} rad/s")
+    return fig
+
+
+def cmd_usv_ekf(args) -> int:
+    from ..sim.output import check_output_paths, exit_code, save_figure, write_json_result
+    check_output_paths(args)
+    rep, res, loop = run_usv(args)
+    if args.json is not None:
+        write_json_result(args.json, rep)
+    if args.plot is not None:
+        save_figure(plot_usv(rep, res, loop), args.plot)
+    f, r = rep["filter"], rep["rms_estimate_error_last_half"]
+    if args.task == "setpoint":
+        head = (f"TRUE final error {100 * rep['final_position_error']:.2f} cm, {rep['final_heading_error_deg']:.2f} deg, "
+                f"max over the last 5 s {100 * rep['max_position_error_final_window']:.2f} cm")
+    else:
+        head = f"TRUE RMS error after convergence {100 * rep['rms_position_error']:.3f} cm"
+    print(f"usv-ekf {rep['scenario']}: {head}; force-increment sign changes (last half) "
+          f"{rep['force_increment_sign_changes_last_half']}; EKF RMS error (last half) vx {100 * r['vx']:.2f} cm/s, "
+          f"vy {100 * r['vy']:.2f} cm/s, omega {r['omega']:.4f} rad/s; frames fused {f['fused']}, gated {f['gated']}, "
+          f"resets {f['resets']}" + ("" if rep["within_target"] else f"; outside the target ({rep['target']})"))
+    return exit_code(rep["within_target"])

@@ -58,19 +58,19 @@ static const nh_usv_ekf_params_t nh_usv_ekf_params_default = {
     1.75F,  /* a2 */
     1.59F,  /* a3 */
     0.01F,  /* dt */
-    0.002F,  /* q_x */
-    0.002F,  /* q_y */
-    0.002F,  /* q_psi */
-    0.05F,  /* q_vx */
-    0.05F,  /* q_vy */
-    0.3F,  /* q_omega */
-    0.003F,  /* cam_sigma_x */
-    0.003F,  /* cam_sigma_y */
-    0.02F,  /* cam_sigma_psi */
+    0.0005F,  /* q_x */
+    0.0005F,  /* q_y */
+    0.0005F,  /* q_psi */
+    0.01F,  /* q_vx */
+    0.01F,  /* q_vy */
+    0.03F,  /* q_omega */
+    0.002F,  /* cam_sigma_x */
+    0.002F,  /* cam_sigma_y */
+    0.01F,  /* cam_sigma_psi */
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/ekf.manifest.json). */
-#define NH_USV_EKF_MANIFEST_SHA256 "5837a5e13da04240aea500bd94e222b10d8823acbee7418627d2e42816acde52"
+#define NH_USV_EKF_MANIFEST_SHA256 "783256e93adc08b78d91df7ea1a06297589926d9ace1c3f45badd041266c0553"
 
 /* EKF predict: forward Euler of the equations of motion (3.1)-(3.8), power-law drag; P+ = F P F^T + Q
  *   in  state: x, y, psi, vx, vy, omega

@@ -29,7 +29,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/ekf.manifest.json).
-MANIFEST_SHA256 = "5837a5e13da04240aea500bd94e222b10d8823acbee7418627d2e42816acde52"
+MANIFEST_SHA256 = "783256e93adc08b78d91df7ea1a06297589926d9ace1c3f45badd041266c0553"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
