@@ -250,3 +250,43 @@ def test_errors_are_nhgen_errors():
         from nhgen.model import load_model
         m = load_model("diffdrive")
         parse_rank_drop(["theta == 0"], analysed_system(m), {}, m.path)
+
+
+# -- hostile [checks] values: 0, 1 or 2, never a traceback ------------------------------------
+
+def test_random_checks_values_end_in_an_exit_code(tmp_path_factory):
+    import re
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    keys = ["bracket_depth", "expect_rank", "expect_growth", "expect_rank_drop", "expect_accessible",
+            "expect_brockett", "equilibrium", "system"]
+    scalar = st.one_of(st.integers(-5, 40), st.floats(allow_nan=False, allow_infinity=False, width=32),
+                       st.booleans(), st.text(alphabet="xyzthea =0123+-*()", max_size=12))
+    value = st.one_of(scalar, st.lists(scalar, max_size=3),
+                      st.dictionaries(st.sampled_from(["x", "y", "theta", "wR", "q"]), st.integers(-3, 3), max_size=3))
+
+    def toml(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(toml(a) for a in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {toml(a)}" for k, a in v.items()) + " }"
+        return repr(v)
+
+    base = _model("diffdrive")
+    folder = tmp_path_factory.mktemp("hostile_checks")
+
+    @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(st.sampled_from(keys), value)
+    def run(key, v):
+        text = re.sub(rf"(?m)^{key} = .*$", "", base).replace("[checks]\n", f"[checks]\n{key} = {toml(v)}\n", 1)
+        p = folder / "h.toml"
+        p.write_text(text)
+        assert main(["check", str(p), "--json", "--timeout", "30"]) in (0, 1, 2)
+
+    run()
