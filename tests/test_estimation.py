@@ -343,3 +343,14 @@ def test_usv_ekf_tracking_on_pose_only_meets_the_rms_target(tmp_path):
     assert 2.0 < d["filter"]["mean_nis"] < 4.0                           # 3 expected for the pose
     assert isinstance(d["force_increment_sign_changes_last_half"], int)
     assert main(["simulate", "usv-ekf", "--seed", "-2"]) == 2
+
+
+def test_robot_ekf_coordination_holds_two_centimetres_on_the_true_pose(tmp_path):
+    from nhgen.cli import main
+    out = tmp_path / "c.json"
+    assert main(["simulate", "robot-ekf", "--task", "coordinate", "--duration", "12", "--quiet",
+                 "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["converged"] and d["true"]["max_deviation_after_convergence"] <= 0.02
+    assert len(d["robots"]) == 3 and d["min_inter_robot_distance_true"] > 0.3
+    assert main(["simulate", "robot-ekf", "--task", "coordinate", "--trajectory", "tracking_demo"]) == 2

@@ -17,6 +17,8 @@ from ..errors import ArgumentError
 
 #: true max tracking error targets (m) per surface
 TARGET = {"none": 0.01, "low": 0.01, "high": 0.05}
+#: coordination: true max deviation after convergence (the thesis' "within 2 cm")
+COORDINATION_TARGET = 0.02
 
 
 def _int(argument, text, lo=0):
@@ -43,8 +45,12 @@ def register_scenarios(subparsers) -> None:
     from ..sim.output import add_output_arguments
     p = subparsers.add_parser("robot-ekf", help="robot tracking with slip on the EKF of encoders and the delayed "
                                                 "camera (true pose error first)")
-    p.add_argument("--trajectory", default="tracking_demo", metavar="NAME|FILE",
-                   help="trajectory declaration (default: models/trajectories/tracking_demo.toml)")
+    p.add_argument("--task", choices=("track", "coordinate"), default="track",
+                   help="track: the tracking_demo orbit (Figs. 2.3-2.9); coordinate: robots on phase slots of "
+                        "an ellipse (Fig. 2.10) (default track)")
+    p.add_argument("--trajectory", default=None, metavar="NAME|FILE",
+                   help="trajectory declaration (default: models/trajectories/tracking_demo.toml, or "
+                        "coordination.toml with --task coordinate)")
     p.add_argument("--slip", choices=("none", "low", "high"), default="low",
                    help="wheel slip of the simulated robot; the filter assumes the slip declared for this "
                         "surface in models/estimators/diffdrive.toml (default low)")
@@ -65,18 +71,29 @@ def run(args) -> tuple[dict, dict]:
     seed = _int("--seed", args.seed)
     duration = None if args.duration is None else _float("--duration", args.duration, lo=0.1, hi=3600.0)
     dropout = _float("--dropout", args.dropout, lo=0.0, hi=0.999, open_lo=False)
-    spec = load_trajectory(args.trajectory)
-    if spec.kind != "tracking_demo":
-        raise ArgumentError("--trajectory", f"expected a tracking_demo declaration, got kind {spec.kind!r}")
+    kind = "tracking_demo" if args.task == "track" else "coordination"
+    spec = load_trajectory(args.trajectory or kind)
+    if spec.kind != kind:
+        raise ArgumentError("--trajectory", f"expected a {kind} declaration, got kind {spec.kind!r}")
     gains = load_kanayama()
     from ..runtime import load_bundle
     surf = load_bundle("diffdrive", "ekf").data["estimator"].get("surface_slip", {})
     fp = {"enc_slip": surf[args.slip]} if args.slip in surf else {}
+    if args.task == "coordinate":
+        from .robot import run_coordination
+        out, runs = run_coordination(spec, gains, slip=args.slip, feedback=args.feedback, seed=seed,
+                                     duration=duration, progress=not args.quiet, filter_params=fp)
+        dev = out["true"]["max_deviation_after_convergence"]
+        out.update({"scenario": "robot-ekf coordinate", "task": "coordinate", "slip": args.slip,
+                    "feedback": args.feedback, "seed": seed, "duration": float(runs[0]["t"][-1]),
+                    "filter_slip": fp.get("enc_slip"), "target_max_deviation_true": COORDINATION_TARGET,
+                    "within_target": bool(out["converged"] and dev is not None and dev <= COORDINATION_TARGET)})
+        return out, runs
     run_ = simulate_tracking(spec, gains, slip=args.slip, feedback=args.feedback, seed=seed, duration=duration,
                              progress=not args.quiet, dropout=dropout, filter_params=fp)
     out = summarise(run_)
     target = TARGET[args.slip]
-    out.update({"scenario": "robot-ekf", "slip": args.slip, "feedback": args.feedback, "seed": seed,
+    out.update({"scenario": "robot-ekf", "task": "track", "slip": args.slip, "feedback": args.feedback, "seed": seed,
                 "duration": float(run_["t"][-1]), "dropout": dropout, "filter_slip": fp.get("enc_slip"),
                 "target_max_error_true": target,
                 "within_target": bool(out["true"]["max_error"] <= target)})
@@ -114,6 +131,33 @@ def plot(out, run_):
     return fig
 
 
+def plot_coordination(out, runs):
+    from ..sim.output import new_figure
+    from .robot import tracking_error
+    fig, axes = new_figure(1, 2, figsize=(13.0, 5.5))
+    ax, bx = axes[0]
+    for i, r in enumerate(runs):
+        c = f"C{i}"
+        ax.plot(r["ref"][:, 0], r["ref"][:, 1], c, ls="--", lw=0.8, label=f"robot {i + 1} reference")
+        ax.plot(r["true"][:, 0], r["true"][:, 1], c, lw=1.5, label=f"robot {i + 1} true pose")
+        bx.plot(r["t"], 100 * tracking_error(r["ref"], r["true"]), c, label=f"robot {i + 1} true deviation")
+        bx.plot(r["t"], 100 * tracking_error(r["ref"], r["est"]), c, ls=":", label=f"robot {i + 1} believed (EKF)")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=7)
+    ax.set_title(f"robot-ekf coordinate, slip {out['slip']}, feedback {out['feedback']}")
+    if out["convergence_time"] is not None:
+        bx.axvline(out["convergence_time"], color="k", lw=0.8, label="references converged")
+    bx.axhline(100 * COORDINATION_TARGET, color="r", lw=0.8, label="target (true max deviation)")
+    bx.set_xlabel("time (s)")
+    bx.set_ylabel("deviation from the reference (cm)")
+    bx.legend(loc="best", fontsize=7)
+    dev = out["true"]["max_deviation_after_convergence"]
+    bx.set_title("true max deviation after convergence " + ("n/a" if dev is None else f"{100 * dev:.2f} cm"))
+    return fig
+
+
 def cmd_robot_ekf(args) -> int:
     from ..sim.output import check_output_paths, exit_code, save_figure, write_json_result
     check_output_paths(args)
@@ -121,7 +165,20 @@ def cmd_robot_ekf(args) -> int:
     if args.json is not None:
         write_json_result(args.json, out)
     if args.plot is not None:
-        save_figure(plot(out, run_), args.plot)
+        save_figure((plot if out["task"] == "track" else plot_coordination)(out, run_), args.plot)
+    if out["task"] == "coordinate":
+        def cm(v):
+            return "n/a (not converged)" if v is None else f"{100 * v:.2f} cm"
+        b = out["belief"]
+        print(f"robot-ekf coordinate ({out['slip']} slip, {out['feedback']} feedback): TRUE max deviation after "
+              f"convergence {cm(out['true']['max_deviation_after_convergence'])} (target "
+              f"{100 * COORDINATION_TARGET:g} cm); believed: EKF {cm(b['ekf']['max_deviation_after_convergence'])}, "
+              f"encoder {cm(b['encoder']['max_deviation_after_convergence'])}, camera "
+              f"{cm(b['camera']['max_deviation_after_convergence'])}; phase spacing error over the last 10 s "
+              f"{out['phase_spacing_error_last_10s']:.4f} rad; frames gated "
+              f"{sum(r['filter']['gated'] for r in out['robots'])}, resets "
+              f"{sum(r['filter']['resets'] for r in out['robots'])}")
+        return exit_code(out["within_target"])
     b, f = out["belief"], out["filter"]
     print(f"robot-ekf ({out['slip']} slip, {out['feedback']} feedback): TRUE max error "
           f"{100 * out['true']['max_error']:.2f} cm (rms {100 * out['true']['rms_error']:.2f} cm, target "

@@ -41,17 +41,25 @@ def _orbit(spec, high_slip: bool):
 
 def simulate_tracking(spec, gains, *, slip="low", feedback="fused", seed=1, duration=None, rate=100.0,
                       camera_sigma=None, progress=True, label="robot-ekf", dropout=0.0, filter_params=None) -> dict:
-    """One closed-loop run; returns the time series and the filter report."""
+    """One closed-loop run on the ``tracking_demo`` orbit; returns the time series and the filter report."""
+    dur = float(duration or spec["scenario.duration"])
+    start = tuple(spec["scenario.start"])
+    ref = ReferenceGenerator(start, _orbit(spec, slip == "high"), Ramp(period=spec.get("ramp.period", 5.0),
+                                                                        floor=spec.get("ramp.floor", 0.01)))
+    return simulate(ref, start, spec.get("scenario.heading"), dur, gains, slip=slip, feedback=feedback, seed=seed,
+                    rate=rate, camera_sigma=camera_sigma, progress=progress, label=label, dropout=dropout,
+                    filter_params=filter_params)
+
+
+def simulate(ref, start, heading, dur, gains, *, slip="low", feedback="fused", seed=1, rate=100.0,
+             camera_sigma=None, progress=True, label="robot-ekf", dropout=0.0, filter_params=None) -> dict:
+    """One robot following the reference generator ``ref`` from ``start`` (heading: the reference's if None)."""
     if feedback not in FEEDBACK:
         raise ArgumentError("--feedback", f"expected one of {', '.join(FEEDBACK)}, got {feedback!r}")
-    dur = float(duration or spec["scenario.duration"])
     cfg = RobotConfig.with_slip(slip, seed=seed, dt=1.0 / rate)
     if camera_sigma is not None:
         cfg.camera_sigma, cfg.camera_sigma_theta = camera_sigma
     dt = cfg.dt
-    start = tuple(spec["scenario.start"])
-    ref = ReferenceGenerator(start, _orbit(spec, slip == "high"), Ramp(period=spec.get("ramp.period", 5.0),
-                                                                        floor=spec.get("ramp.floor", 0.01)))
     kan_b = load_bundle("diffdrive", "kanayama")
     kan = kan_b.function("kanayama_wheels").impl
     kan_p = kan_b.param_vector({"kx": gains.kx, "ky": gains.ky, "ktheta": gains.ktheta, "r": cfg.r, "l": cfg.l})
@@ -59,7 +67,7 @@ def simulate_tracking(spec, gains, *, slip="low", feedback="fused", seed=1, dura
     odo = odo_b.function("odometry_update").impl
     odo_p = odo_b.param_vector({"r": cfg.r, "l": cfg.l})
     _, _, th_r, _, _ = ref.posture(0.0)
-    th0 = spec.get("scenario.heading", th_r)
+    th0 = th_r if heading is None else heading
     x0 = np.array([start[0], start[1], th0, 0.0, 0.0, 0.0, 0.0])
     ekf = DelayedEKF("diffdrive", x0[:3], params={"r": cfg.r, "l": cfg.l, **(filter_params or {})})
     est = ekf.settings
@@ -151,3 +159,54 @@ def summarise(run) -> dict:
         },
         "filter": run["filter"],
     }
+
+
+def run_coordination(spec, gains, *, slip="low", feedback="fused", seed=1, duration=None, progress=True,
+                     filter_params=None, distance_band=0.01, hold=5.0) -> tuple[dict, list]:
+    """Fig. 2.10 on the EKF: each robot on its phase slot of the ellipse (Section 2.3), as in
+    ``robot-coordinate``; the deviation is the true pose's distance to its reference after the
+    references have converged to the ellipse (within ``distance_band``, held for ``hold`` s)."""
+    from ..sim.controllers.avoidance import assign_slots
+    from ..sim.loop import reach_time
+    from ..sim.scenarios.robot import coordination_cycle, ellipse_distance
+    dur = float(duration or spec["scenario.duration"])
+    cyc = coordination_cycle(spec)
+    starts = [tuple(p) for p in spec["coordination.robots"]]
+    slots = assign_slots(starts, cyc)
+    kappa = spec.get("coordination.kappa", 0.5)
+    ramp = Ramp(period=spec.get("ramp.period", 5.0), floor=spec.get("ramp.floor", 0.01))
+    runs = []
+    for i, (s0, slot) in enumerate(zip(starts, slots)):
+        ref = ReferenceGenerator(s0, (cyc, slot), ramp, kappa=kappa)
+        runs.append(simulate(ref, s0, spec.get("scenario.heading"), dur, gains, slip=slip, feedback=feedback,
+                             seed=seed + i, progress=progress, label=f"robot-ekf coordinate {i + 1}",
+                             filter_params=filter_params))
+    t = runs[0]["t"]
+    dist = np.max([ellipse_distance(cyc, r["ref"][:, :2], r["t"]) for r in runs], axis=0)
+    t_conv = reach_time(t, dist, distance_band)
+    converged = bool(math.isfinite(t_conv) and t[-1] - t_conv >= hold)
+    sl = slice(int(np.searchsorted(t, t_conv - 1e-9)) if converged else len(t), None)
+    phases = np.array([[cyc.phase(x, y, tt) for (x, y), tt in zip(r["ref"][:, :2], r["t"])] for r in runs])
+    spacing = np.max(np.abs([wrap_angle(phases[i] - phases[0] - (slots[i] - slots[0])) for i in range(len(runs))]),
+                     axis=0)
+    robots = []
+    for r in runs:
+        s = summarise(r)
+        dev = {k: tracking_error(r["ref"], r[k]) for k in ("true", "est", "odo", "cam")}
+        robots.append({"max_deviation_true": float(dev["true"][sl].max()) if converged else None,
+                       "max_deviation_believed_ekf": float(dev["est"][sl].max()) if converged else None,
+                       "max_deviation_believed_encoder": float(dev["odo"][sl].max()) if converged else None,
+                       "max_deviation_believed_camera": float(dev["cam"][sl].max()) if converged else None,
+                       "filter": s["filter"]})
+    pick = (lambda k: max(rb[k] for rb in robots)) if converged else (lambda k: None)
+    out = {"true": {"max_deviation_after_convergence": pick("max_deviation_true")},
+           "belief": {w: {"max_deviation_after_convergence": pick(f"max_deviation_believed_{w}")}
+                      for w in ("ekf", "encoder", "camera")},
+           "converged": converged, "convergence_time": float(t_conv) if converged else None,
+           "max_phase_spacing_error_after_convergence": float(spacing[sl].max()) if converged else None,
+           "phase_spacing_error_last_10s": float(spacing[t >= t[-1] - 10.0].max()),
+           "slots_rad": list(slots), "robots": robots,
+           "min_inter_robot_distance_true": float(min(
+               np.min(np.hypot(*(runs[i]["true"][:, :2] - runs[j]["true"][:, :2]).T))
+               for i in range(len(runs)) for j in range(i + 1, len(runs)))) if len(runs) > 1 else None}
+    return out, runs
