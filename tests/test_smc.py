@@ -121,6 +121,12 @@ def test_pfl_power_form_keeps_the_power_law_sway_drag():
     assert sp.simplify(f.zdot[2] - (-z2 * z5 + z4)) == 0
 
 
+# Table 3.2 nominal values and uncertainties, typed from the thesis (not read from the model file)
+_TABLE_3_2 = {"m11": (1.96, 0.019), "m22": (2.40, 0.12), "m33": (0.0430, 0.0068),
+              "d1": (2.44, 0.023), "d2": (13.0, 0.30), "d3": (0.0564, 0.00085)}
+_EXPONENTS = {"a1": 1.51, "a2": 1.75, "a3": 1.59}
+
+
 def _independent_s2dot():
     """s2dot of (3.44) along the model (3.1)-(3.8), written out here from the thesis equations and
     differentiated directly (not through nhgen.symbolic.smc): a function of (state, f, T, target jet, p)."""

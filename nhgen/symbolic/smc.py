@@ -58,8 +58,9 @@ from ..spec.functions import guard, sat, spow
 
 
 TOP_KEYS = {"controller", "gains", "definitions", "derivatives", "integrals", "exogenous",
-            "surfaces", "reaching", "solve", "uncertainty", "hybrid", "outputs", "modes"}
-CONTROLLER_KEYS = {"name", "model", "variant", "system", "source", "description"}
+            "surfaces", "reaching", "solve", "uncertainty", "hybrid", "outputs", "modes", "verify"}
+CONTROLLER_KEYS = {"name", "model", "variant", "system", "source", "description", "function", "doc", "bundle_doc",
+                   "setpoint_doc", "target_doc", "integrals_doc", "study", "plugin"}
 GAIN_KEYS = {"value", "interval", "unit", "description"}
 SOLVE_KEYS = {"inputs", "singular", "limits"}
 LAWS = {

@@ -1,16 +1,15 @@
-"""The USV sliding-mode laws as generated bundles.
+"""Sliding-mode laws from controller files (no Python per law).
 
-* ``usv/setpoint_smc``  (3.20)-(3.29) from ``models/controllers/usv_setpoint.toml``,
-  derived on the PFL form (:func:`nhgen.symbolic.pfl.derive_pfl`).
-* any other controller file of the project: :func:`controller_bundle` (no Python).
-  (The power-law-form setpoint trial is a study, ``studies/power_setpoint/``,
-  outside the product registry.)
-* ``usv/tracking_smc``  (3.33)-(3.56) from ``models/controllers/usv_tracking.toml``,
-  derived on the model itself (power-law drag).
-
-Both laws come out of :func:`nhgen.symbolic.smc.derive_smc`; nothing here is a
-hand-typed control formula.  Gains are part of the ``params`` argument (nominal
-values from the controller file), so one generated law serves every gain set.
+Every controller file of the project that names a model becomes a bundle
+``<model>/<name>`` through :func:`controller_bundle`: the thesis laws
+(``models/controllers/usv_setpoint.toml``, (3.20)-(3.29) on the PFL form with
+its hybrid surge mode; ``models/controllers/usv_tracking.toml``, (3.33)-(3.56)
+on the power-law model) exactly as a user's.  The laws come out of
+:func:`nhgen.symbolic.smc.derive_smc`; nothing here is a hand-typed control
+formula.  Gains are part of the ``params`` argument (nominal values from the
+controller file), so one generated law serves every gain set.  (The
+power-law-form setpoint trial is a study, ``studies/power_setpoint/``, outside
+the product registry.)
 """
 from __future__ import annotations
 
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import sympy as sp
 
+from ..errors import ModelError
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..spec.plugins import law
 from .metadata import model_metadata
@@ -63,149 +63,126 @@ def tracking_law(path: str = "usv_tracking"):
     return ctl, derive_smc(ctl)
 
 
-def setpoint_function(path: str = "usv_setpoint", mode: str | None = None) -> FunctionSpec:
-    ctl, L = setpoint_law(path, mode)
-    m = ctl.model
-    f, T = m.u
-    phys = lambda e: L.to_physical(e)  # noqa: E731
-    inputs = [phys(L.physical[f]), phys(L.physical[T])]
-    surf_names = ["s1", "s2", "s3", "s4"]
-    main = setpoint_law(path)[1]
-    # function names carry the controller's suffix (setpoint_smc_power -> _power): the per-model
-    # C amalgamation holds every bundle, so the names must differ between bundles
-    suffix = ctl.name[len("setpoint_smc"):] if ctl.name.startswith("setpoint_smc") else f"_{ctl.name}"
-    drag = (" on the power-law drag form (3.8) (s4 = s3dot carries dr (z4 - spow(z4, a2)))"
-            if ctl.model.variant == "power" else "")
-    surfaces = [phys(main.surfaces[n]) for n in surf_names]
-    z5 = phys(ctl.states[4])
-    outs = [*inputs, *surfaces, z5]
-    state = Argument("state", tuple(m.x), "x, y, psi, vx, vy, omega")
-    setp = Argument("setpoint", tuple(ctl.reference), "setpoint xs, ys, psis")
-    fmax, tmax = m.limits["f_max"].value, m.limits["T_max"].value
-    ranges = _ranges(m, ctl)
-    xs, ys, psis = ctl.reference
-    ranges.update({xs: (-2.5, 2.5), ys: (-2.5, 2.5), psis: (-3.1, 3.1),
-                   m.symbol("omega"): (0.05, 1.5)})           # away from the guarded z5 = 0
-    name, what = (("setpoint_law" + suffix, "USV setpoint sliding-mode law (3.20)-(3.29)" + drag + ": finite-time "
-                   "reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by "
-                   "guard(z5, eps_z5)")
-                  if mode is None else
-                  ("surge_law" + suffix, "USV setpoint law" + drag + ", surge mode of the hybrid law near z5 = 0: "
-                   "(3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)"))
-    return FunctionSpec(
-        name, (state, setp, _params_argument(m, ctl, outs)),
-        (Output("input", tuple(inputs), ("f", "T"),
-                "surge force and yaw moment (3.27)-(3.28), saturated at f_lim, T_lim",
-                lower=(-fmax, -tmax), upper=(fmax, tmax), safe=(0.0, 0.0)),
-         Output("surfaces", tuple(surfaces), tuple(surf_names), "s1 (3.20), s2, s3 (3.23), s4 = s3dot (3.24)",
-                safe=(0.0, 0.0, 0.0, 0.0)),
-         Output("pivot", (z5,), ("z5",), "z5 = omega, the pivot of the surge solve (3.26)", safe=(0.0,))),
-        what, ranges)
+def _resolve_output(name, text, ctl, L, file, key):
+    """An ``[outputs]`` value: a name of the file or model (``vrx``, ``z5``), or ``surface.quantity``
+    of a boundary-layer reaching law (``s2.b``, ``s1.k``: (3.42), (3.50), (3.55))."""
+    if not isinstance(text, str):
+        raise ModelError(file, key, f"expected a name, got {text!r}")
+    if "." in text:
+        surf, q = text.split(".", 1)
+        if surf not in L.robust or q not in L.robust[surf]:
+            known = ", ".join(f"{s}.{k}" for s in L.robust for k in L.robust[s]) or "none"
+            raise ModelError(file, key, f"{text!r} is not a quantity of a boundary-layer law (known: {known})")
+        return L.robust[surf][q]
+    if text in ctl.scope:
+        return L.to_physical(ctl.scope[text])
+    raise ModelError(file, key, f"unknown name {text!r}")
 
 
-def tracking_function(path: str = "usv_tracking") -> FunctionSpec:
-    ctl, L = tracking_law(path)
-    m = ctl.model
-    f, T = m.u
-    inputs = [L.physical[f], L.physical[T]]
-    surfaces = [L.surfaces["s1"], L.surfaces["s2"]]
-    sc = ctl.scope
-    integrands = [ctl.integrals[s] for s in ctl.states[len(m.states):]]
-    diag = [L.robust["s2"]["b"], L.robust["s1"]["k"], L.robust["s2"]["k"], sc["vrx"], sc["vry"]]
-    outs = [*inputs, *surfaces, *integrands, *diag]
-    state = Argument("state", tuple(m.x), "x, y, psi, vx, vy, omega")
-    integ = Argument("integrals", tuple(ctl.integrals), "I1 = int e_vx dt (3.35), I2 = int e_vy dt (3.44)")
-    target = Argument("target", tuple(s for jet in ctl.exogenous.values() for s in jet),
-                      "target position (xt, yt) and its first three time derivatives")
-    fmax, tmax = m.limits["f_max"].value, m.limits["T_max"].value
-    ranges = _ranges(m, ctl)
-    for jet in ctl.exogenous.values():
-        ranges[jet[0]] = (-2.0, 2.0)
-        for s in jet[1:]:
-            ranges[s] = (-0.3, 0.3)
-    for s in ctl.integrals:
-        ranges[s] = (-0.2, 0.2)
-    ranges[m.symbol("vx")] = (0.05, 0.6)
-    return FunctionSpec(
-        "tracking_law", (state, integ, target, _params_argument(m, ctl, outs)),
-        (Output("input", tuple(inputs), ("f", "T"),
-                "surge force (3.38) and yaw moment (3.52), saturated at f_lim, T_lim",
-                lower=(-fmax, -tmax), upper=(fmax, tmax), safe=(0.0, 0.0)),
-         Output("surfaces", tuple(surfaces), ("s1", "s2"), "surge (3.35) and lateral (3.44) surfaces",
-                safe=(0.0, 0.0)),
-         Output("integrands", tuple(integrands), ("e_vx", "e_vy"), "derivatives of I1, I2",
-                safe=(0.0, 0.0)),
-         Output("diagnostics", tuple(diag), ("b", "k1", "k2", "vrx", "vry"),
-                "b (3.50), k1 (3.42), k2 (3.55), reference body velocities (3.33)-(3.34)",
-                safe=(0.0, 0.0, 0.0, 0.0, 0.0))),
-        "USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) "
-        "evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)",
-        ranges)
+def _limit_value(ctl, m, text, file, key):
+    if text in m.limits:
+        return float(m.limits[text].value)
+    if text in ctl.gains:
+        return float(ctl.gains[text].value)
+    raise ModelError(file, key, f"unknown limit {text!r} (model limits: {', '.join(m.limits) or 'none'}; or a gain)")
 
 
-@law("usv", "setpoint_smc", requires=(("models", "usv.toml"), ("controllers", "usv_setpoint.toml")))
-def usv_setpoint_smc() -> Bundle:
-    ctl = setpoint_law()[0]
-    return Bundle("usv", "setpoint_smc", (setpoint_function(), setpoint_function(mode="surge")),
-                  "USV setpoint sliding-mode control, Section 3.3", model_metadata(ctl.model, ctl))
-
-
-@law("usv", "tracking_smc", requires=(("models", "usv.toml"), ("controllers", "usv_tracking.toml")))
-def usv_tracking_smc() -> Bundle:
-    ctl = tracking_law()[0]
-    return Bundle("usv", "tracking_smc", (tracking_function(),),
-                  "USV trajectory-tracking sliding-mode control, Section 3.4", model_metadata(ctl.model, ctl))
-
-
-def controller_bundle(path) -> Bundle:
-    """The sliding-mode law of any controller file, with no Python written for it.
-
-    One function ``<bundle>_law(state, [integrals], [target], [setpoint], params)``
-    with the outputs ``input`` (the model's inputs, limited as the file's
-    ``[solve] limits`` declare), ``surfaces`` (every surface, in file order) and,
-    when the file declares ``[integrals]``, ``integrands`` (their time
-    derivatives, for the caller to integrate).  The law is derived by
-    :func:`nhgen.symbolic.smc.derive_smc` from the surfaces and reaching laws;
-    divisions by a pivot that can vanish are guarded as the file's
-    ``singular`` table declares.
-    """
-    ctl = load_controller(path)
-    L = derive_smc(ctl)
+def _law_function(ctl, L, main, raw, mode, file) -> FunctionSpec:
+    """One generated function of a controller file: the law of ``[reaching]`` (``mode`` None) or of
+    ``[modes.<mode>.reaching]``, with the arguments and outputs the file declares."""
     m = ctl.model
     phys = L.to_physical
+    outs_decl = dict(raw.get("outputs") or {})
+    meta = raw["controller"]
+    if mode is None:
+        fname = meta.get("function", f"{ctl.name}_law")
+        doc = meta.get("doc") or ctl.description or f"sliding-mode law of {Path(str(file)).name}"
+    else:
+        mdecl = raw["modes"][mode]
+        fname = mdecl.get("function", f"{mode}_law")
+        doc = mdecl.get("doc") or f"{mode} mode of {Path(str(file)).name}"
     inputs = [phys(L.physical[u]) for u in m.u]
-    snames = list(ctl.surfaces)
-    surfaces = [phys(L.surfaces[n]) for n in snames]
+    snames = list(main.surfaces)                       # every surface of the main law, derivative surfaces too
+    surfaces = [main.to_physical(main.surfaces[n]) for n in snames]
     integ_syms = tuple(ctl.states[len(m.states):])
+    integ_raw = raw.get("integrals") or {}
     integrands = [phys(ctl.integrals[s]) for s in integ_syms]
-    outs = [*inputs, *surfaces, *integrands]
+    integ_names = tuple(str(integ_raw.get(str(s))) if str(integ_raw.get(str(s), "")).isidentifier() else f"d{s}"
+                        for s in integ_syms)
+    # limits of the NONFINITE fallback: [outputs.input] limits, else each input's <input>_max of the model
+    idecl = outs_decl.get("input", {})
+    lims = dict(idecl.get("limits") or {})
+    lower = upper = None
+    names = [u.name for u in m.inputs]
+    if lims or all(f"{n}_max" in m.limits for n in names):
+        vals = [_limit_value(ctl, m, lims.get(n, f"{n}_max"), file, f"outputs.input.limits.{n}") for n in names]
+        lower, upper = tuple(-v for v in vals), tuple(vals)
+    outputs = [Output("input", tuple(inputs), tuple(names), idecl.get("doc", "the model's inputs"),
+                      lower=lower, upper=upper, safe=(0.0,) * len(inputs)),
+               Output("surfaces", tuple(surfaces), tuple(snames),
+                      outs_decl.get("surfaces", {}).get("doc", "sliding surfaces"), safe=(0.0,) * len(surfaces))]
+    if integ_syms:
+        outputs.append(Output("integrands", tuple(integrands), integ_names,
+                              outs_decl.get("integrands", {}).get("doc", "time derivatives of the integral states"),
+                              safe=(0.0,) * len(integrands)))
+    extra_exprs = []
+    for oname, od in outs_decl.items():
+        if oname in ("input", "surfaces", "integrands"):
+            continue
+        values = od.get("values") if isinstance(od, dict) else None
+        if not isinstance(values, dict) or not values:
+            raise ModelError(file, f"outputs.{oname}.values", "a table of component name = quantity")
+        exprs = tuple(_resolve_output(c, v, ctl, main if mode is None else L, file, f"outputs.{oname}.values.{c}")
+                      for c, v in values.items())
+        extra_exprs += exprs
+        outputs.append(Output(oname, exprs, tuple(values), od.get("doc", ""), safe=(0.0,) * len(exprs)))
     args = [Argument("state", tuple(m.x), ", ".join(v.name for v in m.states))]
     if integ_syms:
-        args.append(Argument("integrals", integ_syms, "integral states of the surfaces"))
+        args.append(Argument("integrals", integ_syms, meta.get("integrals_doc", "integral states of the surfaces")))
     jets = tuple(s for jet in ctl.exogenous.values() for s in jet)
     if jets:
-        args.append(Argument("target", jets, "exogenous signals and their time derivatives"))
+        args.append(Argument("target", jets, meta.get("target_doc", "exogenous signals and their time derivatives")))
     if ctl.reference:
-        args.append(Argument("setpoint", tuple(ctl.reference), "setpoint"))
-    args.append(_params_argument(m, ctl, outs))
+        args.append(Argument("setpoint", tuple(ctl.reference), meta.get("setpoint_doc", "setpoint")))
+    args.append(_params_argument(m, ctl, [*inputs, *surfaces, *integrands, *extra_exprs]))
     ranges = _ranges(m, ctl)
-    for s in jets + tuple(ctl.reference):
+    named = {str(s): s for s in (*m.x, *jets, *ctl.reference, *integ_syms)}
+    for sname, rng in ((raw.get("verify") or {}).get("ranges") or {}).items():
+        if sname not in named or not (isinstance(rng, list) and len(rng) == 2 and rng[0] < rng[1]):
+            raise ModelError(file, f"verify.ranges.{sname}", "expected a state, target or setpoint name = [lo, hi]")
+        ranges[named[sname]] = (float(rng[0]), float(rng[1]))
+    for s in (*jets, *ctl.reference):
         ranges.setdefault(s, (-1.0, 1.0))
     for s in integ_syms:
         ranges.setdefault(s, (-0.2, 0.2))
-    lower = upper = None
-    lim = [ctl.limits.get(u) for u in m.u]
-    if all(v is not None for v in lim):
-        vals = [float(sp.sympify(v).subs(ctl.gain_values()).subs(m.nominal())) for v in lim]
-        lower, upper = tuple(-v for v in vals), tuple(vals)
-    outputs = [Output("input", tuple(inputs), tuple(u.name for u in m.inputs), "the model's inputs",
-                      lower=lower, upper=upper, safe=(0.0,) * len(inputs)),
-               Output("surfaces", tuple(surfaces), tuple(snames), "sliding surfaces", safe=(0.0,) * len(surfaces))]
-    if integ_syms:
-        outputs.append(Output("integrands", tuple(integrands), tuple(f"d{s}" for s in integ_syms),
-                              "time derivatives of the integral states", safe=(0.0,) * len(integrands)))
-    fn = FunctionSpec(f"{ctl.name}_law", tuple(args), tuple(outputs),
-                      f"sliding-mode law of {Path(str(ctl.file)).name}: " + (ctl.description or ctl.source or ""),
-                      ranges)
-    return Bundle(m.name, ctl.name, (fn,), ctl.description or f"sliding-mode control of {m.name}",
-                  model_metadata(m, ctl))
+    return FunctionSpec(fname, tuple(args), tuple(outputs), " ".join(str(doc).split()), ranges)
+
+
+def controller_bundle(path) -> Bundle:
+    """The sliding-mode law bundle of any controller file: nhgen's thesis laws and a user's alike.
+
+    One function for ``[reaching]`` (``<name>_law``, or ``[controller] function``) and one per
+    ``[modes.<mode>]`` of a hybrid law (``<mode>_law``, or ``[modes.<mode>] function``), each
+    ``(state, [integrals], [target], [setpoint], params)`` with the outputs ``input`` (the
+    model's inputs; the NONFINITE fallback clamps to ``[outputs.input] limits``, else to the
+    model's ``<input>_max``), ``surfaces`` (every surface of the main law, in file order, with
+    derivative surfaces such as s4 = s3dot), ``integrands`` (with ``[integrals]``), and every
+    further ``[outputs.<name>] values`` table (names of the file, or ``surface.quantity`` of a
+    boundary-layer law).  ``[verify] ranges`` sets the random-point ranges of ``nhgen verify``.
+    The law is derived by :func:`nhgen.symbolic.smc.derive_smc` from the surfaces and reaching
+    laws; a pivot that can vanish is guarded as ``[solve] singular`` declares.
+    """
+    from .smc import resolve_controller_path
+    from ..model.load import read_toml
+
+    file = resolve_controller_path(path)
+    raw = read_toml(file)
+    ctl = load_controller(file)
+    main = derive_smc(ctl)
+    fns = [_law_function(ctl, main, main, raw, None, file)]
+    for mode in (raw.get("modes") or {}):
+        mctl = load_controller(file, mode=mode)
+        fns.append(_law_function(mctl, derive_smc(mctl), main, raw, mode, file))
+    m = ctl.model
+    doc = raw["controller"].get("bundle_doc") or ctl.description or f"sliding-mode control of {m.name}"
+    return Bundle(m.name, ctl.name, tuple(fns), doc, model_metadata(m, ctl))

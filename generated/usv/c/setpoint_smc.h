@@ -63,7 +63,7 @@ static const nh_usv_setpoint_smc_params_t nh_usv_setpoint_smc_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json). */
-#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "6f3a868428fceaece2f946c30913c50c4ee3fc8084cafe0da86719c58fe92099"
+#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "dcf895b6efbb7b80c3d7bf2f79f51dc86529a55db041502b6919767bf29c59b6"
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega

@@ -26,7 +26,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json).
-MANIFEST_SHA256 = "6f3a868428fceaece2f946c30913c50c4ee3fc8084cafe0da86719c58fe92099"
+MANIFEST_SHA256 = "dcf895b6efbb7b80c3d7bf2f79f51dc86529a55db041502b6919767bf29c59b6"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32

@@ -23,7 +23,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("tracking_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json).
-MANIFEST_SHA256 = "146d6d1a42dfa29e08db128afd7eae15b73c88775fd51d56506108d3457b3e88"
+MANIFEST_SHA256 = "98936b2fbfc51a215e45172836e6a50a933d53a31896215f34e0a25733c71749"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
