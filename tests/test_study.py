@@ -129,10 +129,10 @@ def _cli(args, capsys):
 
 def test_montecarlo_cli_outputs_resume_and_replay(tmp_path, capsys):
     from nhgen.sim import generic
-    f = short(tmp_path, "circle", duration=7.0, hold=1.0)
+    f = short(tmp_path, "circle", duration=6.0, hold=1.0)
     out = tmp_path / "out"
     args = ["study", "montecarlo", str(f), "--runs", "6", "--vary", "m22,m33", "--scheduler", "none",
-            "--chunk", "2", "--out", str(out), "--json", str(tmp_path / "s.json"), "--plot", str(tmp_path / "p.png"),
+            "--chunk", "3", "--out", str(out), "--json", str(tmp_path / "s.json"), "--plot", str(tmp_path / "p.png"),
             "--worst", "2", "--quiet"]
     code, cap = _cli(args, capsys)
     assert code == 0, cap.err
@@ -142,11 +142,11 @@ def test_montecarlo_cli_outputs_resume_and_replay(tmp_path, capsys):
     assert (tmp_path / "p.png").stat().st_size > 10_000
     first = dict(np.load(out / "results.npz"))
     chunks = sorted((out / "chunks").glob("*.npz"))
-    assert len(chunks) == 3
+    assert len(chunks) == 2
     chunks[1].unlink()                                    # an interrupted study: one chunk missing
     kept = chunks[0].stat().st_mtime_ns
     code, cap = _cli(args[:-1], capsys)
-    assert code == 0 and "resuming: 4 runs" in cap.out
+    assert code == 0 and "resuming: 3 runs" in cap.out
     assert chunks[0].stat().st_mtime_ns == kept
     again = dict(np.load(out / "results.npz"))
     for k in first:
@@ -160,9 +160,9 @@ def test_montecarlo_cli_outputs_resume_and_replay(tmp_path, capsys):
 
 
 def test_sweep_grid_and_heat_map(tmp_path, capsys):
-    f = short(tmp_path, "line", duration=7.0, hold=1.0)
+    f = short(tmp_path, "line", duration=6.0, hold=1.0)
     code, cap = _cli(["study", "sweep", str(f), "--param", "kr=0.4:1.2:3", "--param", "initial.psi=0:1:2",
-                      "--scheduler", "none", "--json", str(tmp_path / "s.json"), "--plot", str(tmp_path / "h.png"),
+                      "--scheduler", "none", "--chunk", "6", "--json", str(tmp_path / "s.json"), "--plot", str(tmp_path / "h.png"),
                       "--quiet"], capsys)
     assert code == 0, cap.err
     s = json.loads((tmp_path / "s.json").read_text())
@@ -175,20 +175,25 @@ def test_sweep_grid_and_heat_map(tmp_path, capsys):
     (["--vary", "m99"], ["--vary", "m99"]),
     (["--runs", "0"], ["--runs"]),
     (["--vary", "m33", "--bound", "m33=0.05"], ["--bound", "non-positive"]),
-    (["--scheduler", "tcp://127.0.0.1:9", "--timeout", "2"], ["--scheduler", "cannot reach", "2 s"]),
+    (["--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"], ["--scheduler", "cannot reach", "1 s"]),
     (["--out", "/proc/nhgen-study"], ["--out"]),
+    (["--param", "m33=0:0.1:3"], ["--param", "non-positive"]),
 ])
-def test_bad_input_one_line_exit_2(tmp_path, extra, words):
+def test_bad_input_one_line_exit_2(tmp_path, extra, words, capsys):
     f = short(tmp_path, "line", duration=0.5, hold=0.2)
+    kind = "sweep" if "--param" in extra else "montecarlo"
     t0 = time.monotonic()
-    p = subprocess.run([str(Path(sys.executable).with_name("nhgen")), "--project", str(REPO), "study", "montecarlo",
-                        str(f), "--runs", "2", "--quiet", *extra], capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2, (p.stdout, p.stderr)
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("nhgen: error:") and "Traceback" not in p.stderr, p.stderr
+    try:
+        code, cap = _cli(["study", kind, str(f), "--runs", "2", "--quiet", "--scheduler", "none", *extra], capsys)
+    except SystemExit as exc:                       # argparse's own one-line errors
+        code, cap = exc.code, capsys.readouterr()
+    assert code == 2, (cap.out, cap.err)
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nhgen: error:") and "Traceback" not in cap.err, cap.err
     for w in words:
         assert w in lines[0], (w, lines[0])
-    assert time.monotonic() - t0 < 30
+    assert time.monotonic() - t0 < 20
+    assert not list(tmp_path.glob("**/*.npz"))      # nothing half-written
 
 
 def _free_port():
@@ -199,7 +204,8 @@ def _free_port():
 
 @pytest.mark.slow
 def test_killed_worker_loses_no_run(tmp_path):
-    pytest.importorskip("distributed")
+    from conftest import require_tool
+    require_tool("py:distributed")
     from nhgen.study import execute
     f = short(tmp_path, "line", duration=2.0, hold=0.5)
     spec, _ = spec_for(f, 24)
@@ -238,3 +244,17 @@ def test_killed_worker_loses_no_run(tmp_path):
                     p.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_batched_hybrid_setpoint_against_the_simulator_supervisor(tmp_path):
+    """The vectorised supervisor (Section 3.3.4) against nhgen simulate usv-setpoint's own one, case 1."""
+    from nhgen.sim.usv_scenarios import run_setpoint
+    from nhgen.study import plan
+    text = (SCEN / "usv_setpoint_case1.toml").read_text().replace("duration = 40.0", "duration = 12.01")
+    f = tmp_path / "c1.toml"
+    f.write_text(text.replace("hold = 5.0", "hold = 1.0"))
+    spec, P = spec_for(f, 1, vary=())
+    res = plan.run_chunk(spec, 0, 1)
+    _, ctl, _, sim, _ = run_setpoint(case="1", drag="power", duration=12.0, progress=False)
+    assert len(ctl.retrigger_times) == res["retriggers"][0] == 1
+    np.testing.assert_allclose(res["final_state"][0], sim.x[-1], atol=2e-5)

@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import ArgumentError
 from ..fileio import atomic_write_bytes, atomic_write_text, check_output_paths, check_writable, write_json
 
-DEFAULT_CHUNK_MAX = 1000
+DEFAULT_CHUNK_MAX = 2500
 
 
 def _positive_int(text):
