@@ -354,3 +354,12 @@ def test_robot_ekf_coordination_holds_two_centimetres_on_the_true_pose(tmp_path)
     assert d["converged"] and d["true"]["max_deviation_after_convergence"] <= 0.02
     assert len(d["robots"]) == 3 and d["min_inter_robot_distance_true"] > 0.3
     assert main(["simulate", "robot-ekf", "--task", "coordinate", "--trajectory", "tracking_demo"]) == 2
+
+
+def test_robot_ekf_avoidance_keeps_a_positive_true_clearance(tmp_path):
+    from nhgen.cli import main
+    out = tmp_path / "a.json"
+    assert main(["simulate", "robot-ekf", "--task", "avoid", "--quiet", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert len(d["true"]["min_clearance"]) == 2 and min(d["true"]["min_clearance"]) > 0.02
+    assert d["time_to_target_reference"] is not None and d["true"]["final_distance_to_target"] < 0.02

@@ -45,12 +45,13 @@ def register_scenarios(subparsers) -> None:
     from ..sim.output import add_output_arguments
     p = subparsers.add_parser("robot-ekf", help="robot tracking with slip on the EKF of encoders and the delayed "
                                                 "camera (true pose error first)")
-    p.add_argument("--task", choices=("track", "coordinate"), default="track",
+    p.add_argument("--task", choices=("track", "coordinate", "avoid"), default="track",
                    help="track: the tracking_demo orbit (Figs. 2.3-2.9); coordinate: robots on phase slots of "
-                        "an ellipse (Fig. 2.10) (default track)")
+                        "an ellipse (Fig. 2.10); avoid: target tracking around obstacles (Fig. 2.12) "
+                        "(default track)")
     p.add_argument("--trajectory", default=None, metavar="NAME|FILE",
                    help="trajectory declaration (default: models/trajectories/tracking_demo.toml, or "
-                        "coordination.toml with --task coordinate)")
+                        "coordination.toml / avoidance.toml with --task coordinate / avoid)")
     p.add_argument("--slip", choices=("none", "low", "high"), default="low",
                    help="wheel slip of the simulated robot; the filter assumes the slip declared for this "
                         "surface in models/estimators/diffdrive.toml (default low)")
@@ -71,7 +72,7 @@ def run(args) -> tuple[dict, dict]:
     seed = _int("--seed", args.seed)
     duration = None if args.duration is None else _float("--duration", args.duration, lo=0.1, hi=3600.0)
     dropout = _float("--dropout", args.dropout, lo=0.0, hi=0.999, open_lo=False)
-    kind = "tracking_demo" if args.task == "track" else "coordination"
+    kind = {"track": "tracking_demo", "coordinate": "coordination", "avoid": "avoidance"}[args.task]
     spec = load_trajectory(args.trajectory or kind)
     if spec.kind != kind:
         raise ArgumentError("--trajectory", f"expected a {kind} declaration, got kind {spec.kind!r}")
@@ -79,6 +80,16 @@ def run(args) -> tuple[dict, dict]:
     from ..runtime import load_bundle
     surf = load_bundle("diffdrive", "ekf").data["estimator"].get("surface_slip", {})
     fp = {"enc_slip": surf[args.slip]} if args.slip in surf else {}
+    if args.task == "avoid":
+        from .robot import run_avoidance
+        out, run_ = run_avoidance(spec, gains, slip=args.slip, feedback=args.feedback, seed=seed,
+                                  duration=duration, progress=not args.quiet, filter_params=fp)
+        out.update({"scenario": "robot-ekf avoid", "task": "avoid", "slip": args.slip, "feedback": args.feedback,
+                    "seed": seed, "duration": float(run_["t"][-1]), "filter_slip": fp.get("enc_slip"),
+                    "target": "positive true clearance to every obstacle, target reached",
+                    "within_target": bool(min(out["true"]["min_clearance"]) > 0
+                                          and out["time_to_target_reference"] is not None)})
+        return out, run_
     if args.task == "coordinate":
         from .robot import run_coordination
         out, runs = run_coordination(spec, gains, slip=args.slip, feedback=args.feedback, seed=seed,
@@ -158,6 +169,28 @@ def plot_coordination(out, runs):
     return fig
 
 
+def plot_avoid(out, run_):
+    import numpy as np
+    from ..sim.output import new_figure
+    fig, axes = new_figure(1, 1, figsize=(8.0, 6.5))
+    ax = axes[0][0]
+    ax.plot(run_["ref"][:, 0], run_["ref"][:, 1], "k--", lw=0.8, label="reference")
+    ax.plot(run_["true"][:, 0], run_["true"][:, 1], "C0", lw=1.5, label="true pose")
+    ax.plot(run_["est"][:, 0], run_["est"][:, 1], "C1", lw=0.8, label="EKF estimate")
+    ax.plot(run_["odo"][:, 0], run_["odo"][:, 1], "C2", lw=0.8, label="encoder odometry (2.4)")
+    a = np.linspace(0, 2 * np.pi, 100)
+    for i, o in enumerate(out["obstacles"]):
+        ax.fill(o["centre"][0] + o["radius"] * np.cos(a), o["centre"][1] + o["radius"] * np.sin(a),
+                color="0.7", label="obstacle (initial position)" if i == 0 else None)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("robot-ekf avoid: true min clearance "
+                 + ", ".join(f"{100 * c:.1f} cm" for c in out["true"]["min_clearance"]))
+    return fig
+
+
 def cmd_robot_ekf(args) -> int:
     from ..sim.output import check_output_paths, exit_code, save_figure, write_json_result
     check_output_paths(args)
@@ -165,7 +198,18 @@ def cmd_robot_ekf(args) -> int:
     if args.json is not None:
         write_json_result(args.json, out)
     if args.plot is not None:
-        save_figure((plot if out["task"] == "track" else plot_coordination)(out, run_), args.plot)
+        save_figure({"track": plot, "coordinate": plot_coordination, "avoid": plot_avoid}[out["task"]](out, run_),
+                    args.plot)
+    if out["task"] == "avoid":
+        tr, b = out["true"], out["belief"]
+        print(f"robot-ekf avoid ({out['slip']} slip, {out['feedback']} feedback): TRUE min clearance "
+              + ", ".join(f"{100 * c:.1f} cm" for c in tr["min_clearance"])
+              + f"; believed: EKF " + ", ".join(f"{100 * c:.1f} cm" for c in b["ekf"]["min_clearance"])
+              + ", encoder " + ", ".join(f"{100 * c:.1f} cm" for c in b["encoder"]["min_clearance"])
+              + f"; reference at the target at "
+              + ("not reached" if out["time_to_target_reference"] is None else f"{out['time_to_target_reference']:.2f} s")
+              + f"; frames gated {out['filter']['gated']}, resets {out['filter']['resets']}")
+        return exit_code(out["within_target"])
     if out["task"] == "coordinate":
         def cm(v):
             return "n/a (not converged)" if v is None else f"{100 * v:.2f} cm"

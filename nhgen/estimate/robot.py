@@ -52,8 +52,11 @@ def simulate_tracking(spec, gains, *, slip="low", feedback="fused", seed=1, dura
 
 
 def simulate(ref, start, heading, dur, gains, *, slip="low", feedback="fused", seed=1, rate=100.0,
-             camera_sigma=None, progress=True, label="robot-ekf", dropout=0.0, filter_params=None) -> dict:
-    """One robot following the reference generator ``ref`` from ``start`` (heading: the reference's if None)."""
+             camera_sigma=None, progress=True, label="robot-ekf", dropout=0.0, filter_params=None,
+             supervisor=None, stop=None) -> dict:
+    """One robot following the reference generator ``ref`` from ``start`` (heading: the reference's if None).
+    ``supervisor(t, ref)`` runs before each reference posture (obstacle switching); ``stop(t, ref)`` may end
+    the run."""
     if feedback not in FEEDBACK:
         raise ArgumentError("--feedback", f"expected one of {', '.join(FEEDBACK)}, got {feedback!r}")
     cfg = RobotConfig.with_slip(slip, seed=seed, dt=1.0 / rate)
@@ -116,6 +119,8 @@ def simulate(ref, start, heading, dur, gains, *, slip="low", feedback="fused", s
         fb = {"fused": ekf.x, "encoder": st["odo"], "camera": st["cam"]}[feedback]
         if k > 0:
             ref.step(tt - dt, dt)
+        if supervisor is not None:
+            supervisor(tt, ref)
         _, _, th_r, v_r, w_r = ref.posture(tt)
         r5 = (ref.p[0], ref.p[1], th_r, v_r, w_r)
         wheels, status = kan(tuple(float(v) for v in fb), r5, kan_p)
@@ -126,7 +131,8 @@ def simulate(ref, start, heading, dur, gains, *, slip="low", feedback="fused", s
     res = run_zoh(plant, controller, x0, dur, dt, measure=measure,
                   actuator=lambda u: np.clip(u, -cfg.w_max, cfg.w_max),
                   state_names=("x", "y", "theta", "wR", "wL", "phiR", "phiL"), label=label,
-                  progress=progress, method="RK23", rtol=1e-6, atol=1e-8)
+                  progress=progress, method="RK23", rtol=1e-6, atol=1e-8,
+                  stop=None if stop is None else (lambda tt, x, info: stop(tt, ref)))
     N = len(res.t)
     out = {k: v[:N].copy() for k, v in logs.items()}
     out["t"], out["true"], out["filter"] = res.t, res.x[:, :3], ekf.report()
@@ -210,3 +216,56 @@ def run_coordination(spec, gains, *, slip="low", feedback="fused", seed=1, durat
                np.min(np.hypot(*(runs[i]["true"][:, :2] - runs[j]["true"][:, :2]).T))
                for i in range(len(runs)) for j in range(i + 1, len(runs)))) if len(runs) > 1 else None}
     return out, runs
+
+
+def run_avoidance(spec, gains, *, slip="low", feedback="fused", seed=1, duration=None, progress=True,
+                  filter_params=None) -> tuple[dict, dict]:
+    """Fig. 2.12 on the EKF: target tracking around the declared obstacles by limit cycles, as in
+    ``robot-avoid`` (its supervisor); the clearance is that of the TRUE pose to each obstacle's boundary."""
+    from ..sim.controllers.avoidance import AvoidanceSupervisor, Obstacle
+    from ..sim.controllers.reference import Target
+    dur = float(duration or spec["scenario.duration"])
+    start = tuple(spec["scenario.start"])
+    k = spec["gains.k"]
+    target = Target(tuple(spec["target.position"]), tuple(spec.get("target.velocity", (0, 0))), k, k)
+    cs = [tuple(c) for c in spec["obstacles.centres"]]
+    radii = list(spec.get("obstacles.radii", [0.15] * len(cs)))
+    vels = [tuple(v) for v in spec.get("obstacles.velocities", [[0.0, 0.0]] * len(cs))]
+    obstacles = [Obstacle(c, r, v) for c, r, v in zip(cs, radii, vels)]
+    sup = AvoidanceSupervisor(target, obstacles, margin=spec.get("avoidance.margin", 0.05),
+                              speed=spec.get("avoidance.speed", 0.1), k=k,
+                              restart_ramp=spec.get("avoidance.restart_ramp", True))
+    sup.check_start(start)
+    tol = spec.get("target.tolerance", 0.01)
+    ref = ReferenceGenerator(start, target, Ramp(period=spec.get("ramp.period", 5.0),
+                                                 floor=spec.get("ramp.floor", 0.01)))
+    reached = {}
+
+    def stop(t, r):
+        if math.dist(r.p, target.at(t)) < tol and "t" not in reached:
+            reached["t"] = t
+        return "target reached" if "t" in reached and t >= reached["t"] + 2.0 else None
+
+    run = simulate(ref, start, spec.get("scenario.heading"), dur, gains, slip=slip, feedback=feedback, seed=seed,
+                   progress=progress, label="robot-ekf avoid", filter_params=filter_params, supervisor=sup,
+                   stop=stop)
+    t = run["t"]
+
+    def clearance(path):
+        out = []
+        for o in obstacles:
+            c = np.array(o.centre)[None, :] + np.array(o.velocity)[None, :] * t[:, None]
+            out.append(float(np.min(np.hypot(path[:, 0] - c[:, 0], path[:, 1] - c[:, 1]) - o.radius)))
+        return out
+
+    d_true = np.hypot(run["true"][:, 0] - target.position[0], run["true"][:, 1] - target.position[1])
+    idx = np.nonzero(d_true < 2 * tol)[0]
+    out = {"true": {"min_clearance": clearance(run["true"]),
+                    "time_to_target_2tol": float(t[idx[0]]) if idx.size else None,
+                    "final_distance_to_target": float(d_true[-1])},
+           "belief": {"ekf": {"min_clearance": clearance(run["est"])},
+                      "encoder": {"min_clearance": clearance(run["odo"])}},
+           "time_to_target_reference": reached.get("t"), "tolerance": tol,
+           "switches": sup.switches, "filter": run["filter"],
+           "obstacles": [{"centre": list(o.centre), "radius": o.radius} for o in obstacles]}
+    return out, run
