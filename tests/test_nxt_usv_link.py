@@ -28,7 +28,7 @@ import pytest
 from nhgen import project
 
 GENERATED_DIR = project.current().generated
-from nhgen.codegen import load_mirror, load_numpy
+from nhgen.runtime import load_mirror, load_numpy
 from nhgen.nxt.app import load_app
 from nxt_harness import (TX_DROP_EVERY, SimRun, check_arm_replay_matches_host, check_bluetooth_reconnect, check_fault_outcomes,
                          check_link_loss_stop_and_resume, check_no_command_applied_twice,
@@ -232,9 +232,11 @@ def test_usv_force_mode_allocation_and_thrust_table(session):
 
 def _hybrid_modes(session):
     """The hybrid law's mode at every running pose-mode step, re-derived from the logged inputs:
-    the mirror of nh_usv_setpoint_law gives z5; surge mode while |z5| < z5_switch, a mode left
-    only after dwell / T steps in it; a fresh controller (surge mode, free to leave) whenever
-    pose mode (re)starts.  z5_switch and the dwell come from the controller file."""
+    the mirror of nh_usv_setpoint_law gives z5, and the generated float32 mirror of the mode
+    switch (hybrid_step, from [hybrid.switch], the code the simulation runs) gives the mode; a
+    fresh controller (surge mode, free to leave) whenever pose mode (re)starts.  z5_switch and
+    the dwell come from the controller file.  The app's C runs nh_usv_setpoint_smc_hybrid_step,
+    so this checks the board against the simulation's switch, step for step."""
     from nhgen.symbolic.smc import load_controller
     app = session["app"]
     ctl = load_controller("usv_setpoint")
@@ -254,10 +256,8 @@ def _hybrid_modes(session):
             st = np.array([[r[3][n] for n in ("x", "y", "psi", "vx", "vy", "omega")]], dtype=np.float32)
             sp = np.array([[r[3][n] for n in ("xs", "ys", "psis")]], dtype=np.float32)
             z5 = msmc.setpoint_law(st, sp, pvec)[2][0, 0]
-            want = bool(-switch < z5 < switch)
-            if want != surge and steps >= dwell_steps:
-                surge, steps = want, 0
-            steps = min(steps + 1, dwell_steps)
+            mode, steps = msmc.hybrid_step(0 if surge else 1, steps, z5, switch, dwell_steps)
+            surge = mode == 0
             expect.append((r, surge))
         prev = running
     return expect

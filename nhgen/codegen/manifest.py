@@ -56,6 +56,7 @@ def build_core(bundle: Bundle, flats: list[FlatFunction]) -> dict:
         "functions": funcs,
         "status": dict(STATUS),
         "data": meta.get("data") or {},
+        **({"supervisor": dict(bundle.supervisor)} if bundle.supervisor else {}),
     }
 
 

@@ -567,7 +567,13 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
             raise ModelError(file, "hybrid.heading", "expected [heading, setpoint heading]")
         hybrid = {"controller": cname, "main": main_c.name, "surge": surge_c.name, "pivot": hy["pivot"],
                   "mode_var": hy["mode_var"], "heading": heading, "switch": float(ctl.gains["z5_switch"].value),
-                  "dwell": float(ctl.hybrid["dwell"])}
+                  "dwell": float(ctl.hybrid["dwell"]),
+                  # the mode switch is the generated one ([hybrid.switch] of the controller file),
+                  # the same code the simulation runs: nh_<model>_<bundle>_hybrid_step
+                  "step_fn": f"nh_{ctl.model.name}_{ctl.name}_hybrid_step"}
+        if not isinstance(ctl.hybrid.get("switch"), dict):
+            raise ModelError(file, "hybrid.controller", f"{cname}: needs a [hybrid.switch] table (the generated "
+                                                        "mode switch)")
         if not hybrid["dwell"] >= 0.0 or not hybrid["switch"] > 0.0:
             raise ModelError(file, "hybrid.controller", f"{cname}: z5_switch must be > 0 and dwell >= 0")
 

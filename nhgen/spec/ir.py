@@ -95,6 +95,13 @@ class Bundle:
     ``metadata`` describes the symbols (unit, range, nominal, uncertainty,
     source) and carries numeric model data (limits, tables) for the manifest:
     plain JSON-able values only.
+
+    ``supervisor`` describes the mode switch of a hybrid law, generated into
+    every scalar backend as ``hybrid_step`` (so the simulation and the NXT app
+    run the same switch): ``{"main": fn, "mode": fn, "output": name,
+    "component": index, "threshold": gain name, "doc": text}``.  While
+    ``|output[component]| < threshold`` the function ``mode`` is used instead of
+    ``main``; each mode is held for at least ``dwell_steps`` calls.
     """
 
     model: str
@@ -102,6 +109,7 @@ class Bundle:
     functions: tuple[FunctionSpec, ...]
     doc: str = ""
     metadata: Mapping = field(default_factory=dict)
+    supervisor: Mapping = field(default_factory=dict)
 
     def __post_init__(self):
         object.__setattr__(self, "functions", _unify_parameters(tuple(self.functions), f"{self.model}/{self.name}"))

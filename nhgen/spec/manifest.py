@@ -20,6 +20,7 @@ Core keys::
                   "guards": [{"denominator", "eps"}], "ops"}]
     status      {"0": ..., "1": ..., "2": ...}
     data        numeric model/controller data (limits, tables, supervisor), JSON values
+    supervisor  the mode switch of a hybrid law (``hybrid_step`` in the scalar modules), if any
 """
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ STATUS = {
     "1": "singular: a guard fired (|d| < eps, the value used was +-eps)",
     "2": "non-finite input or output: every output is its safe value, clamped to its limits",
 }
-_CORE_KEYS = ("format", "model", "bundle", "doc", "parameters", "symbols", "functions", "status", "data")
+_CORE_KEYS = ("format", "model", "bundle", "doc", "parameters", "symbols", "functions", "status", "data",
+              "supervisor")
 
 
 def canonical(obj) -> str:

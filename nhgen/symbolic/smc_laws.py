@@ -185,4 +185,37 @@ def controller_bundle(path) -> Bundle:
         fns.append(_law_function(mctl, derive_smc(mctl), main, raw, mode, file))
     m = ctl.model
     doc = raw["controller"].get("bundle_doc") or ctl.description or f"sliding-mode control of {m.name}"
-    return Bundle(m.name, ctl.name, tuple(fns), doc, model_metadata(m, ctl))
+    return Bundle(m.name, ctl.name, tuple(fns), doc, model_metadata(m, ctl), _supervisor(raw, ctl, fns, file))
+
+
+def _supervisor(raw, ctl, fns, file) -> dict:
+    """``[hybrid.switch]``: the mode switch of a hybrid law, generated as ``hybrid_step``."""
+    sw = (raw.get("hybrid") or {}).get("switch")
+    if sw is None:
+        return {}
+    key = "hybrid.switch"
+    if not isinstance(sw, dict):
+        raise ModelError(file, key, "expected a table (mode, quantity, threshold)")
+    unknown = sorted(set(sw) - {"mode", "quantity", "threshold"})
+    if unknown:
+        raise ModelError(file, f"{key}.{unknown[0]}", "unknown key (allowed: mode, quantity, threshold)")
+    modes = raw.get("modes") or {}
+    mode = sw.get("mode")
+    if mode not in modes:
+        raise ModelError(file, f"{key}.mode", f"{mode!r} is not a mode of [modes] (declared: {', '.join(modes) or 'none'})")
+    main = fns[0]
+    q = sw.get("quantity")
+    if not isinstance(q, str) or "." not in q:
+        raise ModelError(file, f"{key}.quantity", "expected OUTPUT.COMPONENT of the main law, e.g. \"pivot.z5\"")
+    oname, comp = q.split(".", 1)
+    out = next((o for o in main.outputs if o.name == oname), None)
+    if out is None or comp not in out.names:
+        known = ", ".join(f"{o.name}.{c}" for o in main.outputs for c in o.names)
+        raise ModelError(file, f"{key}.quantity", f"{q!r} is not an output of {main.name} (known: {known})")
+    thr = sw.get("threshold")
+    if thr not in ctl.gains:
+        raise ModelError(file, f"{key}.threshold", f"{thr!r} is not a gain of this file")
+    mode_fn = fns[1 + list(modes).index(mode)].name
+    return {"main": main.name, "mode": mode_fn, "output": oname, "component": list(out.names).index(comp),
+            "threshold": thr, "doc": f"{mode_fn} while |{comp}| < {thr}, else {main.name}; each mode held "
+                                     "for at least dwell_steps calls"}

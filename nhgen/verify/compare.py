@@ -39,7 +39,7 @@ import numpy as np
 import sympy as sp
 
 from .. import project as _project
-from ..codegen import load_casadi, load_mirror, load_numpy
+from ..runtime import load_casadi, load_mirror, load_numpy
 from ..spec.ir import STATUS_NONFINITE, STATUS_SINGULAR, Bundle, FunctionSpec
 from ..spec.functions import guards_in
 from ..codegen.expr import fallback_values

@@ -186,3 +186,20 @@ int nh_usv_surge_law(
     }
     return status;
 }
+
+void nh_usv_setpoint_smc_hybrid_step(
+    unsigned char *mode,
+    unsigned int *steps,
+    float value,
+    float threshold,
+    unsigned int dwell_steps)
+{
+    const unsigned char want = (value < threshold && value > -threshold) ? 0u : 1u;
+    if (want != *mode && *steps >= dwell_steps) {
+        *mode = want;
+        *steps = 0u;
+    }
+    if (*steps < dwell_steps) {
+        (*steps)++;
+    }
+}

@@ -63,7 +63,7 @@ static const nh_usv_setpoint_smc_params_t nh_usv_setpoint_smc_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json). */
-#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "dcf895b6efbb7b80c3d7bf2f79f51dc86529a55db041502b6919767bf29c59b6"
+#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "057d5add715df5fee28c3d1f83f40d83d6fdfe9d9f9fc2460a9f8c3840757114"
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega
@@ -97,5 +97,16 @@ int nh_usv_surge_law(
     float input[2],
     float surfaces[4],
     float pivot[1]);
+
+/* The mode switch of the hybrid law: surge_law while |z5| < z5_switch, else setpoint_law; each mode held for at least dwell_steps calls
+ *   *mode 0: surge_law (while |pivot[0]| < z5_switch), 1: setpoint_law.
+ *   value: pivot[0] of the main law at this step; a change of mode
+ *   needs *steps >= dwell_steps in the current one.  Start with *mode = 0, *steps = dwell_steps. */
+void nh_usv_setpoint_smc_hybrid_step(
+    unsigned char *mode,
+    unsigned int *steps,
+    float value,
+    float threshold,
+    unsigned int dwell_steps);
 
 #endif /* NH_USV_SETPOINT_SMC_H */

@@ -26,7 +26,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json).
-MANIFEST_SHA256 = "dcf895b6efbb7b80c3d7bf2f79f51dc86529a55db041502b6919767bf29c59b6"
+MANIFEST_SHA256 = "057d5add715df5fee28c3d1f83f40d83d6fdfe9d9f9fc2460a9f8c3840757114"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -439,3 +439,15 @@ def surge_law(state, setpoint, params):
         _o1[bad] = [0.0, 0.0, 0.0, 0.0]
         _o2[bad] = [0.0]
     return _o0, _o1, _o2, status
+
+
+def hybrid_step(mode, steps, value, threshold, dwell_steps):
+    """The C ``nh_usv_setpoint_smc_hybrid_step``: the mode switch of the hybrid law in float32 (see the scalar module)."""
+    v = numpy.float32(value)
+    thr = numpy.float32(threshold)
+    want = 0 if (v < thr and v > -thr) else 1
+    if want != mode and steps >= dwell_steps:
+        mode, steps = want, 0
+    if steps < dwell_steps:
+        steps += 1
+    return mode, steps

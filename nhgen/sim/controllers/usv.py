@@ -92,8 +92,13 @@ class SetpointController:
         self.z1_min = hy.get("z1_min", 0.05)
         self.approach_time = None
         self.approach_legs = []
-        self.mode, self.mode_since = 0.0, -math.inf
+        # the hybrid law's mode switch is the generated one (usv/setpoint_smc hybrid_step, from the
+        # controller file's [hybrid.switch]), the same code the NXT app runs: the dwell in control steps
+        self._hybrid_step = self.mod.hybrid_step
         self.dwell = dwell
+        self.dwell_steps = int(math.ceil(dwell / self.ctl["Ts"] - 1e-9)) if dwell > 0 else 0
+        self.mode_int, self.mode_steps = 0, self.dwell_steps      # surge mode, free to leave
+        self.mode = 0.0
         dist = math.hypot(setpoint[0] - start[0], setpoint[1] - start[1])
         if approach and dist > hy.get("approach_radius", 0.03):
             self.phase = "approach"
@@ -149,12 +154,11 @@ class SetpointController:
         psis = y[2] - wrap_angle(y[2] - sp_[2])
         args = (y, (sp_[0], sp_[1], psis))
         u, s, piv, status = self._main_law(*args, self.params)
-        want = 0.0 if abs(piv[0]) < self.z5_switch else 1.0
-        # minimum dwell time in each mode of the hybrid law, so that noise on a measured
-        # omega near z5_switch does not chatter between the two surge solves
-        if want != self.mode and t - self.mode_since >= self.dwell - 1e-12:
-            self.mode, self.mode_since = want, t
-        mode = self.mode
+        # surge mode while |z5| < z5_switch, each mode held for the dwell, so that noise on a
+        # measured omega near z5_switch does not chatter between the two surge solves
+        self.mode_int, self.mode_steps = self._hybrid_step(self.mode_int, self.mode_steps, piv[0], self.z5_switch,
+                                                           self.dwell_steps)
+        self.mode = mode = float(self.mode_int)
         if mode == 0.0:
             # hybrid law: near z5 = 0 the surge input reaches s2 directly (surge mode)
             u, s, piv, status = self._surge_law(*args, self.params_surge)

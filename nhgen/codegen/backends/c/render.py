@@ -30,6 +30,7 @@ def c_names(bundle: Bundle, cfg: CConfig | None = None) -> dict:
         params_t=f"{cfg.prefix}_{m}_{b}_params_t",
         guard=f"NH_{m.upper()}_{b.upper()}_H",
         functions={f.name: f"{cfg.prefix}_{m}_{c_ident(f.name)}" for f in bundle.functions},
+        hybrid_step=f"{cfg.prefix}_{m}_{b}_hybrid_step",
     )
 
 
