@@ -9,7 +9,8 @@ run:
   (3.1)-(3.8), the generated scalar law called once per control step (zero-order
   hold), on a subset of the runs; median seconds per run;
 * **batched, in process** (no Dask) on one core, for chunk sizes 40 to 1000;
-* **LocalCluster** with 1 and 2 workers (medians of ``--repeats``), and the
+* **LocalCluster** with 1 and 2 workers (medians of ``--repeats``; chunks as
+  the CLI's default, runs / (4 x workers)), and the
   target: 10,000 runs with 2 workers, cluster start-up included;
 * the prediction for a 64-core cluster from the measured per-chunk times.
 
@@ -129,19 +130,20 @@ def main(argv=None):
     ref = plan.run_chunk(spec, 0, n_base)
     out["baseline"]["final_state_max_abs_diff_vs_batched"] = float(np.max(np.abs(ref["final_state"] - b_final)))
     chunks = {}
-    for c in ((40, 200) if q else (40, 157, 500, 1000)):
+    for c in ((40, 200) if q else (40, 157, 500, 1250)):
         t = batched_serial(spec, c, repeats=reps)
         chunks[str(c)] = {"median_s": t, "runs_per_s": c / t}
     out["batched_one_process"] = chunks
-    chunk = 1000 if not q else 100
+    from nhgen.study.cli import DEFAULT_CHUNK_MAX
+    rule = lambda runs, w: min(DEFAULT_CHUNK_MAX, math.ceil(runs / (4 * w)))   # noqa: E731 - the CLI's default
     scale = {}
     for w in (1, 2):
-        med, allt, _ = cluster(spec, n_scale, w, min(chunk, math.ceil(n_scale / (4 * w))), reps)
+        med, allt, _ = cluster(spec, n_scale, w, rule(n_scale, w), reps)
         scale[str(w)] = {"runs": n_scale, "median_s": med, "all_s": allt, "runs_per_s": n_scale / med}
     out["local_cluster_scaling"] = scale
     out["scaling_2_over_1"] = scale["2"]["runs_per_s"] / scale["1"]["runs_per_s"]
-    med, allt, res = cluster(spec, n_target, 2, min(1000, math.ceil(n_target / 8)), 1)
-    out["target"] = {"runs": n_target, "workers": 2, "wall_s_including_cluster_start": med,
+    med, allt, res = cluster(spec, n_target, 2, rule(n_target, 2), 1)
+    out["target"] = {"runs": n_target, "workers": 2, "chunk": rule(n_target, 2), "wall_s_including_cluster_start": med,
                      "target_s": 60.0, "met": med <= 60.0, "runs_per_s": n_target / med,
                      "success_rate": float(np.mean(res["converged"] & ~res["failed"]))}
     out["speedup_vs_baseline"] = out["target"]["runs_per_s"] / out["baseline"]["runs_per_s"]

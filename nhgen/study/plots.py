@@ -45,14 +45,15 @@ def plot_montecarlo(summary: dict, P: dict, res: dict, path) -> None:
     a.set_title("reach time (inside every tolerance from then on)")
     a.legend(loc="best", fontsize="small")
     a = ax[0, 1]
-    if P["path"] is not None:
-        _cdf(a, res["error_max_hold"], "max distance to target, hold window")
-        _cdf(a, res["error_rms_hold"], "RMS distance to target, hold window")
-        _cdf(a, res["error_final"], "final distance to target")
-        a.set_xlabel("distance to target (m)")
-        tt = P["tracking_tolerance"]
+    if P["path"] is not None or P.get("setpoint_tolerance") is not None:
+        what = "target" if P["path"] is not None else "setpoint"
+        _cdf(a, res["error_max_hold"], f"max distance to {what}, hold window")
+        _cdf(a, res["error_rms_hold"], f"RMS distance to {what}, hold window")
+        _cdf(a, res["error_final"], f"final distance to {what}")
+        a.set_xlabel(f"distance to {what} (m)")
+        tt = P["tracking_tolerance"] if P["path"] is not None else P["setpoint_tolerance"][0]
         if tt is not None:
-            a.axvline(tt, color="k", ls=":", label=f"tracking tolerance {tt:g} m")
+            a.axvline(tt, color="k", ls=":", label=f"tolerance {tt:g} m")
     else:
         _cdf(a, res["hold_ratio"], "max |s|/tol over the hold window")
         a.axvline(1.0, color="k", ls=":", label="tolerance")

@@ -132,7 +132,7 @@ def summarize(spec: dict, P: dict, res: dict, worst: int = 5) -> dict:
              "guard_steps": distribution(res["guard_steps"], "control steps")}
     for j, nm in enumerate(inputs):
         dists[f"peak_{nm}"] = distribution(res["peak_input"][:, j], unit(nm))
-    if P["path"] is not None:
+    if P["path"] is not None or P.get("setpoint_tolerance") is not None:
         dists["error_max_hold"] = distribution(res["error_max_hold"], "m")
         dists["error_rms_hold"] = distribution(res["error_rms_hold"], "m")
         dists["error_final"] = distribution(res["error_final"], "m")
@@ -148,6 +148,8 @@ def summarize(spec: dict, P: dict, res: dict, worst: int = 5) -> dict:
         "failed": int(res["failed"].sum()), "failures": fails,
         "not_converged": int((~res["converged"] & ~res["failed"]).sum()),
         "runs_with_guard_hits": int((res["guard_steps"] > 0).sum()),
+        **({"retriggers": distribution(res["retriggers"], "re-triggers of the supervisor")}
+           if P.get("hybrid") is not None else {}),
         "distributions": dists, "worst": worst_runs, "sensitivity": sensitivity(cols, res),
     }
     if spec.get("axes"):
@@ -186,8 +188,11 @@ def replay_toml(sc_raw: dict, P: dict, res: dict, i: int, run: int, spec_text: s
     nominal_l = P["law_b"].params()
     gains = {n: float(res["law_params"][i, j]) for j, n in enumerate(lnames)
              if float(res["law_params"][i, j]) != nominal_l[n]}
+    ctl = {k: v for k, v in data.get("controller", {}).items() if k != "gains"}
     if gains:
-        data["controller"] = {"gains": gains}
+        ctl["gains"] = gains
+    if ctl:
+        data["controller"] = ctl
     else:
         data.pop("controller", None)
     init = dict(data.get("initial", {}))
