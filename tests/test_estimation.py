@@ -363,3 +363,16 @@ def test_robot_ekf_avoidance_keeps_a_positive_true_clearance(tmp_path):
     d = json.loads(out.read_text())
     assert len(d["true"]["min_clearance"]) == 2 and min(d["true"]["min_clearance"]) > 0.02
     assert d["time_to_target_reference"] is not None and d["true"]["final_distance_to_target"] < 0.02
+
+
+def test_ekf_scenarios_run_without_sympy(tmp_path):
+    """robot-ekf and usv-ekf run on the generated code through nhgen.runtime: SymPy is never imported."""
+    import subprocess
+    import sys
+    code = ("import sys\nfrom nhgen.cli import main\n"
+            "a = main(['simulate', 'robot-ekf', '--duration', '1', '--quiet'])\n"
+            "b = main(['simulate', 'usv-ekf', '--task', 'track', '--duration', '1', '--quiet'])\n"
+            "print(a, b, 'sympy' in sys.modules, 'filterpy' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1].split()[2:] == ["False", "False"]
