@@ -89,7 +89,7 @@ def plot_sweep(summary: dict, P: dict, res: dict, path) -> None:
     rate = np.asarray(summary["grid"]["success_rate"], dtype=float)
     per = summary["runs_per_point"]
     shape = tuple(len(v) for v in vals)
-    reach = res["reach_time"].reshape(shape + (per,))
+    reach = np.where(success(res), res["reach_time"], np.nan).reshape(shape + (per,))
     with np.errstate(all="ignore"):
         import warnings
         with warnings.catch_warnings():
