@@ -376,3 +376,21 @@ def test_ekf_scenarios_run_without_sympy(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1].split()[2:] == ["False", "False"]
+
+
+def test_relock_after_a_run_of_gated_frames():
+    """A filter that refuses every frame (it believes its own drift) restarts from the camera after
+    `relock` gated frames in a row, at the frame's exposure step, with the initial covariance."""
+    ekf = DelayedEKF("diffdrive", [0.0, 0.0, 0.0])
+    n = int(ekf.settings["relock_frames"])
+    assert n == 20
+    for _ in range(ekf.latency_steps + 1):
+        ekf.predict((0.0, 0.0))
+    z = (0.5, -0.4, 1.0)
+    for i in range(n - 1):
+        assert ekf.camera(z) == "gated"
+        ekf.predict((0.0, 0.0))
+    assert ekf.camera(z) == "relocked"
+    np.testing.assert_allclose(ekf.x, z, atol=1e-12)       # zero increments since the exposure
+    assert ekf.counts["relocks"] == 1 and ekf.counts["gated"] == n
+    assert ekf.camera(z) == "fused"                            # and it fuses again

@@ -16,6 +16,10 @@ what is logic rather than maths:
   rejected and counted (``gated``); a frame with a NaN or infinite value is
   rejected and counted (``nonfinite``), never fused; a singular innovation
   covariance (the guard status) likewise (``singular``).
+* **Relock:** after ``relock_frames`` gated frames in a row (the filter believes its own drift
+  and refuses every frame), the filter restarts at the last frame's exposure step from the
+  camera: the measured states take the frame's values, the covariance the initial one, and the
+  steps since are predicted again; counted (``relocks``).
 * **Divergence:** a state or covariance that is not finite, or a covariance that
   loses its positive diagonal, resets the filter to its initial state and
   covariance; ``resets`` counts it and ``reset_times`` says when.
@@ -60,7 +64,11 @@ class DelayedEKF:
         self.P0 = np.asarray(P0, dtype=float).copy()
         if self.x0.shape != (self.n,) or self.P0.shape != (self.n, self.n):
             raise ArgumentError("x0", f"expected {self.n} states and a {self.n}x{self.n} covariance")
-        self.counts = {"fused": 0, "gated": 0, "nonfinite": 0, "stale": 0, "singular": 0, "resets": 0}
+        self.counts = {"fused": 0, "gated": 0, "nonfinite": 0, "stale": 0, "singular": 0, "resets": 0,
+                       "relocks": 0}
+        self.relock = int(est.get("relock_frames", 0))
+        self.measured = [self.states.index(m) for m in est["measures"]]
+        self._gated_run = 0
         self.reset_times: list[float] = []
         self.nis: list[float] = []           # NIS of every frame that reached the gate (fused or gated)
         self.step_index = -1
@@ -130,10 +138,21 @@ class DelayedEKF:
             return "singular"
         nis = float(nis[0])
         self.nis.append(nis)
+        what = "fused"
         if nis > self.gate:
             self.counts["gated"] += 1
-            return "gated"
-        x, P = np.asarray(xs, dtype=float), self._cov_mat(Ps)
+            self._gated_run += 1
+            if not (self.relock and self._gated_run >= self.relock):
+                return "gated"
+            # relock: restart at the exposure step from the camera (measured states), initial covariance
+            x = np.asarray(xj, dtype=float).copy()
+            x[self.measured] = z
+            P = self.P0.copy()
+            self.counts["relocks"] += 1
+            what = "relocked"
+        else:
+            x, P = np.asarray(xs, dtype=float), self._cov_mat(Ps)
+        self._gated_run = 0
         if not self._healthy(x, P):
             self._reset(t)
             return "reset"
@@ -146,8 +165,9 @@ class DelayedEKF:
             new.append((step, u, x.copy(), P.copy()))
         self.history = deque(new, maxlen=self.buffer_steps + 1)
         self.x, self.P = x, P
-        self.counts["fused"] += 1
-        return "fused"
+        if what == "fused":
+            self.counts["fused"] += 1
+        return what
 
     @property
     def sigma(self) -> np.ndarray:

@@ -18,6 +18,7 @@ One file per vehicle declares, as data, what its EKF assumes (docs/estimation.md
     buffer = 0.1                    # s of stored filter history
     sigma = { x = 0.003, y = 0.003, theta = 0.02 }
     gate = 0.999                    # chi-square probability of the NIS gate
+    relock = 20                     # frames gated in a row before the filter restarts from the camera (0: never)
     [initial]
     sigma = { x = 0.01, y = 0.01, theta = 0.03 }
 
@@ -37,7 +38,7 @@ from .settings import constant, read_toml
 SECTIONS = {"estimator", "rates", "process", "camera", "initial"}
 ESTIMATOR_KEYS = {"model", "description", "process"}
 RATE_KEYS = {"control", "camera"}
-CAMERA_KEYS = {"measures", "latency", "buffer", "sigma", "gate"}
+CAMERA_KEYS = {"measures", "latency", "buffer", "sigma", "gate", "relock"}
 INITIAL_KEYS = {"sigma"}
 PROCESS_KINDS = {"odometry": {"slip", "sigma", "surface"}, "euler": {"sigma"}}
 #: bounds on a declaration (resources: the history buffer and the rates)
@@ -61,6 +62,7 @@ class EstimatorSpec:
     latency: float                        # s
     buffer: float                         # s
     gate: float                           # chi-square probability
+    relock: int                           # gated frames in a row before a restart from the camera (0: never)
     initial_sigma: dict                   # state -> std
 
     @property
@@ -229,9 +231,12 @@ def load_estimator(name_or_path: str | Path) -> EstimatorSpec:
     gate = constant(cam.get("gate", 0.999), path, "camera.gate")
     if not 0 < gate < 1:
         raise ModelError(path, "camera.gate", f"a probability in (0, 1), got {gate}")
+    relock = cam.get("relock", 0)
+    if isinstance(relock, bool) or not isinstance(relock, int) or not 0 <= relock <= MAX_BUFFER_STEPS:
+        raise ModelError(path, "camera.relock", f"a whole number of frames in [0, {MAX_BUFFER_STEPS}], got {relock!r}")
 
     ini = data["initial"]
     _keys(ini, INITIAL_KEYS, path, "initial")
     initial = _sigmas(ini.get("sigma"), states, path, "initial.sigma")
     return EstimatorSpec(model, path, str(est.get("description", "")), process, states, angles, control, camera,
-                         noise, tuple(measures), sig, latency, buffer, gate, initial)
+                         noise, tuple(measures), sig, latency, buffer, gate, relock, initial)

@@ -46,6 +46,7 @@ def _estimator_data(spec) -> dict:
     return {"process": spec.process, "control_rate": spec.control_rate, "camera_rate": spec.camera_rate,
             "camera_every": spec.camera_every, "latency": spec.latency, "latency_steps": spec.latency_steps,
             "buffer_steps": spec.buffer_steps, "measures": list(spec.measures), "gate": spec.gate,
+            "relock_frames": spec.relock,
             "gate_threshold": spec.gate_threshold, "initial_sigma": dict(spec.initial_sigma),
             "states": list(spec.states), "angles": list(spec.angles), "file": spec.path.name,
             "surface_slip": dict(spec.process_noise.get("surface", {})) if spec.process == "odometry" else {}}

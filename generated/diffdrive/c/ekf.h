@@ -45,7 +45,7 @@ static const nh_diffdrive_ekf_params_t nh_diffdrive_ekf_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json). */
-#define NH_DIFFDRIVE_EKF_MANIFEST_SHA256 "04ce1dbb8d8749a9c12e222e166a55d176458a451bdbdb3608db7cae91c1b7fb"
+#define NH_DIFFDRIVE_EKF_MANIFEST_SHA256 "9ff44b2d1c0e4d2f805bf733c74f6778ee4946940e08d86f62d0ac33a4c41d80"
 
 /* EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q
  *   in  state: x, y, theta

@@ -28,7 +28,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json).
-MANIFEST_SHA256 = "04ce1dbb8d8749a9c12e222e166a55d176458a451bdbdb3608db7cae91c1b7fb"
+MANIFEST_SHA256 = "9ff44b2d1c0e4d2f805bf733c74f6778ee4946940e08d86f62d0ac33a4c41d80"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32

@@ -29,7 +29,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/ekf.manifest.json).
-MANIFEST_SHA256 = "783256e93adc08b78d91df7ea1a06297589926d9ace1c3f45badd041266c0553"
+MANIFEST_SHA256 = "1b45177960ff245aa8b468f517a20cc857e7738a8f1489b3fbf12a60acf062ac"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
