@@ -314,7 +314,8 @@ def cmd_usv_ekf(args) -> int:
                 f"max over the last 5 s {100 * rep['max_position_error_final_window']:.2f} cm")
     else:
         head = f"TRUE RMS error after convergence {100 * rep['rms_position_error']:.3f} cm"
-    print(f"usv-ekf {rep['scenario']}: {head}; force-increment sign changes (last half) "
+    label = rep["scenario"] if rep["scenario"].startswith("usv-ekf") else f"usv-ekf {rep['scenario']}"
+    print(f"{label}: {head}; force-increment sign changes (last half) "
           f"{rep['force_increment_sign_changes_last_half']}; EKF RMS error (last half) vx {100 * r['vx']:.2f} cm/s, "
           f"vy {100 * r['vy']:.2f} cm/s, omega {r['omega']:.4f} rad/s; frames fused {f['fused']}, gated {f['gated']}, "
           f"resets {f['resets']}" + ("" if rep["within_target"] else f"; outside the target ({rep['target']})"))
