@@ -157,7 +157,9 @@ def execute(spec: dict, chunk: int, scheduler: str = "local", workers: int = 2, 
 
         client, cluster = connect(scheduler, workers, timeout)
         try:
-            info(f"nhgen study: Dask dashboard {client.dashboard_link}")
+            services = (client.scheduler_info() or {}).get("services", {})
+            link = client.dashboard_link if "dashboard" in services else "none (the scheduler runs without one)"
+            info(f"nhgen study: Dask dashboard {link}")
             futures = {client.submit(plan.run_chunk, spec, lo, hi, key=f"nhgen-study-{key}-{lo}",
                                      retries=retries, pure=False): lo for lo, hi in todo.items()}
             for fut in as_completed(futures):
