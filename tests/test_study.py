@@ -258,3 +258,18 @@ def test_batched_hybrid_setpoint_against_the_simulator_supervisor(tmp_path):
     _, ctl, _, sim, _ = run_setpoint(case="1", drag="power", duration=12.0, progress=False)
     assert len(ctl.retrigger_times) == res["retriggers"][0] == 1
     np.testing.assert_allclose(res["final_state"][0], sim.x[-1], atol=2e-5)
+
+
+def test_batched_saturated_tracking_against_the_simulator(tmp_path):
+    """[plant] saturate: limits on the plant, the law's f_lim/T_lim and its anti-windup, against
+    nhgen simulate usv-track --saturate (the circle needs T at T_max)."""
+    from nhgen.sim.usv_scenarios import run_track
+    from nhgen.study import plan
+    text = (SCEN / "usv_track_circle_saturated.toml").read_text().replace("duration = 20.0", "duration = 6.01")
+    f = tmp_path / "cs.toml"
+    f.write_text(text.replace("hold = 5.0", "hold = 1.0"))
+    spec, P = spec_for(f, 1, vary=())
+    res = plan.run_chunk(spec, 0, 1)
+    _, plant, sim, rep = run_track("circle", saturate=True, duration=6.0, progress=False)
+    assert res["peak_input"][0, 1] == plant.T_max == rep["peak_moment"]
+    np.testing.assert_allclose(res["final_state"][0], sim.x[-1], atol=1e-6)

@@ -9,6 +9,9 @@ the law are integrated with it.
 
 Format (``[scenario]`` model, controller, duration (s), rate (Hz);
 ``[controller] gains`` overrides of the law's gains by name;
+``[plant] saturate = true`` (the model's input limits ``<input>_max`` on the
+plant, the law's ``<input>_lim`` gains set to them, and its integrals held
+while an input is at its limit and its surface pushes further into it);
 ``[plant] mismatch`` factors on nominal parameters, or ``[plant] parameters``
 absolute values, each within the model's declared uncertainty;
 ``[initial] state`` and optionally ``integrals = "zero"|"surface"``
@@ -303,6 +306,16 @@ class HybridSupervisor:
         return np.abs(np.asarray(pivot)[..., 0]) < self.z5s
 
 
+def windup(u, s, e, limits) -> np.ndarray:
+    """Integrals to hold (conditional integration): integral i while input i is at its limit and
+    surface i pushes further into it (sign of s_i = sign of its integrand), as in the thesis tracking
+    runs (3.35), (3.44).  Arrays (N, ...); the first min(len) inputs pair with the integrals."""
+    k = min(u.shape[1], e.shape[1])
+    hold = np.zeros(e.shape, dtype=bool)
+    hold[:, :k] = (np.abs(u[:, :k]) >= limits[:k] * (1 - 1e-9)) & (np.sign(s[:, :k]) == np.sign(e[:, :k]))
+    return hold
+
+
 def plant_parameters(sc: dict, plant_b) -> dict[str, float]:
     """The plant's parameters of a scenario: nominal, times ``[plant] mismatch`` factors or replaced by
     ``[plant] parameters`` values, each within the declared uncertainty (Table 3.2 for the USV)."""
@@ -338,8 +351,8 @@ def prepare(sc: dict) -> dict:
 
     file = sc["file"]
     for k in sc["plant_keys"]:
-        if k not in ("mismatch", "parameters"):
-            raise ModelError(file, f"plant.{k}", "unknown key (known: mismatch, parameters)")
+        if k not in ("mismatch", "parameters", "saturate"):
+            raise ModelError(file, f"plant.{k}", "unknown key (known: mismatch, parameters, saturate)")
     for k in sc.get("initial_keys", {}):
         if k not in ("state", "integrals"):
             raise ModelError(file, f"initial.{k}", "unknown key (known: state, integrals)")
@@ -419,6 +432,22 @@ def prepare(sc: dict) -> dict:
                 raise ModelError(file, f"controller.gains.{g}", f"not a gain of {sc['controller']} "
                                                                 f"(gains: {', '.join(known)})")
             gains[g] = _num(val, file, f"controller.gains.{g}")
+    # actuator limits: |u_i| <= <input>_max of the model (Section 3.3 experiments for the USV), applied to the
+    # plant; the law's own bounds <input>_lim follow them (later equations see the applied input)
+    saturate = sc["plant_keys"].get("saturate", False)
+    if not isinstance(saturate, bool):
+        raise ModelError(file, "plant.saturate", f"expected true or false, got {saturate!r}")
+    limits = None
+    if saturate:
+        declared = plant_b.data.get("limits") or {}
+        limits = []
+        for n in plant_b.data["model"]["inputs"]:
+            if f"{n}_max" not in declared:
+                raise ModelError(file, "plant.saturate", f"the model declares no limit {n}_max for its input {n}")
+            limits.append(float(declared[f"{n}_max"]))
+            if f"{n}_lim" in law_b.param_names and f"{n}_lim" not in gains:
+                gains[f"{n}_lim"] = limits[-1]
+        limits = np.array(limits)
     law_params = law_b.param_vector(gains)
     snames = next(o["names"] for o in law.outputs if o["name"] == "surfaces")
     rep = dict(sc["report"])
@@ -444,7 +473,7 @@ def prepare(sc: dict) -> dict:
         track_tol = _num(rep["tracking_tolerance"], file, "report.tracking_tolerance", positive=True)
     return {"plant_b": plant_b, "law_b": law_b, "rhs": rhs, "law": law, "law_name": law_name, "states": states,
             "angles": angles, "plant_params": pp, "pvec": pvec, "x0": x0, "fixed": fixed, "path": path,
-            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "hybrid": hybrid, "setpoint_tolerance": sp_tol, "integrals_start": start, "surfaces": snames, "tol": tol,
+            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "hybrid": hybrid, "setpoint_tolerance": sp_tol, "limits": limits, "integrals_start": start, "surfaces": snames, "tol": tol,
             "hold": hold, "tracking_tolerance": track_tol, "inputs": plant_b.data["model"]["inputs"]}
 
 
@@ -518,6 +547,11 @@ def run_scenario(sc: dict, progress=True) -> dict:
             raise SimulationError(f"{file}: the law returned non-finite input at t = {t:.2f} s "
                                   f"(state {np.round(x[:len(states)], 4).tolist()})")
         dint = np.asarray(out.get("integrands", ()), dtype=float)
+        if P["limits"] is not None:
+            if n_int:
+                dint = dint * ~windup(u[None, :], np.asarray(out["surfaces"])[None, :], dint[None, :],
+                                      P["limits"])[0]
+            u = np.clip(u, -P["limits"], P["limits"])
 
         def f(_t, y):
             d = np.asarray(rhs.raw(tuple(y[:len(states)]), tuple(u), pvec)[0], dtype=float)

@@ -109,7 +109,9 @@ class Batch:
                 res = self._law(x, I, tg, lp)[self.i_surf][:, :n_int]
             bad = ~ok | ~np.all(np.abs(res) <= 1e-9 * (1 + np.abs(s0)), axis=1)
             code[bad], t_fail[bad] = 4, 0.0
-        from ..sim.generic import HybridSupervisor, wrap
+        from ..sim.generic import HybridSupervisor, windup, wrap
+
+        lim = P["limits"]
 
         sup = None
         if P["hybrid"] is not None:
@@ -149,6 +151,12 @@ class Batch:
                     o2 = self._law(x, I, tg, lp, spv, self.surge)
                     out = tuple(np.where(surge.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(out, o2))
             u, s, status = out[self.i_input], out[self.i_surf], out[-1]
+            if lim is not None:
+                if n_int:
+                    integrand = np.where(windup(u, s, out[self.i_int], lim), 0.0, out[self.i_int])
+                u = np.clip(u, -lim, lim)
+            elif n_int:
+                integrand = out[self.i_int]
             if (status == 2).any() or not np.isfinite(u).all():
                 nonfin = alive & ((status == 2) | ~np.isfinite(u).all(axis=1))
                 code[nonfin], t_fail[nonfin] = 3, t
@@ -204,7 +212,7 @@ class Batch:
             if good and all_alive:
                 x = xn
                 if n_int:
-                    I = I + dt * out[self.i_int]
+                    I = I + dt * integrand
                 continue
             with np.errstate(all="ignore"):
                 fin = np.isfinite(xn).all(axis=1)
@@ -215,7 +223,7 @@ class Batch:
             all_alive = bool(alive.all())
             x = np.where(alive[:, None], xn, x)
             if n_int:
-                I = np.where(alive[:, None], I + dt * out[self.i_int], I)
+                I = np.where(alive[:, None], I + dt * integrand, I)
         failed = code != 0
         has_err = path is not None or sp_tol is not None
         reach = np.where(last_out + 1 < nsteps, (last_out + 1) * dt, math.nan)
