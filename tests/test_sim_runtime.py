@@ -176,21 +176,35 @@ def test_target_jet_derivatives_against_finite_differences(kind, speed, radius):
 
 
 # ----------------------------------------------------------------------------- settings loader
-def test_light_loader_matches_the_symbolic_loader():
-    """Every shipped trajectory and the Kanayama file read without SymPy give the values of the
-    SymPy-based loaders (constant expressions such as 30*pi/180 included)."""
+def test_light_loader_constants_match_sympy():
+    """The one trajectory/Kanayama loader (nhgen.model.settings, no SymPy) evaluates every constant
+    expression of the shipped files (30*pi/180 and the like) as SymPy's safe parser does."""
+    import tomllib
+
     from nhgen.model import settings
-    from nhgen.symbolic.robot_laws import load_kanayama as sym_kanayama
-    from nhgen.symbolic.trajectory import load_trajectory as sym_trajectory
-    files = sorted((ROOT / "models" / "trajectories").glob("*.toml"))
-    assert len(files) >= 5
+    from nhgen.model.expr import parse_expr
+    files = sorted((ROOT / "models" / "trajectories").glob("*.toml")) + [ROOT / "models/controllers/kanayama.toml"]
+    assert len(files) >= 6
+    seen = 0
+
+    def walk(node, key, path):
+        nonlocal seen
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(v, f"{key}.{k}" if key else k, path)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v, key, path)
+        elif isinstance(node, (int, float, str)) and not isinstance(node, bool) and not key.startswith(
+                ("trajectory.", "controller.")) and not key.endswith((".unit", ".description", ".source")):
+            want = float(parse_expr(node, {}, path, key))
+            assert settings.constant(node, path, key) == pytest.approx(want, rel=1e-15, abs=0), (path.name, key)
+            seen += 1
+
     for f in files:
-        a, b = settings.load_trajectory(f.stem), sym_trajectory(f.stem)
-        assert a.kind == b.kind and set(a.values) == set(b.values)
-        for k, v in b.values.items():
-            assert np.allclose(a.values[k], v, rtol=1e-15, atol=0), (f.name, k)
-    ka, kb = settings.load_kanayama(), sym_kanayama()
-    assert (ka.kx, ka.ky, ka.ktheta, ka.period) == (kb.kx, kb.ky, kb.ktheta, kb.period)
+        walk(tomllib.loads(f.read_text()), "", f)
+        settings.load_kanayama(f) if f.name == "kanayama.toml" else settings.load_trajectory(f)
+    assert seen > 50
 
 
 @pytest.mark.parametrize("value,msg", [

@@ -7,7 +7,6 @@ package, so that ``nhgen derive --all`` and every thesis scenario run there.
 """
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 from ..errors import ArgumentError

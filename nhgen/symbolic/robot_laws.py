@@ -13,69 +13,19 @@ functions run on the NXT brick.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from pathlib import Path
 
 import sympy as sp
 
-from .. import project as _project
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
-from ..errors import ModelError
 from ..spec.plugins import law
 from . import trajectory as T
 from .metadata import model_metadata
 
 
 
-def kanayama_file() -> Path:
-    """The project's Kanayama gains file, ``<controllers>/kanayama.toml``."""
-    return _project.current().controllers / "kanayama.toml"
-
-
 # --------------------------------------------------------------------------- gains file
-@dataclass(frozen=True)
-class KanayamaGains:
-    kx: float
-    ky: float
-    ktheta: float
-    period: float
-    path: Path
-
-
-def load_kanayama(path: str | Path | None = None) -> KanayamaGains:
-    """Read ``models/controllers/kanayama.toml``; every gain and the period must be positive."""
-    from ..model.expr import parse_expr
-    from ..model.load import read_toml
-    path = Path(path) if path is not None else kanayama_file()
-    data = read_toml(path)
-    for sec in data:
-        if sec not in ("controller", "gains", "sampling"):
-            raise ModelError(path, sec, "unknown section (allowed: controller, gains, sampling)")
-    vals = {}
-    for sec, keys in (("gains", ("kx", "ky", "ktheta")), ("sampling", ("period",))):
-        table = data.get(sec)
-        if not isinstance(table, dict):
-            raise ModelError(path, sec, "missing section")
-        for k in table:
-            if k not in keys:
-                raise ModelError(path, f"{sec}.{k}", f"unknown key (allowed: {', '.join(keys)})")
-        for k in keys:
-            key = f"{sec}.{k}"
-            spec = table.get(k)
-            if spec is None:
-                raise ModelError(path, key, "missing")
-            raw = spec.get("value") if isinstance(spec, dict) else spec
-            if raw is None:
-                raise ModelError(path, f"{key}.value", "missing")
-            e = parse_expr(raw, {}, path, key)
-            if e.free_symbols or not e.is_real:
-                raise ModelError(path, key, f"expected a number, got {raw!r}")
-            v = float(e)
-            if not (v > 0 and math.isfinite(v)):
-                raise ModelError(path, key, f"must be positive, got {v}")
-            vals[k] = v
-    return KanayamaGains(vals["kx"], vals["ky"], vals["ktheta"], vals["period"], path)
+# The Kanayama gains file is read by the one loader in nhgen.model (no file I/O here).
+from ..model.settings import KanayamaGains, kanayama_file, load_kanayama  # noqa: E402,F401
 
 
 # --------------------------------------------------------------------------- robot laws
