@@ -225,7 +225,7 @@ def _controller_gains(name: str, file: Path, key: str) -> dict[str, float]:
         raise ModelError(file, key, f"{name!r} is not a controller name")
     try:
         if name == "kanayama":
-            from ..symbolic.robot_laws import load_kanayama
+            from ..model.settings import load_kanayama
             g = load_kanayama()
             return {"kx": g.kx, "ky": g.ky, "ktheta": g.ktheta}
         return {n: float(g.value) for n, g in _controller(name).gains.items()}
