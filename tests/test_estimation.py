@@ -394,3 +394,30 @@ def test_relock_after_a_run_of_gated_frames():
     np.testing.assert_allclose(ekf.x, z, atol=1e-12)       # zero increments since the exposure
     assert ekf.counts["relocks"] == 1 and ekf.counts["gated"] == n
     assert ekf.camera(z) == "fused"                            # and it fuses again
+
+
+def _check_figure(fig, scenario):
+    """Units on every axis, every drawn line in its panel's legend, a title naming the scenario and a figure."""
+    import re
+    title = fig._suptitle.get_text() if fig._suptitle is not None else ""
+    assert title.startswith(scenario) and re.search(r"\d", title), title
+    for a in fig.axes:
+        assert re.search(r"\([^)]+\)", a.get_xlabel()) and re.search(r"\([^)]+\)", a.get_ylabel()), a.get_title()
+        legend = {t.get_text() for t in a.get_legend().get_texts()}
+        for artist in [*a.lines, *a.patches]:
+            assert artist.get_label() in legend, (a.get_title(), artist.get_label())
+
+
+def test_figures_carry_units_legends_and_key_figures(tmp_path):
+    import argparse
+    from nhgen.estimate import cli
+    base = dict(trajectory=None, slip="low", feedback="fused", seed="1", dropout="0", quiet=True)
+    out, run_ = cli.run(argparse.Namespace(task="track", duration="3", **base))
+    _check_figure(cli.plot(out, run_), "robot-ekf")
+    out, runs = cli.run(argparse.Namespace(task="coordinate", duration="8", **base))
+    _check_figure(cli.plot_coordination(out, runs), "robot-ekf coordinate")
+    out, run_ = cli.run(argparse.Namespace(task="avoid", duration="3", **base))
+    _check_figure(cli.plot_avoid(out, run_), "robot-ekf avoid")
+    rep, res, loop = cli.run_usv(argparse.Namespace(task="track", case="1", target="line", drag="power", seed="0",
+                                                    duration="3", quiet=True))
+    _check_figure(cli.plot_usv(rep, res, loop), "usv-ekf track")

@@ -139,6 +139,8 @@ def plot(out, run_):
     bx.legend(loc="best", fontsize=8)
     bx.set_title(f"true max {100 * out['true']['max_error']:.2f} cm; EKF believed "
                  f"{100 * out['belief']['ekf']['max_error']:.2f} cm")
+    fig.suptitle(f"robot-ekf: TRUE max error {100 * out['true']['max_error']:.2f} cm "
+                 f"(target {100 * out['target_max_error_true']:g} cm), {out['slip']} slip")
     return fig
 
 
@@ -166,6 +168,9 @@ def plot_coordination(out, runs):
     bx.legend(loc="best", fontsize=7)
     dev = out["true"]["max_deviation_after_convergence"]
     bx.set_title("true max deviation after convergence " + ("n/a" if dev is None else f"{100 * dev:.2f} cm"))
+    fig.suptitle("robot-ekf coordinate: TRUE max deviation after convergence "
+                 + ("n/a (not converged)" if dev is None else f"{100 * dev:.2f} cm")
+                 + f" (target {100 * COORDINATION_TARGET:g} cm)")
     return fig
 
 
@@ -181,12 +186,13 @@ def plot_avoid(out, run_):
     a = np.linspace(0, 2 * np.pi, 100)
     for i, o in enumerate(out["obstacles"]):
         ax.fill(o["centre"][0] + o["radius"] * np.cos(a), o["centre"][1] + o["radius"] * np.sin(a),
-                color="0.7", label="obstacle (initial position)" if i == 0 else None)
+                color="0.7", alpha=0.8, label=f"obstacle {i + 1} (at t = 0)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
-    ax.set_title("robot-ekf avoid: true min clearance "
+    ax.set_title(f"slip {out['slip']}, feedback {out['feedback']}")
+    fig.suptitle("robot-ekf avoid: TRUE min clearance "
                  + ", ".join(f"{100 * c:.1f} cm" for c in out["true"]["min_clearance"]))
     return fig
 
@@ -297,6 +303,12 @@ def plot_usv(rep, res, loop):
     bx.legend(loc="best", fontsize=7, ncol=2)
     r = rep["rms_estimate_error_last_half"]
     bx.set_title(f"estimate RMS (last half): vx {100 * r['vx']:.2f} cm/s, omega {r['omega']:.4f} rad/s")
+    if rep["task"] == "setpoint":
+        key = (f"TRUE final error {100 * rep['final_position_error']:.2f} cm, "
+               f"{rep['final_heading_error_deg']:.2f} deg")
+    else:
+        key = f"TRUE RMS error after convergence {100 * rep['rms_position_error']:.3f} cm"
+    fig.suptitle(f"usv-ekf {rep['task']}: {key}")
     return fig
 
 
