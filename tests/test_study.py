@@ -273,3 +273,21 @@ def test_batched_saturated_tracking_against_the_simulator(tmp_path):
     _, plant, sim, rep = run_track("circle", saturate=True, duration=6.0, progress=False)
     assert res["peak_input"][0, 1] == plant.T_max == rep["peak_moment"]
     np.testing.assert_allclose(res["final_state"][0], sim.x[-1], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_local_cluster_equals_serial_and_edited_scenario_is_not_resumed(tmp_path, capsys):
+    require = __import__("conftest").require_tool
+    require("py:distributed")
+    f = short(tmp_path, "line", duration=1.0, hold=0.5)
+    base = ["study", "montecarlo", str(f), "--runs", "8", "--vary", "all", "--chunk", "2", "--quiet"]
+    code, _ = _cli([*base, "--scheduler", "none", "--out", str(tmp_path / "a")], capsys)
+    assert code == 0
+    code, cap = _cli([*base, "--scheduler", "local", "--workers", "2", "--out", str(tmp_path / "b")], capsys)
+    assert code == 0, cap.err
+    a, b = np.load(tmp_path / "a" / "results.npz"), np.load(tmp_path / "b" / "results.npz")
+    for k in a.files:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+    f.write_text(f.read_text().replace("speed = 0.2", "speed = 0.15"))    # another study now
+    code, cap = _cli([*base, "--scheduler", "none", "--out", str(tmp_path / "a")], capsys)
+    assert code == 2 and "holds another study" in cap.err

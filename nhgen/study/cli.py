@@ -168,8 +168,15 @@ def build_spec(args, sc, P) -> dict:
         runs = points * per
     if runs > plan.MAX_RUNS:
         raise ArgumentError("--runs", f"{runs} runs; the limit is {plan.MAX_RUNS}")
+    import hashlib
+
     from .. import project
+    # what the runs depend on besides the options: the scenario file's text and the generated code (the
+    # modules' manifest hashes), so that a resumed study never mixes chunks of an edited file or law
+    content = {"scenario_sha256": hashlib.sha256(Path(sc["file"]).read_bytes()).hexdigest(),
+               "plant_sha256": P["plant_b"].module.MANIFEST_SHA256, "law_sha256": P["law_b"].module.MANIFEST_SHA256}
     return {"kind": args.kind, "scenario": str(Path(sc["file"]).resolve()), "root": str(project.current().root),
+            **content,
             "seed": args.seed, "distribution": args.distribution,
             "vary": [[k, v[0], v[1]] for k, v in bnd.items()], "initial": [[s, pm] for s, pm in init.items()],
             "axes": axes, "per_point": per, "runs_total": runs}

@@ -31,7 +31,8 @@ from ..errors import ArgumentError, ModelError
 
 DISTRIBUTIONS = ("uniform", "normal")
 KINDS = ("montecarlo", "sweep")
-MAX_RUNS = 10_000_000
+#: runs of one study: its per-run results (about 0.5 kB a run) are merged in memory
+MAX_RUNS = 1_000_000
 MAX_GRID = 1_000_000
 _Z = 3.0
 
