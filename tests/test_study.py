@@ -291,3 +291,23 @@ def test_local_cluster_equals_serial_and_edited_scenario_is_not_resumed(tmp_path
     f.write_text(f.read_text().replace("speed = 0.2", "speed = 0.15"))    # another study now
     code, cap = _cli([*base, "--scheduler", "none", "--out", str(tmp_path / "a")], capsys)
     assert code == 2 and "holds another study" in cap.err
+
+
+def test_measurement_noise_per_run_seed_replays_and_is_chunk_independent(tmp_path):
+    from nhgen.sim import generic
+    from nhgen.study import plan
+    text = short(tmp_path, "circle", duration=2.0, hold=0.5).read_text()
+    f = tmp_path / "noisy.toml"
+    f.write_text(text.replace("[target]", "[measure]\nnoise = { x = 0.002, y = 0.002, psi = 0.01 }\n\n[target]"))
+    spec, P = spec_for(f, 4, vary=("m33",))
+    whole, part = plan.run_chunk(spec, 0, 4), plan.run_chunk(spec, 1, 3)
+    for k in whole:
+        assert np.array_equal(whole[k][1:3], part[k], equal_nan=True), k
+    assert len(set(whole["noise_seed"].tolist())) == 4
+    quiet = plan.run_chunk(dict(spec, scenario=str(short(tmp_path, "circle", duration=2.0, hold=0.5))), 0, 1)
+    assert np.max(np.abs(quiet["final_state"][0] - whole["final_state"][0])) > 1e-4    # the noise acts
+    sc = generic.load_scenario(f)
+    sc["parameters"] = {"m33": float(whole["plant_params"][0, P["plant_b"].param_names.index("m33")])}
+    sc["measure_keys"] = dict(sc["measure_keys"], seed=int(whole["noise_seed"][0]))
+    ref = generic.run_scenario(sc, progress=False)
+    np.testing.assert_allclose(whole["final_state"][0], list(ref["final_state"].values()), atol=1e-7)

@@ -42,6 +42,11 @@ The hybrid setpoint law (Section 3.3.4): ``[controller] supervisor = "hybrid"``
 position_tolerance`` (m) and ``heading_tolerance`` (deg) judge the pose against
 the setpoint (then the surfaces are checked only with an explicit ``tolerance``).
 
+Measurement noise: ``[measure] noise = { psi = 0.01, ... }`` (standard
+deviations in the units of each state) and ``seed``: the law (and the
+supervisor) see the state plus Gaussian noise (:class:`NoiseStreams`); the
+plant and the report use the true state.
+
 ``follows = ["x", "y"]`` names the states that track the path (default: the
 model's first two states); the report gives their distance to the target.
 """
@@ -61,7 +66,7 @@ from ..errors import ArgumentError, ModelError, SimulationError
 from ..fileio import atomic_write_bytes, check_writable, write_json
 
 MAX_STEPS = 1_000_000
-_SECTIONS = {"scenario", "controller", "plant", "initial", "target", "setpoint", "report"}
+_SECTIONS = {"scenario", "controller", "plant", "initial", "measure", "target", "setpoint", "report"}
 
 
 def _num(v, file, key, positive=False):
@@ -104,7 +109,8 @@ def load_scenario(path: str | Path) -> dict:
             "initial_keys": dict(data.get("initial") or {}),
             "target": dict(data.get("target") or {}), "setpoint": dict(data.get("setpoint") or {}),
             "report": dict(data.get("report") or {}),
-            "controller_keys": dict(data.get("controller") or {})}
+            "controller_keys": dict(data.get("controller") or {}),
+            "measure_keys": dict(data.get("measure") or {})}
 
 
 def _vector(names, given: dict, file, key, default=None):
@@ -306,6 +312,32 @@ class HybridSupervisor:
         return np.abs(np.asarray(pivot)[..., 0]) < self.z5s
 
 
+class NoiseStreams:
+    """Gaussian measurement noise on the states the law sees, for N runs, each run from its own seed
+    (``numpy.random.default_rng(seed)``).  Drawn in blocks of :attr:`BLOCK` steps per run, so a run's
+    sequence is the same whether it is stepped alone (``nhgen simulate``) or with others (a study)."""
+
+    BLOCK = 256
+
+    def __init__(self, seeds, sigma):
+        self.sigma = np.asarray(sigma, dtype=float)
+        self.cols = np.nonzero(self.sigma > 0)[0]
+        self.rngs = [np.random.default_rng(int(s)) for s in seeds]
+        self.block, self.buf = -1, None
+
+    def sample(self, k: int) -> np.ndarray:
+        """The additive noise (N, n) at control step k (steps visited in order)."""
+        b = k // self.BLOCK
+        if b != self.block:
+            if b != self.block + 1:
+                raise ValueError("noise blocks must be drawn in order")
+            self.buf = np.stack([r.standard_normal((self.BLOCK, len(self.cols))) for r in self.rngs])
+            self.block = b
+        out = np.zeros((len(self.rngs), self.sigma.size))
+        out[:, self.cols] = self.buf[:, k % self.BLOCK] * self.sigma[self.cols]
+        return out
+
+
 def windup(u, s, e, limits) -> np.ndarray:
     """Integrals to hold (conditional integration): integral i while input i is at its limit and
     surface i pushes further into it (sign of s_i = sign of its integrand), as in the thesis tracking
@@ -432,6 +464,24 @@ def prepare(sc: dict) -> dict:
                 raise ModelError(file, f"controller.gains.{g}", f"not a gain of {sc['controller']} "
                                                                 f"(gains: {', '.join(known)})")
             gains[g] = _num(val, file, f"controller.gains.{g}")
+    noise, noise_seed = None, 0
+    mk = dict(sc.get("measure_keys", {}))
+    for k in mk:
+        if k not in ("noise", "seed"):
+            raise ModelError(file, f"measure.{k}", "unknown key (known: noise, seed)")
+    if "noise" in mk:
+        if not isinstance(mk["noise"], dict):
+            raise ModelError(file, "measure.noise", "expected a table of standard deviations by state")
+        sig = _vector(states, mk["noise"], file, "measure.noise", default=0.0)
+        if np.any(sig < 0):
+            raise ModelError(file, "measure.noise", "standard deviations must be >= 0")
+        noise = sig
+        seed = mk.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ModelError(file, "measure.seed", f"expected an integer >= 0, got {seed!r}")
+        noise_seed = seed
+    elif "seed" in mk:
+        raise ModelError(file, "measure.seed", "needs measure.noise")
     # actuator limits: |u_i| <= <input>_max of the model (Section 3.3 experiments for the USV), applied to the
     # plant; the law's own bounds <input>_lim follow them (later equations see the applied input)
     saturate = sc["plant_keys"].get("saturate", False)
@@ -473,7 +523,8 @@ def prepare(sc: dict) -> dict:
         track_tol = _num(rep["tracking_tolerance"], file, "report.tracking_tolerance", positive=True)
     return {"plant_b": plant_b, "law_b": law_b, "rhs": rhs, "law": law, "law_name": law_name, "states": states,
             "angles": angles, "plant_params": pp, "pvec": pvec, "x0": x0, "fixed": fixed, "path": path,
-            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "hybrid": hybrid, "setpoint_tolerance": sp_tol, "limits": limits, "integrals_start": start, "surfaces": snames, "tol": tol,
+            "follows": follows, "n_int": n_int, "gains": gains, "law_params": law_params, "hybrid": hybrid, "setpoint_tolerance": sp_tol, "limits": limits,
+            "noise": noise, "noise_seed": noise_seed, "integrals_start": start, "surfaces": snames, "tol": tol,
             "hold": hold, "tracking_tolerance": track_tol, "inputs": plant_b.data["model"]["inputs"]}
 
 
@@ -508,9 +559,10 @@ def run_scenario(sc: dict, progress=True) -> dict:
     angles = P["angles"]
     if path is not None:
         fixed = dict(fixed, target=path(0.0))
+    noise = NoiseStreams([P["noise_seed"]], P["noise"]) if P["noise"] is not None else None
     I0 = np.zeros(n_int)
     if P["integrals_start"] == "surface":
-        st = tuple(x0)
+        st = tuple(x0 + noise.sample(0)[0]) if noise is not None else tuple(x0)
         I0 = surface_integrals(lambda I: law(**dict(fixed, state=st, integrals=tuple(I),
                                                     params=P["law_params"]))["surfaces"], law, n_int, file)
 
@@ -531,11 +583,12 @@ def run_scenario(sc: dict, progress=True) -> dict:
             fixed["target"] = tuple(path(t))
             pos = path.position(t)
             E.append(math.hypot(x[P["follows"][0]] - pos[0], x[P["follows"][1]] - pos[1]))
-        call = dict(fixed, state=tuple(x[:len(states)]), params=P["law_params"])
+        meas = x[:len(states)] + noise.sample(k)[0] if noise is not None else x[:len(states)]
+        call = dict(fixed, state=tuple(meas), params=P["law_params"])
         if n_int:
             call["integrals"] = tuple(x[len(states):])
         if sup is not None:
-            call["setpoint"] = tuple(sup.update(x[None, :len(states)])[0])
+            call["setpoint"] = tuple(sup.update(meas[None, :])[0])
         if sp_tol is not None:
             E.append(math.hypot(x[0] - target_sp[0], x[1] - target_sp[1]))
             HE.append(abs(float(wrap(x[2] - target_sp[2]))))

@@ -82,8 +82,9 @@ class Batch:
             return P["path"](t)
         return np.asarray(P["fixed"].get("target", ()), dtype=float)
 
-    def run(self, plant_params: np.ndarray, law_params: np.ndarray, x0: np.ndarray) -> dict:
-        """Simulate ``len(x0)`` runs; ``plant_params`` (N, p), ``law_params`` (N, q), ``x0`` (N, n)."""
+    def run(self, plant_params: np.ndarray, law_params: np.ndarray, x0: np.ndarray, noise_seeds=None) -> dict:
+        """Simulate ``len(x0)`` runs; ``plant_params`` (N, p), ``law_params`` (N, q), ``x0`` (N, n);
+        ``noise_seeds`` (N,) with ``[measure] noise`` (default: the scenario's seed for every run)."""
         P, dt, nsteps, n = self.P, self.dt, self.nsteps, self.n
         N = x0.shape[0]
         x = np.array(x0, dtype=float)
@@ -93,7 +94,14 @@ class Batch:
         I = np.zeros((N, n_int))
         code = np.zeros(N, dtype=np.int8)
         t_fail = np.full(N, math.nan)
+        from ..sim.generic import NoiseStreams
+
+        noise = None
+        if P["noise"] is not None:
+            seeds = np.full(N, P["noise_seed"]) if noise_seeds is None else noise_seeds
+            noise = NoiseStreams(seeds, P["noise"])
         if P["integrals_start"] == "surface":
+            x = x + noise.sample(0) if noise is not None else x
             # surfaces affine in the integral states ((3.35), (3.44)): read the map off the law and solve
             tg = self.target(0.0)
             s0 = self._law(x, I, tg, lp)[self.i_surf][:, :n_int]
@@ -109,6 +117,7 @@ class Batch:
                 res = self._law(x, I, tg, lp)[self.i_surf][:, :n_int]
             bad = ~ok | ~np.all(np.abs(res) <= 1e-9 * (1 + np.abs(s0)), axis=1)
             code[bad], t_fail[bad] = 4, 0.0
+            x = np.array(x0, dtype=float)
         from ..sim.generic import HybridSupervisor, windup, wrap
 
         lim = P["limits"]
@@ -143,12 +152,13 @@ class Batch:
         for k in range(nsteps):
             t = k * dt
             tg = self.target(t)
-            spv = sup.update(x) if sup is not None else None
-            out = self._law(x, I, tg, lp, spv)
+            y = x + noise.sample(k) if noise is not None else x
+            spv = sup.update(y) if sup is not None else None
+            out = self._law(y, I, tg, lp, spv)
             if sup is not None:
                 surge = sup.surge_mode(out[self.i_piv])
                 if surge.any():
-                    o2 = self._law(x, I, tg, lp, spv, self.surge)
+                    o2 = self._law(y, I, tg, lp, spv, self.surge)
                     out = tuple(np.where(surge.reshape((-1,) + (1,) * (a.ndim - 1)), b, a) for a, b in zip(out, o2))
             u, s, status = out[self.i_input], out[self.i_surf], out[-1]
             if lim is not None:

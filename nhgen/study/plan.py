@@ -188,6 +188,15 @@ def run_chunk(spec: dict, lo: int, hi: int) -> dict:
     """Runs lo..hi-1 of the study: their inputs and metrics (the task of one Dask chunk)."""
     sc, P, batch = load(spec)
     pp, lp, x0 = draw(spec, P, lo, hi)
-    res = batch.run(pp, lp, x0)
+    seeds = noise_seeds(spec, lo, hi) if P["noise"] is not None else None
+    res = batch.run(pp, lp, x0, seeds)
     res.update(index=np.arange(lo, hi), plant_params=pp, law_params=lp, initial_state=x0)
+    if seeds is not None:
+        res["noise_seed"] = seeds
     return res
+
+
+def noise_seeds(spec: dict, lo: int, hi: int) -> np.ndarray:
+    """Run i's measurement-noise seed: from ``SeedSequence(seed, spawn_key=(i, 1))`` (63 bits, a TOML integer)."""
+    return np.array([int(np.random.SeedSequence(spec["seed"], spawn_key=(i, 1)).generate_state(1, np.uint64)[0] >> 1)
+                     for i in range(lo, hi)], dtype=np.int64)

@@ -198,8 +198,10 @@ def replay_toml(sc_raw: dict, P: dict, res: dict, i: int, run: int, spec_text: s
     init = dict(data.get("initial", {}))
     init["state"] = {s: float(res["initial_state"][i, j]) for j, s in enumerate(P["states"])}
     data["initial"] = init
+    if "noise_seed" in res:
+        data["measure"] = dict(data.get("measure", {}), seed=int(res["noise_seed"][i]))
     lines = [f"# Run {run} of the study {spec_text}: replay with `nhgen simulate` on this file."]
-    for sec in ("scenario", "controller", "plant", "initial", "target", "setpoint", "report"):
+    for sec in ("scenario", "controller", "plant", "initial", "measure", "target", "setpoint", "report"):
         if sec in data and data[sec]:
             lines.append(f"\n[{sec}]")
             for k, v in data[sec].items():
