@@ -679,8 +679,9 @@ def plot_scenario(res: dict, path) -> None:
     axes[1].set_ylabel("input (units in legend)")
     for i, n in enumerate(s["surfaces"]):
         line, = axes[2].plot(t, s["s"][:, i], label=n)
-        axes[2].axhline(s["tol"][i], color=line.get_color(), ls=":", label=f"|{n}| tolerance")
-        axes[2].axhline(-s["tol"][i], color=line.get_color(), ls=":")
+        if math.isfinite(s["tol"][i]):      # a setpoint judged on the pose alone has no surface tolerance
+            axes[2].axhline(s["tol"][i], color=line.get_color(), ls=":", label=f"|{n}| tolerance")
+            axes[2].axhline(-s["tol"][i], color=line.get_color(), ls=":")
     axes[2].set_ylabel("surface value (surface units)")
     axes[2].set_xlabel("time (s)")
     for ax in axes:
