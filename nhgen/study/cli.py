@@ -94,7 +94,7 @@ def _common(p):
                    help="plant parameters drawn within their declared uncertainty: m11,m22,... or all")
     p.add_argument("--distribution", choices=("uniform", "normal"), default="uniform",
                    help="uniform on nominal +- bound, or normal with the bound at 3 sigma, truncated there")
-    p.add_argument("--scale", type=_pos_float, default=1.0, help="fraction of the declared bounds (default 1)")
+    p.add_argument("--scale", type=_pos_float, default=1.0, help="fraction of the declared bounds, in (0, 1] (default 1)")
     p.add_argument("--bound", action="append", metavar="NAME=PLUSMINUS",
                    help="half-width of a varied parameter instead of the model's uncertainty")
     p.add_argument("--initial", action="append", metavar="STATE=PLUSMINUS",
@@ -137,6 +137,9 @@ def build_spec(args, sc, P) -> dict:
     vary = [] if args.vary is None else [v.strip() for v in args.vary.split(",") if v.strip()]
     if args.vary is not None and not vary:
         raise ArgumentError("--vary", "empty list")
+    if args.scale > 1:
+        raise ArgumentError("--scale", f"{args.scale:g} would draw outside the declared bounds; use --bound "
+                                       "NAME=PLUSMINUS for a wider study")
     bounds = _pairs(args.bound, "--bound")
     bnd = plan.parameter_bounds(P, vary, bounds, args.scale, sc["file"]) if vary else {}
     if bounds and not vary:
