@@ -187,7 +187,7 @@ def _cli(*args):
     (["usv-track", "--target", "circle", "--radius", "1e9"], "leaves the workspace"),
     (["usv-track", "--target", "circle", "--radius", "1e-6"], "turn rate"),
     (["usv-setpoint", "--duration", "1e9"], "control steps"),
-    (["usv-setpoint", "--rate", "1e9"], "control steps"),
+    (["usv-setpoint", "--rate", "1e9"], "above the limit"),
     (["usv-track", "--duration", "1e7"], "control steps"),
 ])
 def test_bad_input_one_line_exit_2(args, needle, tmp_path, capsys):

@@ -65,7 +65,7 @@ from scipy.integrate import solve_ivp
 from ..errors import ArgumentError, ModelError, SimulationError
 from ..fileio import atomic_write_bytes, check_writable, write_json
 
-MAX_STEPS = 1_000_000
+from .loop import MAX_RATE, MAX_STEPS  # noqa: E402  (the bounds of every simulation)
 _SECTIONS = {"scenario", "controller", "plant", "initial", "measure", "target", "setpoint", "report"}
 
 
@@ -97,9 +97,10 @@ def load_scenario(path: str | Path) -> dict:
             raise ModelError(file, f"scenario.{k}", "missing (a name)")
     duration = _num(sc.get("duration"), file, "scenario.duration", positive=True)
     rate = _num(sc.get("rate"), file, "scenario.rate", positive=True)
-    if duration * rate > MAX_STEPS:
-        raise ModelError(file, "scenario.duration", f"duration x rate = {duration * rate:.0f} steps, over the "
-                                                    f"limit of {MAX_STEPS}")
+    if duration * rate > MAX_STEPS or rate > MAX_RATE:
+        raise ModelError(file, "scenario.duration" if rate <= MAX_RATE else "scenario.rate",
+                         f"{duration:g} s at {rate:g} Hz: the limits are {MAX_STEPS} control steps and "
+                         f"{MAX_RATE:g} Hz")
     return {"file": file, "name": str(sc.get("name", file.stem)), "model": sc["model"],
             "controller": sc["controller"], "duration": duration, "rate": rate,
             "mismatch": dict((data.get("plant") or {}).get("mismatch") or {}),

@@ -44,13 +44,15 @@ from scipy.integrate import solve_ivp
 
 from ..errors import ArgumentError, SimulationError
 
-__all__ = ["SimResult", "Progress", "run_zoh", "check_steps", "MAX_STEPS", "MAX_MEMORY", "reach_time", "rms",
+__all__ = ["SimResult", "Progress", "run_zoh", "check_steps", "MAX_STEPS", "MAX_MEMORY", "MAX_RATE", "reach_time", "rms",
            "wrap_angle", "VelocityEstimator", "format_state", "not_reached"]
 
 #: control steps of one run (duration x rate), e.g. 5000 s at 100 Hz
 MAX_STEPS = 500_000
 #: bytes of recorded trajectory over the runs of one scenario
 MAX_MEMORY = 1 << 30
+#: control rate, Hz: each step integrates the plant over one period, so a higher rate only costs time
+MAX_RATE = 10_000.0
 
 
 def check_steps(duration: float, rate: float, *, runs: int = 1, floats_per_step: int = 32,
@@ -59,6 +61,8 @@ def check_steps(duration: float, rate: float, *, runs: int = 1, floats_per_step:
 
     ``floats_per_step`` is what one sample records (time, state, measurement, inputs, diagnostics);
     ``runs`` the number of runs the scenario keeps.  Returns the number of steps of one run."""
+    if not math.isfinite(rate) or rate > MAX_RATE:
+        raise ArgumentError("--rate", f"{rate:g} Hz is above the limit of {MAX_RATE:g} Hz for a control loop")
     steps = duration * rate
     if not math.isfinite(steps) or steps > MAX_STEPS:
         raise ArgumentError(argument, f"{duration:g} s at {rate:g} Hz is {steps:.3g} control steps; the limit "
