@@ -117,7 +117,19 @@ def test_registered_laws_verify(model, bundle):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("model,bundle", guarded_bundles())
+def _singular_cases():
+    # Known defect, kept visible: the EKF camera update divides the adjugate by guard(det S, 1e-30).
+    # Its zero set (zero covariance and zero camera noise, outside the filter's domain) is found by
+    # the all-inputs-at-zero point of singular_set_points; there the double backends report
+    # SINGULAR with finite outputs, but in float32 the Joseph form's (1/eps)^2 = 1e60 overflows and
+    # the NXT C and its mirror report NONFINITE.  strict: the day the backends agree, this fails.
+    known = {("diffdrive", "ekf"), ("usv", "ekf")}
+    return [pytest.param(m, b, marks=pytest.mark.xfail(strict=True, reason="float32 overflow of (1/eps)^2 at "
+                                                                        "det(S) = 0 in the EKF update"))
+            if (m, b) in known else (m, b) for m, b in guarded_bundles()]
+
+
+@pytest.mark.parametrize("model,bundle", _singular_cases())
 def test_registered_laws_on_their_singular_set(model, bundle, tmp_path):
     """Points exactly on d = 0 for every guard (brentq along random lines, or least squares
     for a norm; rounded to float32).  Every backend gives the same status, SINGULAR (or

@@ -546,7 +546,9 @@ def singular_set_points(spec: FunctionSpec, n: int, rng: np.random.Generator, tr
     (float64) and the point rounded to float32 (so ``|d|`` is at the rounding level, far
     inside the band).  Where ``d`` vanishes on a whole region (e.g. ``max(m, 0)``), sampled
     points with ``d == 0`` are taken as they are; where ``d >= 0`` has isolated zeros (a norm),
-    ``d = 0`` is solved by least squares in the inputs it depends on.  Only those inputs move."""
+    ``d = 0`` is solved by least squares in the inputs it depends on; where ``d > 0`` over the
+    whole ranges, the point with every input of ``d`` at 0 is taken if ``d`` is exactly 0 there.
+    Only those inputs move."""
     from scipy.optimize import brentq
 
     syms = list(spec.input_symbols)
@@ -605,6 +607,15 @@ def singular_set_points(spec: FunctionSpec, n: int, rng: np.random.Generator, tr
                     x[idx] = sol.x
                     x = x.astype(np.float32).astype(np.float64)
                     if abs(d(*x)) < eps(*x):
+                        pts.append(x)
+            if not pts:
+                # d > 0 all over the ranges (e.g. the determinant of a covariance plus a positive
+                # noise, divided by guard(det, 1e-30)): its zero set lies outside them.  Where d is
+                # exactly 0 with every input it depends on at 0 (a product form), that point is on it.
+                for x0 in X[:n]:
+                    x = x0.copy()
+                    x[moving] = 0.0
+                    if d(*x) == 0.0:
                         pts.append(x)
         if pts:
             found.append((g, np.array(pts[:n]), kind))
