@@ -59,6 +59,17 @@ ROWS = {
     "USV tracking on line and circle, power-law plant": (
         rf"RMS error {_NUM} / {_NUM} mm after convergence",
         [(("usv-track", "--target", t), "rms_position_error", 1000.0) for t in ("line", "circle")]),
+    "robot tracking on the generated EKF (encoders + camera)": (
+        rf"true pose {_NUM} cm max \(the EKF believes {_NUM} cm, the encoders {_NUM} cm\)",
+        [(("robot-ekf",), "true.max_error", 100.0), (("robot-ekf",), "belief.ekf.max_error", 100.0),
+         (("robot-ekf",), "belief.encoder.max_error", 100.0)]),
+    "coordination on the EKF": (
+        rf"true deviation {_NUM} cm after convergence \(the encoders believe {_NUM} cm\)",
+        [(("robot-ekf", "--task", "coordinate"), "true.max_deviation_after_convergence", 100.0),
+         (("robot-ekf", "--task", "coordinate"), "belief.encoder.max_deviation_after_convergence", 100.0)]),
+    "USV tracking from camera pose only (EKF velocities)": (
+        rf"RMS error {_NUM} cm after convergence on the line",
+        [(("usv-ekf", "--task", "track"), "rms_position_error", 100.0)]),
     "obstacle avoidance": (
         rf"clearance {_NUM} / {_NUM} cm, target reached at {_NUM} s",
         [(("robot-avoid",), "min_clearance_true.0", 100.0), (("robot-avoid",), "min_clearance_true.1", 100.0),
