@@ -253,9 +253,11 @@ def test_light_loader_file_errors(tmp_path):
 # ----------------------------------------------------------------------------- CLI: bounds, exit codes, outputs
 @pytest.mark.parametrize("argv,needle", [
     (["robot-track", "--duration", "1e7"], "control steps"),
-    (["robot-coordinate", "--rate", "1e8"], "control steps"),
+    (["robot-coordinate", "--rate", "1e8"], "above the limit of 10000 Hz"),
+    (["robot-coordinate", "--rate", "5000", "--duration", "1e3"], "control steps"),
     (["usv-setpoint", "--duration", "1e9"], "control steps; the limit is 500000 per run"),
-    (["usv-track", "--rate", "2e6", "--duration", "0.5"], "control steps"),
+    (["usv-track", "--rate", "2e6", "--duration", "0.5"], "above the limit of 10000 Hz"),
+    (["usv-track", "--rate", "10000", "--duration", "100"], "control steps"),
 ])
 def test_duration_times_rate_is_bounded(capsys, tmp_path, argv, needle):
     t0 = time.perf_counter()

@@ -17,7 +17,6 @@ import keyword
 import re
 from dataclasses import dataclass
 
-import numpy as np
 import sympy as sp
 
 from ..spec.functions import guard, guards_in, spow
@@ -372,10 +371,3 @@ def spec_guards(spec: FunctionSpec) -> list:
                     found.append(g)
     return found
 
-
-def float32_hex(value: float) -> str:
-    """The float32 nearest to ``value`` as an exact hexadecimal literal (no suffix)."""
-    v = np.float32(value)
-    if not np.isfinite(v):
-        raise ValueError(f"constant {value!r} is not representable as a finite float32")
-    return float(v).hex()

@@ -209,10 +209,6 @@ class ControlAffineSystem:
             out = out + g * u
         return out
 
-    @property
-    def driftless(self) -> bool:
-        return all(is_zero(e) is True for e in self.drift)
-
 
 def control_affine(name, rhs: sp.Matrix, states, inputs, file=None, keys=None) -> ControlAffineSystem:
     """Split ``rhs(x, u)`` into drift and input fields; error if not affine in ``u``.
