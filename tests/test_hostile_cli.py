@@ -13,6 +13,9 @@ from hypothesis import strategies as st
 
 from nhgen.cli import main
 
+# generated runs of whole commands
+pytestmark = pytest.mark.slow
+
 NUMBERS = st.one_of(
     st.sampled_from(["0", "-1", "1e9", "1e300", "-1e-300", "nan", "inf", "-inf", "", " ", "1,2", "abc",
                      "0x10", "1_000", "1e-9", "--", "=", "\x00", "é", "2.5", "100", "0.05"]),

@@ -18,6 +18,9 @@ from nxt_harness import (TX_DROP_EVERY, SimRun, applied_seqs, check_arm_replay_m
                          check_fault_outcomes, check_link_loss_stop_and_resume, check_no_command_applied_twice,
                          check_stop_after_bad_frames, check_telemetry_reasons_and_gaps)
 
+# the robot app's host build over a pty, fault injection, replays
+pytestmark = pytest.mark.slow
+
 FAULTS = {6: "drop", 10: "corrupt", 14: "dup", 18: "swap", 22: "delay:0.3"}
 
 

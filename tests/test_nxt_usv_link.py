@@ -34,6 +34,9 @@ from nxt_harness import (TX_DROP_EVERY, SimRun, check_arm_replay_matches_host, c
                          check_link_loss_stop_and_resume, check_no_command_applied_twice,
                          check_stop_after_bad_frames, check_telemetry_reasons_and_gaps)
 
+# the USV app's host build over a pty, fault injection, replays
+pytestmark = pytest.mark.slow
+
 FORCE_FAULTS = {4: "drop", 7: "corrupt", 10: "dup", 13: "swap", 16: "delay:0.3"}
 POSE_FAULTS = {27: "drop", 30: "corrupt", 33: "dup", 36: "swap", 39: "delay:0.3"}
 FAULTS = {**FORCE_FAULTS, **POSE_FAULTS}

@@ -13,6 +13,9 @@ import pytest
 from nhgen import project
 from nhgen.cli import main
 
+# full scenario runs behind the README's figures
+pytestmark = pytest.mark.slow
+
 README = project.current().root / "README.md"
 _NUM = r"([0-9]+(?:\.[0-9]+)?(?:e-?[0-9]+)?)"
 

@@ -96,6 +96,7 @@ def test_guard_value_at_zero_is_plus_eps(toy_root):
     assert mod.STATUS_SINGULAR == 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model,bundle", registered_bundles())
 def test_registered_laws_verify(model, bundle):
     """Every registered law, every double backend and the host C, at 1000 random points."""

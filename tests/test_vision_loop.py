@@ -22,6 +22,9 @@ from nhgen.nxt.app import load_app
 from nhgen.runtime import load_bundle
 from nxt_harness import SimRun
 
+# end to end: synthetic video, the NXT app's host build and the plant over a pty
+pytestmark = pytest.mark.slow
+
 START = (-0.45, -0.25, 0.5)          # x, y (m), psi (rad): at rest, pointing roughly at the setpoint
 SETPOINT = (0.25, 0.1, 0.0)
 DARK_AT = 2.6                         # s: the camera stops seeing the boat
