@@ -89,14 +89,13 @@ class Vehicle:
 
 
 def _parameter_names(mod, fn: str) -> tuple[str, ...]:
-    """Parameter names of a generated CasADi function, in its argument order.
-
-    Read from the generated builder's docstring (``input params: (m11, m22, ...)``), the text the
-    generator writes from the function's spec; checked against the function's input size."""
-    import re
-    doc = getattr(mod, f"build_{fn}").__doc__ or ""
-    match = re.search(r"input params: \(([^)]*)\)", doc)
-    names = tuple(n.strip() for n in match.group(1).split(",")) if match else ()
+    """Parameter names of a generated CasADi function, in its argument order: the bundle's one
+    parameter layout from the manifest the module embeds; checked against the function's input size."""
+    import json
+    try:
+        names = tuple(json.loads(mod.MANIFEST_JSON)["parameters"]["names"])
+    except (AttributeError, KeyError, ValueError):
+        names = ()
     f = getattr(mod, fn)
     size = f.size1_in(f.n_in() - 1) if names else 0
     if not names or f.name_in(f.n_in() - 1) != "params" or size != len(names):
