@@ -19,7 +19,6 @@ tests fail (the fixture laws are exercised in tests/test_nxt_app.py)."""
 from __future__ import annotations
 
 import math
-import re
 import time
 
 import numpy as np
@@ -52,9 +51,10 @@ def _usv_app():
 
 
 def _param_names(fn) -> list[str]:
-    """The parameter order of a generated function, from its docstring."""
-    m = re.search(r"params: \(([^)]*)\)", fn.__doc__)
-    return [s.strip() for s in m.group(1).split(",") if s.strip()]
+    """The parameter order of a generated function: its bundle's one layout, from the manifest the
+    module embeds."""
+    import json
+    return list(json.loads(fn.__globals__["MANIFEST_JSON"])["parameters"]["names"])
 
 
 def _params(app, var: str) -> dict[str, float]:
