@@ -48,6 +48,7 @@ SCENARIOS = {
     "robot-avoid": "nhgen.sim.scenarios.robot",
     "usv-mpc": "nhgen.mpc.cli",
     "usv-mpc-compare": "nhgen.mpc.cli",
+    "usv-cascade": "nhgen.cascade.cli",
     "robot-ekf": "nhgen.estimate.cli",
     "usv-ekf": "nhgen.estimate.cli",
 }

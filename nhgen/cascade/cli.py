@@ -1,0 +1,145 @@
+"""``nhgen simulate usv-cascade``: the predictive sliding-mode cascade (thesis Chapter 5).
+
+``--target line|circle --objective itse|time|energy [--horizon S --outer-period S --candidates N
+--seed N --duration S --bound NAME=LO,HI --plot FILE --json FILE --quiet]``.  Runs the cascade and
+the fixed-gain SMC (the controller file's gains) on the same plant; prints the costs; exit code 0
+when the cascade's tracking error stays within the scenario's tracking tolerance over the last
+``hold`` seconds, 1 when not, 2 on bad input.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from ..errors import ArgumentError
+from ..sim.output import add_output_arguments, check_output_paths, exit_code, new_figure, save_figure, \
+    write_json_result
+from .core import DEFAULT_TUNED, OBJECTIVES, TARGETS, simulate
+
+
+def _number(text, arg):
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise ArgumentError(arg, f"expected a number of seconds, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ArgumentError(arg, f"must be a positive number of seconds, got {text}")
+    return v
+
+
+def _integer(text, arg, lo):
+    try:
+        v = int(text)
+    except (TypeError, ValueError):
+        raise ArgumentError(arg, f"expected an integer, got {text!r}") from None
+    if v < lo:
+        raise ArgumentError(arg, f"must be >= {lo}, got {v}")
+    return v
+
+
+def parse_bounds(items) -> dict:
+    out = {}
+    for item in items or []:
+        name, sep, rest = item.partition("=")
+        parts = rest.split(",")
+        try:
+            lo, hi = (float(p) for p in parts)
+        except ValueError:
+            raise ArgumentError("--bound", f"expected NAME=LO,HI, got {item!r}") from None
+        if not sep:
+            raise ArgumentError("--bound", f"expected NAME=LO,HI, got {item!r}")
+        out[name.strip()] = (lo, hi)
+    return out
+
+
+def plot(report, ser, path):
+    c, f = ser["cascade"], ser["fixed"]
+    fig, ax = new_figure(2, 2, figsize=(12.0, 8.0))
+    a = ax[0][0]
+    a.plot(c["x"][:, 0], c["x"][:, 1], label="cascade path")
+    a.plot(f["x"][:, 0], f["x"][:, 1], "--", label="fixed-gain SMC path")
+    a.plot(c["target"][:, 0], c["target"][:, 1], ":", color="k", label="target")
+    a.set_xlabel("x (m)"); a.set_ylabel("y (m)"); a.set_aspect("equal", adjustable="datalim")
+    a.set_title(f"{report['scenario']}: paths")
+    a = ax[0][1]
+    a.semilogy(c["t"], np.maximum(c["e"], 1e-9), label="cascade |e|")
+    a.semilogy(f["t"], np.maximum(f["e"], 1e-9), "--", label="fixed-gain SMC |e|")
+    a.axhline(ser["eps"], color="k", ls=":", label=f"tube {ser['eps']:g} m")
+    a.set_xlabel("time (s)"); a.set_ylabel("distance to the target (m, floor 1e-9)")
+    a.set_title("true tracking error")
+    a = ax[1][0]
+    units = {"f": "N", "T": "N m"}
+    for i, n in enumerate(ser["inputs"]):
+        a.step(c["t"], c["u"][:, i], where="post", label=f"cascade {n} ({units.get(n, '')})")
+        a.step(f["t"], f["u"][:, i], "--", where="post", label=f"fixed-gain {n} ({units.get(n, '')})")
+    a.set_xlabel("time (s)"); a.set_ylabel("input (N, N m)"); a.set_title("inputs")
+    a = ax[1][1]
+    ev = report["parameter_evolution"]
+    for n in ser["tuned"]:
+        v = np.array(ev[n]) / report["nominal"][n]
+        a.step(ev["t"], v, where="post", label=f"{n} / {report['nominal'][n]:g}")
+    a.set_yscale("log")
+    a.set_xlabel("time (s)"); a.set_ylabel("parameter / nominal (1)"); a.set_title("parameter evolution")
+    for row in ax:
+        for a in row:
+            a.grid(True, alpha=0.3)
+            a.legend(loc="best", fontsize="small")
+    save_figure(fig, path)
+
+
+def cmd_cascade(args) -> int:
+    if args.target not in TARGETS:
+        raise ArgumentError("--target", f"unknown target {args.target!r} (known: {', '.join(TARGETS)})")
+    if args.objective not in OBJECTIVES:
+        raise ArgumentError("--objective", f"unknown objective {args.objective!r} for the {args.target} target "
+                                           f"(known: {', '.join(OBJECTIVES)})")
+    horizon = _number(args.horizon, "--horizon")
+    period = _number(args.outer_period, "--outer-period")
+    duration = None if args.duration is None else _number(args.duration, "--duration")
+    candidates = _integer(args.candidates, "--candidates", 8)
+    seed = _integer(args.seed, "--seed", 0)
+    bounds = parse_bounds(args.bound)
+    check_output_paths(args)
+    quiet = args.quiet or not sys.stderr.isatty()
+
+    def progress(k, n):
+        if not quiet:
+            print(f"\rnhgen simulate usv-cascade: {100 * k // n}%", end="" if k < n else "\n", file=sys.stderr)
+
+    report, ser = simulate(args.target, args.objective, horizon, period, duration, candidates, seed, bounds,
+                           DEFAULT_TUNED, progress)
+    if args.json:
+        write_json_result(args.json, report)
+    if args.plot:
+        plot(report, ser, args.plot)
+    c, f = report["cascade"], report["fixed_gain_smc"]
+    o = args.objective
+
+    def reach(v):
+        return f"{v:.2f} s" if v is not None else "not reached"
+    print(f"{report['scenario']}: {'converged' if report['converged'] else 'NOT converged'}; "
+          f"{o} cost {c['cost'][o]:.4g} (fixed-gain SMC {f['cost'][o]:.4g}, ratio {report['cost_ratio'][o]:.3f}); "
+          f"reach time {reach(c['reach_time_s'])} (fixed {reach(f['reach_time_s'])}); "
+          f"outer update median {report['solve_time_ms']['median']:.1f} ms")
+    return exit_code(report["converged"])
+
+
+def register_scenarios(subparsers) -> None:
+    p = subparsers.add_parser("usv-cascade", help="predictive sliding-mode cascade (Chapter 5): SMC parameters "
+                                                  "chosen on line over a horizon")
+    p.add_argument("--target", default="line", help=f"target path ({', '.join(TARGETS)}); default line")
+    p.add_argument("--objective", default="itse", help=f"outer objective ({', '.join(OBJECTIVES)}); default itse")
+    p.add_argument("--horizon", default="2.0", help="prediction horizon (s, a whole number of control periods); "
+                                                    "default 2")
+    p.add_argument("--outer-period", default="0.5", help="period of the outer update (s, a whole multiple of the "
+                                                         "control period); default 0.5")
+    p.add_argument("--duration", default=None, help="run duration (s); default that of the scenario file")
+    p.add_argument("--candidates", default="32", help="candidate parameter sets per update (8-512); default 32")
+    p.add_argument("--seed", default="0", help="seed of the candidate samples; default 0")
+    p.add_argument("--bound", action="append", metavar="NAME=LO,HI",
+                   help="search interval of a tuned parameter (default nominal/4 to 4 nominal, within the "
+                        "declared interval, containing the nominal value)")
+    add_output_arguments(p)
+    p.set_defaults(func=cmd_cascade)

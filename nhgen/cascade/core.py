@@ -1,0 +1,334 @@
+"""Predictive sliding-mode cascade (thesis Chapter 5, Section 5.1): an outer receding-horizon layer
+that chooses parameters of the inner tracking SMC law (3.33)-(3.56).
+
+Inner loop: the generated ``usv/tracking_smc`` law (batched backend), unchanged, at the control
+rate of the scenario (zero-order hold, one RK4 step of the generated ``usv/dynamics`` rhs per
+control period, integral states I1, I2 of (3.35), (3.44) advanced with their integrands held):
+the discretisation of :class:`nhgen.study.engine.Batch`, whose bundle loading and law calls are
+reused here.
+
+Outer loop: every ``outer_period`` seconds, from the current state, integral states and time,
+``N`` candidate parameter sets (lambda1, lambda2, Phi1, Phi2, kr by default) are stepped at once
+over ``horizon`` seconds by :func:`rollout` (the prediction model *is* the closed loop: the same
+generated law and plant, one row per candidate) and scored with the chosen objective; the best
+set is applied until the next update.  Candidates: a (1+lambda) evolution strategy in log space,
+warm-started from the previous choice (always candidate 0, so an update never does worse than
+keeping the parameters on the prediction), the nominal gains (candidate 1), a coordinate pattern
+(each parameter times/divided by exp(sigma)) and seeded Gaussian samples; sigma grows after an
+improving update and shrinks otherwise.
+
+Objectives over the horizon, e the distance from (x, y) to the target in m, left Riemann sums
+at the control instants:
+
+* ``itse``: ITSE, int t e^2 dt (t the absolute time, so the receding sums add up to the run's);
+* ``time``: time outside the tube e <= eps (the scenario's tracking tolerance), smoothed with a
+  logistic of width eps/4, plus 1 % of the smoothed distance outside the tube in tube widths
+  (softplus), so that candidates that all stay outside over the horizon are still ranked;
+* ``energy``: int (f^2 + T^2) dt subject to the predicted error at the horizon end being no larger
+  than max(eps, that of the nominal gains from the same state) (infeasible candidates lose).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import ArgumentError
+
+OBJECTIVES = ("itse", "time", "energy")
+TARGETS = ("line", "circle")
+#: default decision variables: surface bandwidths, boundary layers, reference gain
+DEFAULT_TUNED = ("lambda1", "lambda2", "Phi1", "Phi2", "kr")
+#: default search box around the nominal value, as factors (within the declared interval)
+BOX_FACTOR = 4.0
+MAX_HORIZON_S = 10.0
+MAX_CANDIDATES = 512
+TIME_PULL = 0.01          # weight of the distance-outside term of the minimum-time objective
+
+
+def _sigmoid(z):
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
+
+
+def declared_interval(law_b, name):
+    """(lo, hi, lo_closed, hi_closed) of a gain from the manifest's symbols (the controller file)."""
+    sym = law_b.symbols.get(name)
+    if sym is None or sym.get("kind") != "gain":
+        gains = [n for n in law_b.param_names if law_b.symbols.get(n, {}).get("kind") == "gain"]
+        raise ArgumentError("--tune", f"{name!r} is not a gain of {law_b.name} (gains: {', '.join(gains)})")
+    lo, hi, lc, hc = sym["interval"]
+    return (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi), bool(lc), bool(hc))
+
+
+def _inside(v, iv):
+    lo, hi, lc, hc = iv
+    return (v >= lo if lc else v > lo) and (v <= hi if hc else v < hi)
+
+
+def search_bounds(law_b, tuned, overrides=None):
+    """Search box of each tuned gain: the override ``(lo, hi)`` or [nominal/4, 4 nominal], checked
+    to lie inside the gain's declared interval and to contain its nominal value."""
+    overrides = dict(overrides or {})
+    for k in overrides:
+        if k not in tuned:
+            raise ArgumentError("--bound", f"{k} is not a tuned parameter (tuned: {', '.join(tuned)})")
+    nominal = law_b.params()
+    out = []
+    for n in tuned:
+        iv = declared_interval(law_b, n)
+        v = nominal[n]
+        lo, hi = overrides.get(n, (v / BOX_FACTOR, v * BOX_FACTOR))
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+            raise ArgumentError("--bound", f"{n}: expected 0 < LO < HI, finite, got {lo:g},{hi:g}")
+        if not (_inside(lo, iv) and _inside(hi, iv)):
+            raise ArgumentError("--bound", f"{n}: [{lo:g}, {hi:g}] leaves the declared interval of {n} "
+                                           f"({iv[0]:g}, {iv[1]:g})")
+        if not lo <= v <= hi:
+            raise ArgumentError("--bound", f"{n}: [{lo:g}, {hi:g}] excludes the nominal value {v:g}")
+        out.append((lo, hi))
+    return np.array(out)
+
+
+def rollout(B, x, I, t0, lp, nsteps, eps, want=False):
+    """Step ``len(lp)`` closed loops of the generated law and plant from (x, I) at time t0 for
+    ``nsteps`` control periods (scheme of :class:`nhgen.study.engine.Batch`) and accumulate the
+    objectives.  ``lp`` (N, q) law parameter vectors; x (n,) or (N, n); I (n_int,) or (N, n_int).
+    Returns a dict of per-row costs, final states, and with ``want`` the sampled series."""
+    from ..sim.generic import windup
+
+    P, dt = B.P, B.dt
+    N = lp.shape[0]
+    x = np.array(np.broadcast_to(x, (N, B.n)), dtype=float)
+    I = np.array(np.broadcast_to(I, (N, P["n_int"])), dtype=float)
+    lim = P["limits"]
+    fx, fy = P["follows"]
+    w = eps / 4.0
+    itse = np.zeros(N); tout = np.zeros(N); energy = np.zeros(N); emax = np.zeros(N)
+    ok = np.ones(N, dtype=bool)
+    h2, h6 = dt / 2.0, dt / 6.0
+    series = {"t": [], "x": [], "u": [], "e": [], "s": []} if want else None
+    for k in range(nsteps):
+        t = t0 + k * dt
+        out = B._law(x, I, B.target(t), lp)
+        u, s, status = out[B.i_input], out[B.i_surf], out[-1]
+        integrand = out[B.i_int]
+        if lim is not None:     # propeller limits on the plant, integrals held in windup (as nhgen.sim.generic)
+            integrand = np.where(windup(u, s, integrand, lim), 0.0, integrand)
+            u = np.clip(u, -lim, lim)
+        px, py = P["path"].position(t)
+        e = np.hypot(x[:, fx] - px, x[:, fy] - py)
+        with np.errstate(all="ignore"):
+            ok &= (status != 2) & np.isfinite(u).all(axis=1) & np.isfinite(e)
+            itse += dt * t * e * e                                        # ITSE
+            z = (e - eps) / w
+            tout += dt * (_sigmoid(z) + TIME_PULL * w / eps * np.logaddexp(0.0, z))  # smoothed time outside
+            energy += dt * np.sum(u * u, axis=1)                          # int f^2 + T^2 dt
+            np.maximum(emax, e, out=emax)
+        if want:
+            series["t"].append(t); series["x"].append(x.copy()); series["u"].append(u.copy())
+            series["e"].append(e.copy()); series["s"].append(np.array(s, dtype=float))
+        with np.errstate(all="ignore"):        # RK4 over one control period, input held (zero-order hold)
+            k1 = B._f(x, u, P["pvec_arr"])
+            k2 = B._f(x + h2 * k1, u, P["pvec_arr"])
+            k3 = B._f(x + h2 * k2, u, P["pvec_arr"])
+            k4 = B._f(x + dt * k3, u, P["pvec_arr"])
+            x = x + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+            I = I + dt * integrand
+            ok &= np.isfinite(x).all(axis=1) & (np.abs(x).max(axis=1) < 1e6)
+    t_end = t0 + nsteps * dt
+    px, py = P["path"].position(t_end)
+    e_end = np.hypot(x[:, fx] - px, x[:, fy] - py)
+    bad = ~ok | ~np.isfinite(e_end)
+    res = {"itse": np.where(bad, np.inf, itse), "time": np.where(bad, np.inf, tout),
+           "energy": np.where(bad, np.inf, energy), "e_end": np.where(bad, np.inf, e_end),
+           "e_max": np.where(bad, np.inf, emax), "x": x, "I": I, "ok": ~bad}
+    if want:
+        res["series"] = {k: np.array(v) for k, v in series.items()}
+    return res
+
+
+def setup(target, rate=None, duration=None, root=None):
+    """The Chapter 3 tracking scenario of ``target`` (models/scenarios/usv_track_<target>.toml)
+    prepared for the batched backend: (Batch, initial state, initial integrals, tolerance)."""
+    from .. import project
+    from ..sim.generic import load_scenario, prepare, surface_integrals
+    from ..study.engine import Batch
+
+    if target not in TARGETS:
+        raise ArgumentError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
+    file = project.current().scenarios / f"usv_track_{target}.toml"
+    sc = load_scenario(file)
+    if duration is not None:
+        sc["duration"] = float(duration)
+    if rate is not None:
+        sc["rate"] = float(rate)
+    P = prepare(sc)
+    P["pvec_arr"] = np.asarray(P["pvec"], dtype=float)
+    B = Batch(sc, P, root=root)
+    x0 = np.asarray(P["x0"], dtype=float)
+    I0 = np.zeros(P["n_int"])
+    if P["integrals_start"] == "surface":     # s1 = s2 = 0 at the start, (3.35), (3.44), nominal gains
+        fixed = dict(P["fixed"], target=tuple(P["path"](0.0)))
+        I0 = surface_integrals(lambda I: P["law"](**dict(fixed, state=tuple(x0), integrals=tuple(I),
+                                                         params=P["law_params"]))["surfaces"],
+                               P["law"], P["n_int"], sc["file"])
+    return B, x0, I0, float(P["tracking_tolerance"])
+
+
+def _steps(value, dt, arg):
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ArgumentError(arg, f"must be a positive number of seconds, got {value!r}")
+    n = value / dt
+    if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+        raise ArgumentError(arg, f"{value:g} s is not a whole multiple of the control period {dt:g} s")
+    return int(round(n))
+
+
+class Cascade:
+    """The outer predictive layer around the batched tracking law of a prepared scenario."""
+
+    def __init__(self, B, objective, eps, horizon=2.0, outer_period=0.5, tuned=DEFAULT_TUNED, bounds=None,
+                 candidates=32, seed=0):
+        if objective not in OBJECTIVES:
+            raise ArgumentError("--objective", f"unknown objective {objective!r} for the {B.P['path'].kind} "
+                                               f"target (known: {', '.join(OBJECTIVES)})")
+        if not (isinstance(horizon, (int, float)) and 0 < horizon <= MAX_HORIZON_S):
+            raise ArgumentError("--horizon", f"must be in (0, {MAX_HORIZON_S:g}] s, got {horizon!r}")
+        self.h_steps = _steps(horizon, B.dt, "--horizon")
+        self.o_steps = _steps(outer_period, B.dt, "--outer-period")
+        if not 8 <= candidates <= MAX_CANDIDATES:
+            raise ArgumentError("--candidates", f"must be in [8, {MAX_CANDIDATES}], got {candidates}")
+        self.B, self.objective, self.eps = B, objective, eps
+        law_b_names = B.law_names
+        self.tuned = tuple(tuned)
+        self.idx = [law_b_names.index(n) for n in self.tuned]
+        from .. import runtime
+        law_b = runtime.load_bundle(B.sc["model"], B.sc["controller"], "batch")
+        self.bounds = search_bounds(law_b, self.tuned, bounds)
+        self.base = np.asarray(B.P["law_params"], dtype=float)
+        self.nominal = self.base[self.idx].copy()
+        self.current = self.nominal.copy()
+        self.N = int(candidates)
+        self.rng = np.random.default_rng(seed)
+        self.sigma = 0.3
+        self.log_lo, self.log_hi = np.log(self.bounds[:, 0]), np.log(self.bounds[:, 1])
+
+    def params_matrix(self, theta):
+        lp = np.repeat(self.base[None, :], theta.shape[0], axis=0)
+        lp[:, self.idx] = theta
+        return lp
+
+    def candidates(self):
+        """(N, d) candidate sets: previous choice, nominal, coordinate pattern, Gaussian samples (log space)."""
+        d = len(self.tuned)
+        c = np.log(self.current)
+        rows = [c, np.log(self.nominal)]
+        for j in range(d):
+            for sgn in (1.0, -1.0):
+                r = c.copy(); r[j] += sgn * self.sigma; rows.append(r)
+        rows = rows[:self.N]
+        extra = self.N - len(rows)
+        if extra > 0:
+            rows.extend(c + self.sigma * self.rng.standard_normal((extra, d)))
+        L = np.clip(np.array(rows), self.log_lo, self.log_hi)
+        return np.exp(L)
+
+    def cost(self, pred):
+        if self.objective == "energy":
+            # feasible: end error no larger than the nominal gains' (candidate 1), or inside the tube
+            allowed = max(self.eps, float(pred["e_end"][1]))
+            return np.where(pred["e_end"] <= allowed * (1 + 1e-9), pred["energy"], np.inf)
+        return pred[self.objective]
+
+    def update(self, x, I, t):
+        """One outer update from the measured (x, I) at time t; returns a record of the update."""
+        t_start = time.perf_counter()
+        theta = self.candidates()
+        pred = rollout(self.B, x, I, t, self.params_matrix(theta), self.h_steps, self.eps)
+        J = self.cost(pred)
+        failed = not np.isfinite(J).any()
+        if failed:             # no candidate predicted a finite, feasible closed loop: keep the last set
+            best, improved = 0, False
+        else:
+            best = int(np.argmin(J))
+            improved = best != 0 and J[best] < J[0] * (1 - 1e-9) if np.isfinite(J[0]) else best != 0
+            if not improved:
+                best = 0
+        self.sigma = float(np.clip(self.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
+        self.current = theta[best].copy()
+        return {"t": t, "params": self.current.copy(), "predicted_cost": float(J[best]) if not failed else None,
+                "predicted_cost_keep": float(J[0]) if np.isfinite(J[0]) else None,
+                "failed": failed, "solve_time_s": time.perf_counter() - t_start}
+
+
+def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=None, candidates=32,
+             seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None):
+    """Run the cascade and the fixed-gain SMC on the same plant; the report and the series."""
+    B, x0, I0, eps = setup(target, duration=duration)
+    C = Cascade(B, objective, eps, horizon, outer_period, tuned, bounds, candidates, seed)
+    nsteps = B.nsteps
+    dt = B.dt
+    # fixed-gain SMC (the thesis gains of the controller file) on the same plant
+    fixed = rollout(B, x0, I0, 0.0, C.base[None, :], nsteps, eps, want=True)
+    x, I = x0[None, :].copy(), I0[None, :].copy()
+    updates, parts = [], []
+    k = 0
+    tot = {"itse": 0.0, "time": 0.0, "energy": 0.0}
+    ok = True
+    while k < nsteps:
+        t = k * dt
+        rec = C.update(x[0], I[0], t)
+        updates.append(rec)
+        m = min(C.o_steps, nsteps - k)
+        seg = rollout(B, x, I, t, C.params_matrix(rec["params"][None, :]), m, eps, want=True)
+        for name in tot:
+            tot[name] += float(seg[name][0])
+        ok &= bool(seg["ok"][0])
+        parts.append(seg["series"])
+        x, I = seg["x"], seg["I"]
+        k += m
+        if progress is not None:
+            progress(k, nsteps)
+    ser = {key: np.concatenate([p[key][:, 0] for p in parts]) for key in ("x", "u", "e", "s")}
+    ser["t"] = np.concatenate([p["t"] for p in parts])
+    ser["target"] = np.array([B.P["path"].position(t) for t in ser["t"]])
+    fser = {key: fixed["series"][key][:, 0] for key in ("x", "u", "e", "s")}
+    fser["t"] = fixed["series"]["t"]
+    hold = B.P["hold"]
+    cascade_fig = figures(ser, eps, hold, {k: v for k, v in tot.items()})
+    fixed_fig = figures(fser, eps, hold, {n: float(fixed[n][0]) for n in tot})
+    times = np.array([u["solve_time_s"] for u in updates])
+    report = {
+        "scenario": f"usv-cascade {target} {objective}", "target": target, "objective": objective,
+        "horizon_s": C.h_steps * dt, "outer_period_s": C.o_steps * dt, "control_period_s": dt,
+        "duration_s": nsteps * dt, "candidates": C.N, "seed": seed, "tuned": list(C.tuned),
+        "bounds": {n: list(b) for n, b in zip(C.tuned, C.bounds.tolist())},
+        "nominal": {n: float(v) for n, v in zip(C.tuned, C.nominal)},
+        "tracking_tolerance_m": eps, "hold_s": hold,
+        "cascade": cascade_fig, "fixed_gain_smc": fixed_fig,
+        "cost_ratio": {n: (cascade_fig["cost"][n] / fixed_fig["cost"][n]) if fixed_fig["cost"][n] else None
+                       for n in tot},
+        "parameter_evolution": {"t": [u["t"] for u in updates],
+                                **{n: [float(u["params"][j]) for u in updates] for j, n in enumerate(C.tuned)}},
+        "updates": len(updates), "failed_updates": sum(u["failed"] for u in updates),
+        "solve_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * float(np.percentile(times, 99)),
+                          "max": 1e3 * float(np.max(times))},
+        "converged": bool(ok and cascade_fig["converged"]),
+    }
+    return report, {"cascade": ser, "fixed": fser, "updates": updates, "tuned": C.tuned, "eps": eps,
+                    "inputs": B.P["inputs"]}
+
+
+def figures(ser, eps, hold, cost):
+    """Reach time (enter and stay in the tube e <= eps), true tracking error figures, costs."""
+    t, e = ser["t"], ser["e"]
+    outside = np.nonzero(e > eps)[0]
+    reach = None if len(outside) and outside[-1] == len(e) - 1 else \
+        (float(t[outside[-1] + 1]) if len(outside) else float(t[0]))
+    last = t >= t[-1] - hold
+    return {"cost": cost, "reach_time_s": reach, "tracking_error_final_m": float(e[-1]),
+            "tracking_error_max_hold_m": float(np.max(e[last])),
+            "tracking_error_rms_m": float(np.sqrt(np.mean(e * e))),
+            "max_abs_input": [float(v) for v in np.max(np.abs(ser["u"]), axis=0)],
+            "converged": bool(np.all(e[last] <= eps))}
