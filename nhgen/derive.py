@@ -29,17 +29,104 @@ def resolve_models(models, all_models: bool) -> list[str]:
     return list(dict.fromkeys(models))
 
 
-def render_models(models: list[str], progress=True) -> dict[str, str]:
-    """All files (relative to generated/) for ``models``; raises before anything is written."""
+#: what a derivation depends on in the package: the maths, the code generator and its templates
+_DERIVATION_SOURCES = ("spec", "symbolic", "codegen", "model", "laws.py", "derive.py",
+                       "templates/numpy", "templates/casadi", "templates/c")
+
+
+def inputs_digest(project=None) -> str:
+    """SHA-256 of everything a derivation reads: nhgen's and SymPy's versions, its derivation code and templates,
+    the modules of the ``nhgen.laws`` plug-ins, and the project's model-side files (models,
+    controllers, trajectories, estimators; not NXT apps or scenarios).  Stored in every manifest
+    as ``inputs``: a bundle whose inputs and files are unchanged is not derived again."""
+    import hashlib
+    import importlib.metadata
+    import importlib.util
+
+    from . import __version__
+
+    proj = project or _project.current()
+    pkg = Path(__file__).resolve().parent
+    import sympy
+
+    h = hashlib.sha256(f"nhgen {__version__}, sympy {sympy.__version__}\n".encode())
+
+    def add(label: str, path: Path):
+        h.update(label.encode() + b"\0" + path.read_bytes() + b"\0")
+
+    for part in _DERIVATION_SOURCES:
+        p = pkg / part
+        files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file() and "__pycache__" not in q.parts)
+        for q in files:
+            add("nhgen/" + q.relative_to(pkg).as_posix(), q)
+    for ep in sorted(importlib.metadata.entry_points(group="nhgen.laws"), key=lambda e: e.name):
+        spec = importlib.util.find_spec(ep.value.split(":")[0])
+        if spec and spec.origin and not Path(spec.origin).resolve().is_relative_to(pkg):
+            add("plugin/" + ep.value, Path(spec.origin))
+    skip = [proj.apps.resolve(), proj.scenarios.resolve()]
+    if proj.models.is_dir():
+        for q in sorted(proj.models.rglob("*.toml")):
+            r = q.resolve()
+            if any(r.is_relative_to(s) for s in skip):
+                continue
+            add("project/" + q.relative_to(proj.models).as_posix(), q)
+    return h.hexdigest()
+
+
+def _cached_bundle(root: Path, model: str, bundle: str, digest: str) -> dict[str, str] | None:
+    """The bundle's files as on disk, if its manifest records these inputs and every file still has
+    the SHA-256 the manifest lists; None when it must be derived."""
+    import json
+
+    from .spec.manifest import manifest_path, sha256_bytes
+
+    mpath = root / manifest_path(model, bundle)
+    try:
+        man = json.loads(mpath.read_text(encoding="utf-8"))
+        if man.get("inputs") != digest or not isinstance(man.get("files"), dict):
+            return None
+        out = {manifest_path(model, bundle): mpath.read_text(encoding="utf-8")}
+        for rel, sha in man["files"].items():
+            data = (root / rel).read_bytes()
+            if sha256_bytes(data) != sha:
+                return None
+            out[rel] = data.decode("utf-8")
+        return out
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+
+
+def _with_inputs(text: str, digest: str) -> str:
+    import json
+
+    from .spec.manifest import canonical
+    man = json.loads(text)
+    man["inputs"] = digest
+    return canonical(man)
+
+
+def render_models(models: list[str], progress=True, root: Path | None = None, cache: bool = True) -> dict[str, str]:
+    """All files (relative to generated/) for ``models``; raises before anything is written.
+
+    With ``cache``, a bundle whose manifest under ``root`` records the current
+    :func:`inputs_digest` and whose files are untouched is taken from disk instead of derived."""
     from .laws import registry
+    from .spec.manifest import manifest_path
 
     reg = registry()
+    digest = inputs_digest()
     files: dict[str, str] = {}
     for model in models:
         if reg[model]:
             files.update(model_files(model, list(reg[model])))
         for bname, fn in reg[model].items():
             t0 = time.perf_counter()
+            hit = _cached_bundle(root, model, bname, digest) if (cache and root is not None) else None
+            if hit is not None:
+                files.update(hit)
+                if progress:
+                    print(f"nhgen derive: {model}/{bname}: unchanged inputs, not derived", file=sys.stderr)
+                continue
             try:
                 bundle = fn()
             except NhgenError:
@@ -47,6 +134,8 @@ def render_models(models: list[str], progress=True) -> dict[str, str]:
             rb = render_bundle(bundle)
             if bundle.model != model or bundle.name != bname:
                 raise NhgenError(f"law {model}/{bname} returned a bundle named {bundle.model}/{bundle.name}")
+            rel = manifest_path(model, bname)
+            rb.files[rel] = _with_inputs(rb.files[rel], digest)
             files.update(rb.files)
             if progress:
                 print(f"nhgen derive: {model}/{bname}: {len(rb.flats)} function(s), "
@@ -88,7 +177,8 @@ def diff(files: dict[str, str], models: list[str], root: Path) -> dict[str, list
     return res
 
 
-def derive(models=(), all_models=False, check=False, root: Path | None = None, progress=True) -> int:
+def derive(models=(), all_models=False, check=False, root: Path | None = None, progress=True,
+           cache: bool = True) -> int:
     root = Path(root) if root else _project.current().generated
     if not check:
         rep = recover_tree(root, argument="generated/")
@@ -96,7 +186,7 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
             for rel in rep[kind]:
                 print(f"nhgen derive: interrupted earlier write: {kind.replace('_', ' ')}: {rel}", file=sys.stderr)
     names = resolve_models(list(models), all_models)
-    files = render_models(names, progress=progress)
+    files = render_models(names, progress=progress, root=root, cache=cache)
     d = diff(files, names, root)
     if check:
         bad = [(k, r) for k in ("stale", "missing", "extra") for r in d[k]]

@@ -251,3 +251,24 @@ def test_wheel_outside_checkout(tmp_path):
     assert not any(site in str(q) for q in proj.rglob("*"))
     assert not (Path(site) / "generated").exists()
     one_line_error(run([nh, "check", "usv"], cwd=tmp_path), "nhgen.toml")
+
+
+def test_derive_cache_is_honest(vessel_project, tmp_path):
+    """`derive` skips a bundle only when its manifest records the current inputs and its files are
+    untouched: a changed model file, or a hand-edited generated file, is derived again."""
+    root = tmp_path / "proj"
+    shutil.copytree(vessel_project, root)
+    p = run([NHGEN, "derive", "--check"], cwd=root)
+    assert p.returncode == 0 and p.stderr.count("unchanged inputs, not derived") == 2, p.stderr
+    assert run([NHGEN, "derive", "--check", "--no-cache"], cwd=root).returncode == 0   # the cache gives the same files
+    model = root / "models" / "vessel.toml"
+    model.write_text(model.read_text().replace("value = 25.8", "value = 26.0"))
+    p = run([NHGEN, "derive", "--check"], cwd=root)
+    assert p.returncode == 1 and "stale: generated/vessel/" in p.stderr and "not derived" not in p.stderr, p.stderr
+    assert run([NHGEN, "derive", "vessel"], cwd=root).returncode == 0
+    p = run([NHGEN, "derive", "--check"], cwd=root)
+    assert p.returncode == 0 and "not derived" in p.stderr, p.stderr
+    c = root / "generated" / "vessel" / "c" / "dynamics.c"
+    c.write_text(c.read_text() + "/* edited */\n")
+    p = run([NHGEN, "derive", "--check"], cwd=root)
+    assert p.returncode == 1 and "stale: generated/vessel/c/dynamics.c" in p.stderr, p.stderr

@@ -11,7 +11,7 @@ def _derive(args) -> int:
         raise ArgumentError("MODEL", "name at least one model, or use --all")
     if args.out is not None and not args.out.strip():
         raise ArgumentError("--out", "empty path")
-    return derive(args.models, all_models=args.all, check=args.check, root=args.out)
+    return derive(args.models, all_models=args.all, check=args.check, root=args.out, cache=not args.no_cache)
 
 
 def _verify(args) -> int:
@@ -31,6 +31,8 @@ def register(subparsers) -> None:
     p.add_argument("--all", action="store_true", help="every registered model")
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 naming stale, missing or extra files in generated/")
+    p.add_argument("--no-cache", action="store_true",
+                   help="derive every bundle, even those whose manifest records unchanged inputs")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="write (or check) this folder instead of the project's generated folder")
     p.set_defaults(func=_derive)
