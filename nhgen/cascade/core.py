@@ -79,11 +79,13 @@ def search_bounds(law_b, tuned, overrides=None):
         iv = declared_interval(law_b, n)
         v = nominal[n]
         lo, hi = overrides.get(n, (v / BOX_FACTOR, v * BOX_FACTOR))
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-            raise ArgumentError("--bound", f"{n}: expected 0 < LO < HI, finite, got {lo:g},{hi:g}")
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ArgumentError("--bound", f"{n}: expected finite LO < HI, got {lo:g},{hi:g}")
         if not (_inside(lo, iv) and _inside(hi, iv)):
             raise ArgumentError("--bound", f"{n}: [{lo:g}, {hi:g}] leaves the declared interval of {n} "
                                            f"({iv[0]:g}, {iv[1]:g})")
+        if lo <= 0:        # the search is in log space
+            raise ArgumentError("--bound", f"{n}: the search needs LO > 0, got {lo:g}")
         if not lo <= v <= hi:
             raise ArgumentError("--bound", f"{n}: [{lo:g}, {hi:g}] excludes the nominal value {v:g}")
         out.append((lo, hi))
