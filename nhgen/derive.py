@@ -37,8 +37,9 @@ _DERIVATION_SOURCES = ("spec", "symbolic", "codegen", "model", "laws.py", "deriv
 def inputs_digest(project=None) -> str:
     """SHA-256 of everything a derivation reads: nhgen's and SymPy's versions, its derivation code and templates,
     the modules of the ``nhgen.laws`` plug-ins, and the project's model-side files (models,
-    controllers, trajectories, estimators; not NXT apps or scenarios).  Stored in every manifest
-    as ``inputs``: a bundle whose inputs and files are unchanged is not derived again."""
+    controllers, trajectories, estimators; not NXT apps or scenarios).  Recorded per bundle in the
+    local cache :data:`CACHE` of the generated folder (not committed): a bundle whose inputs and
+    files are unchanged since the last ``nhgen derive`` there is not derived again."""
     import hashlib
     import importlib.metadata
     import importlib.util
@@ -73,72 +74,92 @@ def inputs_digest(project=None) -> str:
     return h.hexdigest()
 
 
-def _cached_bundle(root: Path, model: str, bundle: str, digest: str) -> dict[str, str] | None:
-    """The bundle's files as on disk, if its manifest records these inputs and every file still has
-    the SHA-256 the manifest lists; None when it must be derived."""
+#: the local derive cache in the generated folder (a dotfile: never a generated file; not committed)
+CACHE = ".nhgen-cache.json"
+
+
+def _read_cache(root: Path | None) -> dict:
+    import json
+    if root is None:
+        return {"bundles": {}}
+    try:
+        data = json.loads((root / CACHE).read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {"bundles": {}}
+    return data if isinstance(data, dict) and isinstance(data.get("bundles"), dict) else {"bundles": {}}
+
+
+def _write_cache(root: Path, entries: dict) -> None:
+    """Record the inputs and file hashes of the bundles just written or confirmed.  The cache only
+    saves time, so one that cannot be written is not an error."""
     import json
 
-    from .spec.manifest import manifest_path, sha256_bytes
-
-    mpath = root / manifest_path(model, bundle)
+    from .fileio import atomic_write_text
+    data = _read_cache(root)
+    data["bundles"].update(entries)
     try:
-        man = json.loads(mpath.read_text(encoding="utf-8"))
-        if man.get("inputs") != digest or not isinstance(man.get("files"), dict):
-            return None
-        out = {manifest_path(model, bundle): mpath.read_text(encoding="utf-8")}
-        for rel, sha in man["files"].items():
+        atomic_write_text(root / CACHE, json.dumps(data, indent=1, sort_keys=True) + "\n", argument="generated/")
+    except NhgenError:
+        pass
+
+
+def _cached_bundle(root: Path, key: str, digest: str, cache: dict) -> dict[str, str] | None:
+    """The bundle's files as on disk, if the cache records these inputs for it and every file still
+    has the SHA-256 recorded then; None when it must be derived."""
+    from .spec.manifest import sha256_bytes
+
+    entry = cache["bundles"].get(key)
+    if not isinstance(entry, dict) or entry.get("inputs") != digest or not isinstance(entry.get("files"), dict):
+        return None
+    out = {}
+    try:
+        for rel, sha in entry["files"].items():
             data = (root / rel).read_bytes()
             if sha256_bytes(data) != sha:
                 return None
             out[rel] = data.decode("utf-8")
-        return out
-    except (OSError, ValueError, UnicodeDecodeError):
+    except (OSError, UnicodeDecodeError):
         return None
+    return out
 
 
-def _with_inputs(text: str, digest: str) -> str:
-    import json
-
-    from .spec.manifest import canonical
-    man = json.loads(text)
-    man["inputs"] = digest
-    return canonical(man)
-
-
-def render_models(models: list[str], progress=True, root: Path | None = None, cache: bool = True) -> dict[str, str]:
+def render_models(models: list[str], progress=True, root: Path | None = None, cache: bool = True,
+                  entries: dict | None = None) -> dict[str, str]:
     """All files (relative to generated/) for ``models``; raises before anything is written.
 
-    With ``cache``, a bundle whose manifest under ``root`` records the current
-    :func:`inputs_digest` and whose files are untouched is taken from disk instead of derived."""
+    With ``cache``, a bundle that the local cache of ``root`` records with the current
+    :func:`inputs_digest`, and whose files are untouched, is taken from disk instead of derived.
+    ``entries`` (a dict) receives the cache entries of this run."""
     from .laws import registry
-    from .spec.manifest import manifest_path
+    from .spec.manifest import sha256_bytes
 
     reg = registry()
     digest = inputs_digest()
+    cached = _read_cache(root) if cache else {"bundles": {}}
+    entries = {} if entries is None else entries
     files: dict[str, str] = {}
     for model in models:
         if reg[model]:
             files.update(model_files(model, list(reg[model])))
         for bname, fn in reg[model].items():
             t0 = time.perf_counter()
-            hit = _cached_bundle(root, model, bname, digest) if (cache and root is not None) else None
+            key = f"{model}/{bname}"
+            hit = _cached_bundle(root, key, digest, cached) if (cache and root is not None) else None
             if hit is not None:
                 files.update(hit)
+                entries[key] = cached["bundles"][key]
                 if progress:
-                    print(f"nhgen derive: {model}/{bname}: unchanged inputs, not derived", file=sys.stderr)
+                    print(f"nhgen derive: {key}: unchanged inputs, not derived", file=sys.stderr)
                 continue
-            try:
-                bundle = fn()
-            except NhgenError:
-                raise
+            bundle = fn()
             rb = render_bundle(bundle)
             if bundle.model != model or bundle.name != bname:
-                raise NhgenError(f"law {model}/{bname} returned a bundle named {bundle.model}/{bundle.name}")
-            rel = manifest_path(model, bname)
-            rb.files[rel] = _with_inputs(rb.files[rel], digest)
+                raise NhgenError(f"law {key} returned a bundle named {bundle.model}/{bundle.name}")
             files.update(rb.files)
+            entries[key] = {"inputs": digest,
+                            "files": {r: sha256_bytes(x.encode("utf-8")) for r, x in sorted(rb.files.items())}}
             if progress:
-                print(f"nhgen derive: {model}/{bname}: {len(rb.flats)} function(s), "
+                print(f"nhgen derive: {key}: {len(rb.flats)} function(s), "
                       f"{sum(f.op_count() for f in rb.flats)} ops, {time.perf_counter() - t0:.1f} s",
                       file=sys.stderr)
     if files:
@@ -186,7 +207,8 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
             for rel in rep[kind]:
                 print(f"nhgen derive: interrupted earlier write: {kind.replace('_', ' ')}: {rel}", file=sys.stderr)
     names = resolve_models(list(models), all_models)
-    files = render_models(names, progress=progress, root=root, cache=cache)
+    entries: dict = {}
+    files = render_models(names, progress=progress, root=root, cache=cache, entries=entries)
     d = diff(files, names, root)
     if check:
         bad = [(k, r) for k in ("stale", "missing", "extra") for r in d[k]]
@@ -204,6 +226,7 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
     changed = {root / rel: files[rel] for rel in d["stale"] + d["missing"]}
     # one journalled transaction: a kill leaves the old tree, or a journal the next run completes
     atomic_write_tree(changed, argument="generated/", root=root, remove=[root / rel for rel in d["extra"]])
+    _write_cache(root, entries)
     for rel in d["stale"] + d["missing"]:
         print(f"nhgen derive: wrote generated/{rel}", file=sys.stderr)
     for rel in d["extra"]:

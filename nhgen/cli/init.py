@@ -34,7 +34,9 @@ def init_project(directory: str | Path, examples: bool = False) -> list[Path]:
         raise ArgumentError("DIR", f"{root} exists and is not a directory")
     if (root / PROJECT_FILE).exists():
         raise ArgumentError("DIR", f"{root / PROJECT_FILE} already exists; nothing written")
-    files: dict[Path, str] = {root / PROJECT_FILE: TEMPLATE.format(name=root.resolve().name)}
+    files: dict[Path, str] = {root / PROJECT_FILE: TEMPLATE.format(name=root.resolve().name),
+                              # the local derive cache is not part of the project
+                              root / ".gitignore": "generated/.nhgen-cache.json\n"}
     if examples:
         from ..resources import examples_dir
         src = examples_dir()
