@@ -97,12 +97,25 @@ def test_search_bounds_refuse_a_box_without_the_nominal_value():
         search_bounds(law_b, ("m11",))
 
 
+def test_saturated_plant_inputs_within_the_propeller_limits_and_coarse_prediction_close():
+    """With --saturate the applied inputs never exceed f_max, T_max (and reach them); the cascade with
+    the coarse 0.05 s prediction step still has a lower ITSE than the fixed-gain SMC."""
+    fine, _ = simulate("line", "itse", 2.0, 0.5, 2.5, 16, 0, saturate=True)
+    coarse, _ = simulate("line", "itse", 2.0, 0.5, 2.5, 16, 0, saturate=True, predict_period=0.05)
+    lim = fine["input_limits"]
+    assert lim is not None and all(a <= b * (1 + 1e-12) for a, b in zip(fine["cascade"]["max_abs_input"], lim))
+    assert max(fine["cascade"]["max_abs_input"][0] / lim[0], fine["cascade"]["max_abs_input"][1] / lim[1]) > 0.99
+    assert coarse["cascade"]["cost"]["itse"] < coarse["fixed_gain_smc"]["cost"]["itse"]
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["--objective", "fastest"], "--objective: unknown objective 'fastest'"),
     (["--horizon", "0"], "--horizon: must be a positive number"),
     (["--horizon", "-1"], "--horizon: must be a positive number"),
     (["--outer-period", "0.015"], "--outer-period: 0.015 s is not a whole multiple of the control period 0.01 s"),
     (["--target", "spiral"], "--target: unknown target 'spiral'"),
+    (["--predict-period", "0.015"], "--predict-period: 0.015 s is not a whole multiple of the control period"),
+    (["--horizon", "2", "--predict-period", "0.3"], "--horizon: 2 s is not a whole multiple of the control period 0.3 s"),
     (["--bound", "lambda1=2,3"], "--bound: lambda1: [2, 3] excludes the nominal value 1"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, needle):

@@ -1,7 +1,7 @@
 """``nhgen simulate usv-cascade``: the predictive sliding-mode cascade (thesis Chapter 5).
 
-``--target line|circle --objective itse|time|energy [--horizon S --outer-period S --candidates N
---seed N --duration S --bound NAME=LO,HI --plot FILE --json FILE --quiet]``.  Runs the cascade and
+``--target line|circle --objective itse|time|energy [--horizon S --outer-period S --predict-period S
+--saturate --candidates N --seed N --duration S --bound NAME=LO,HI --plot FILE --json FILE --quiet]``.  Runs the cascade and
 the fixed-gain SMC (the controller file's gains) on the same plant; prints the costs; exit code 0
 when the cascade's tracking error stays within the scenario's tracking tolerance over the last
 ``hold`` seconds, 1 when not, 2 on bad input.
@@ -98,6 +98,7 @@ def cmd_cascade(args) -> int:
     horizon = _number(args.horizon, "--horizon")
     period = _number(args.outer_period, "--outer-period")
     duration = None if args.duration is None else _number(args.duration, "--duration")
+    predict = None if args.predict_period is None else _number(args.predict_period, "--predict-period")
     candidates = _integer(args.candidates, "--candidates", 8)
     seed = _integer(args.seed, "--seed", 0)
     bounds = parse_bounds(args.bound)
@@ -109,7 +110,7 @@ def cmd_cascade(args) -> int:
             print(f"\rnhgen simulate usv-cascade: {100 * k // n}%", end="" if k < n else "\n", file=sys.stderr)
 
     report, ser = simulate(args.target, args.objective, horizon, period, duration, candidates, seed, bounds,
-                           DEFAULT_TUNED, progress)
+                           DEFAULT_TUNED, progress, args.saturate, predict)
     if args.json:
         write_json_result(args.json, report)
     if args.plot:
@@ -135,6 +136,10 @@ def register_scenarios(subparsers) -> None:
                                                     "default 2")
     p.add_argument("--outer-period", default="0.5", help="period of the outer update (s, a whole multiple of the "
                                                          "control period); default 0.5")
+    p.add_argument("--saturate", action="store_true", help="propeller limits f_max, T_max on the plant and in the "
+                                                            "law (the _saturated scenario files)")
+    p.add_argument("--predict-period", default=None, help="step of the prediction (s, a whole multiple of the "
+                                                           "control period); default the control period")
     p.add_argument("--duration", default=None, help="run duration (s); default that of the scenario file")
     p.add_argument("--candidates", default="32", help="candidate parameter sets per update (8-512); default 32")
     p.add_argument("--seed", default="0", help="seed of the candidate samples; default 0")

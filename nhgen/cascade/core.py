@@ -92,14 +92,16 @@ def search_bounds(law_b, tuned, overrides=None):
     return np.array(out)
 
 
-def rollout(B, x, I, t0, lp, nsteps, eps, want=False):
+def rollout(B, x, I, t0, lp, nsteps, eps, want=False, dt=None):
     """Step ``len(lp)`` closed loops of the generated law and plant from (x, I) at time t0 for
     ``nsteps`` control periods (scheme of :class:`nhgen.study.engine.Batch`) and accumulate the
     objectives.  ``lp`` (N, q) law parameter vectors; x (n,) or (N, n); I (n_int,) or (N, n_int).
+    ``dt`` the step (default the control period; a coarser step is a cheaper, approximate prediction).
     Returns a dict of per-row costs, final states, and with ``want`` the sampled series."""
     from ..sim.generic import windup
 
-    P, dt = B.P, B.dt
+    P = B.P
+    dt = B.dt if dt is None else dt
     N = lp.shape[0]
     x = np.array(np.broadcast_to(x, (N, B.n)), dtype=float)
     I = np.array(np.broadcast_to(I, (N, P["n_int"])), dtype=float)
@@ -150,16 +152,17 @@ def rollout(B, x, I, t0, lp, nsteps, eps, want=False):
     return res
 
 
-def setup(target, rate=None, duration=None, root=None):
+def setup(target, rate=None, duration=None, root=None, saturate=False):
     """The Chapter 3 tracking scenario of ``target`` (models/scenarios/usv_track_<target>.toml)
-    prepared for the batched backend: (Batch, initial state, initial integrals, tolerance)."""
+    prepared for the batched backend: (Batch, initial state, initial integrals, tolerance).  With
+    ``saturate``, usv_track_<target>_saturated.toml: the propeller limits on the plant and in the law."""
     from .. import project
     from ..sim.generic import load_scenario, prepare, surface_integrals
     from ..study.engine import Batch
 
     if target not in TARGETS:
         raise ArgumentError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
-    file = project.current().scenarios / f"usv_track_{target}.toml"
+    file = project.current().scenarios / f"usv_track_{target}{'_saturated' if saturate else ''}.toml"
     sc = load_scenario(file)
     if duration is not None:
         sc["duration"] = float(duration)
@@ -191,7 +194,7 @@ class Cascade:
     """The outer predictive layer around the batched tracking law of a prepared scenario."""
 
     def __init__(self, B, objective, eps, horizon=2.0, outer_period=0.5, tuned=DEFAULT_TUNED, bounds=None,
-                 candidates=32, seed=0):
+                 candidates=32, seed=0, predict_period=None):
         if objective not in OBJECTIVES:
             raise ArgumentError("--objective", f"unknown objective {objective!r} for the {B.P['path'].kind} "
                                                f"target (known: {', '.join(OBJECTIVES)})")
@@ -199,6 +202,10 @@ class Cascade:
             raise ArgumentError("--horizon", f"must be in (0, {MAX_HORIZON_S:g}] s, got {horizon!r}")
         self.h_steps = _steps(horizon, B.dt, "--horizon")
         self.o_steps = _steps(outer_period, B.dt, "--outer-period")
+        if predict_period is not None:
+            _steps(predict_period, B.dt, "--predict-period")
+        self.p_dt = B.dt if predict_period is None else predict_period
+        self.p_steps = _steps(horizon, self.p_dt, "--horizon")   # whole prediction steps
         if not 8 <= candidates <= MAX_CANDIDATES:
             raise ArgumentError("--candidates", f"must be in [8, {MAX_CANDIDATES}], got {candidates}")
         self.B, self.objective, self.eps = B, objective, eps
@@ -247,7 +254,7 @@ class Cascade:
         """One outer update from the measured (x, I) at time t; returns a record of the update."""
         t_start = time.perf_counter()
         theta = self.candidates()
-        pred = rollout(self.B, x, I, t, self.params_matrix(theta), self.h_steps, self.eps)
+        pred = rollout(self.B, x, I, t, self.params_matrix(theta), self.p_steps, self.eps, dt=self.p_dt)
         J = self.cost(pred)
         failed = not np.isfinite(J).any()
         if failed:             # no candidate predicted a finite, feasible closed loop: keep the last set
@@ -265,10 +272,10 @@ class Cascade:
 
 
 def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=None, candidates=32,
-             seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None):
+             seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None, saturate=False, predict_period=None):
     """Run the cascade and the fixed-gain SMC on the same plant; the report and the series."""
-    B, x0, I0, eps = setup(target, duration=duration)
-    C = Cascade(B, objective, eps, horizon, outer_period, tuned, bounds, candidates, seed)
+    B, x0, I0, eps = setup(target, duration=duration, saturate=saturate)
+    C = Cascade(B, objective, eps, horizon, outer_period, tuned, bounds, candidates, seed, predict_period)
     nsteps = B.nsteps
     dt = B.dt
     # fixed-gain SMC (the thesis gains of the controller file) on the same plant
@@ -304,6 +311,8 @@ def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, dur
     report = {
         "scenario": f"usv-cascade {target} {objective}", "target": target, "objective": objective,
         "horizon_s": C.h_steps * dt, "outer_period_s": C.o_steps * dt, "control_period_s": dt,
+        "prediction_step_s": C.p_dt, "saturate": saturate,
+        "input_limits": None if B.P["limits"] is None else [float(v) for v in B.P["limits"]],
         "duration_s": nsteps * dt, "candidates": C.N, "seed": seed, "tuned": list(C.tuned),
         "bounds": {n: list(b) for n, b in zip(C.tuned, C.bounds.tolist())},
         "nominal": {n: float(v) for n, v in zip(C.tuned, C.nominal)},
