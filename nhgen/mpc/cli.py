@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from ..errors import ArgumentError
-from ..sim.output import add_output_arguments, check_output_paths, exit_code, new_figure, positive_float, \
-    save_figure, write_json_result
+from ..sim.output import add_output_arguments, check_output_paths, exit_code, new_figure, nonnegative_int, \
+    positive_float, save_figure, write_json_result
 from .ocp import MAX_HORIZON
 from .scenarios import EXPERIMENTS, TARGETS, experiment_label, run_mpc, run_smc
 from .solvers import DEFAULT_QP, QP_SOLVERS, SOLVERS
@@ -48,16 +48,6 @@ def _pose_noise(text):
         raise argparse.ArgumentTypeError(f"expected SIGMA_M,SIGMA_RAD, got {text!r}") from None
     if len(v) != 2 or not all(math.isfinite(a) and a >= 0 for a in v):
         raise argparse.ArgumentTypeError(f"expected two finite standard deviations >= 0, got {text!r}")
-    return v
-
-
-def _seed(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
     return v
 
 
@@ -106,7 +96,7 @@ def _common(p):
     p.add_argument("--qp", choices=QP_SOLVERS, default=DEFAULT_QP, help=f"QP solver of the RTI (default {DEFAULT_QP})")
     p.add_argument("--saturate", action="store_true",
                    help="propeller limits |f| <= f_max, |T| <= T_max in the plant too (the NMPC always respects them)")
-    p.add_argument("--mismatch", type=_seed, default=None, metavar="SEED",
+    p.add_argument("--mismatch", type=nonnegative_int, default=None, metavar="SEED",
                    help="plant parameters drawn within the Table 3.2 bounds with this seed (the NMPC keeps nominal)")
     p.add_argument("--pose-noise", type=_pose_noise, default=None, metavar="SIGMA_M,SIGMA_RAD",
                    help="camera-only measurement: noisy pose, velocities by differences")

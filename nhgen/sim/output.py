@@ -48,14 +48,24 @@ def positive_float(text: str) -> float:
     return v
 
 
-def nonnegative_int(text):
+def _integer(text, minimum: int):
     try:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (a random seed), got {text}")
+    if v < minimum:
+        raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {text}")
     return v
+
+
+def nonnegative_int(text):
+    """argparse ``type=`` for integers >= 0 (seeds, counts)."""
+    return _integer(text, 0)
+
+
+def positive_int(text):
+    """argparse ``type=`` for integers >= 1 (runs, workers, chunk sizes)."""
+    return _integer(text, 1)
 
 
 def nonnegative_float(text):

@@ -17,7 +17,6 @@ study ran (whatever its success rate), 2 on bad input.
 """
 from __future__ import annotations
 
-import argparse
 import io
 import math
 import os
@@ -28,48 +27,9 @@ import numpy as np
 
 from ..errors import ArgumentError
 from ..fileio import atomic_write_bytes, atomic_write_text, check_output_paths, check_writable, write_json
+from ..sim.output import nonnegative_int, positive_float, positive_int
 
 DEFAULT_CHUNK_MAX = 2500
-
-
-def _positive_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
-    return v
-
-
-def _runs(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"needs at least one run, got {v}")
-    return v
-
-
-def _nonneg_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
-def _pos_float(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return v
 
 
 def _pairs(items, option) -> dict[str, float]:
@@ -89,27 +49,27 @@ def _pairs(items, option) -> dict[str, float]:
 
 def _common(p):
     p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (nhgen simulate FILE.toml format)")
-    p.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="random seed (default 0)")
     p.add_argument("--vary", default=None, metavar="NAMES",
                    help="plant parameters drawn within their declared uncertainty: m11,m22,... or all")
     p.add_argument("--distribution", choices=("uniform", "normal"), default="uniform",
                    help="uniform on nominal +- bound, or normal with the bound at 3 sigma, truncated there")
-    p.add_argument("--scale", type=_pos_float, default=1.0, help="fraction of the declared bounds, in (0, 1] (default 1)")
+    p.add_argument("--scale", type=positive_float, default=1.0, help="fraction of the declared bounds, in (0, 1] (default 1)")
     p.add_argument("--bound", action="append", metavar="NAME=PLUSMINUS",
                    help="half-width of a varied parameter instead of the model's uncertainty")
     p.add_argument("--initial", action="append", metavar="STATE=PLUSMINUS",
                    help="initial state drawn uniformly within +- this of the scenario's (units of the state)")
     p.add_argument("--scheduler", default="local",
                    help="local (a LocalCluster, default), none (this process, no Dask) or tcp://HOST:PORT")
-    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
+    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1,
                    help="LocalCluster worker processes (default: this machine's cores)")
-    p.add_argument("--chunk", type=_positive_int, default=None, help="runs per Dask task (default: runs / "
+    p.add_argument("--chunk", type=positive_int, default=None, help="runs per Dask task (default: runs / "
                    f"(4 x workers), at most {DEFAULT_CHUNK_MAX})")
-    p.add_argument("--retries", type=_nonneg_int, default=2, help="retries of a failed task (default 2)")
-    p.add_argument("--timeout", type=_pos_float, default=10.0, help="seconds to reach --scheduler (default 10)")
+    p.add_argument("--retries", type=nonnegative_int, default=2, help="retries of a failed task (default 2)")
+    p.add_argument("--timeout", type=positive_float, default=10.0, help="seconds to reach --scheduler (default 10)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="results folder: results.npz, summary.json, worst runs as scenario files, chunks to resume")
-    p.add_argument("--worst", type=_nonneg_int, default=5, help="worst runs reported and written (default 5)")
+    p.add_argument("--worst", type=nonnegative_int, default=5, help="worst runs reported and written (default 5)")
     p.add_argument("--json", metavar="FILE", default=None, help="write the summary as JSON")
     p.add_argument("--plot", metavar="FILE", default=None, help="write a PNG figure")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -121,13 +81,13 @@ def register(subparsers) -> None:
     sub.required = True
     mc = sub.add_parser("montecarlo", help="runs with the plant's parameters drawn within their bounds")
     _common(mc)
-    mc.add_argument("--runs", type=_runs, default=1000, help="number of runs (default 1000)")
+    mc.add_argument("--runs", type=positive_int, default=1000, help="number of runs (default 1000)")
     mc.set_defaults(func=cmd_study, kind="montecarlo")
     sw = sub.add_parser("sweep", help="a grid over one or two parameters, gains or initial states")
     _common(sw)
     sw.add_argument("--param", action="append", metavar="NAME=LO:HI:N", required=True,
                     help="a sweep axis (give one or two)")
-    sw.add_argument("--runs", type=_runs, default=1, help="runs per grid point (default 1)")
+    sw.add_argument("--runs", type=positive_int, default=1, help="runs per grid point (default 1)")
     sw.set_defaults(func=cmd_study, kind="sweep")
 
 
