@@ -11,6 +11,8 @@ Prints one JSON line per measurement:
 * ``run``: for each target (line, circle) and objective (itse, time, energy), the cascade (horizon
   2 s, outer period 0.5 s, 32 candidates, seed 0) and the fixed-gain SMC on the same plant over the
   scenario's 20 s: the three costs, their ratios, reach time, errors, compute per control step;
+* ``offline``: the column "SMC with parameters optimised once offline": the same candidate search with
+  each candidate held over the whole run (8 iterations of 32 candidates), plant unsaturated and with limits;
 * ``nmpc`` (unless ``--no-mpc``): the RTI NMPC of nhgen.mpc (its defaults: N = 20, dt = 0.1 s,
   input limits as constraints, its own plant model of the same equations) on the same start and
   target for 20 s; its ITSE by the trapezoid rule on its 0.1 s samples, beside the cascade's ITSE
@@ -24,7 +26,7 @@ import time
 
 import numpy as np
 
-from .core import OBJECTIVES, TARGETS, Cascade, setup, simulate
+from .core import OBJECTIVES, TARGETS, Cascade, optimise_offline, setup, simulate
 
 
 def _stats(v):
@@ -79,6 +81,13 @@ def bench_runs(duration, peer, mpc):
                                   "fixed_gain_compute_per_control_step_ms": peer["median_ms"],
                                   "final_parameters": {n: rep["parameter_evolution"][n][-1] for n in rep["tuned"]},
                                   "failed_updates": rep["failed_updates"]}), flush=True)
+        for sat, obj in [(s, o) for s in (False, True) for o in OBJECTIVES]:   # optimised once offline
+            t0 = time.perf_counter()
+            params, fig = optimise_offline(target, obj, 8, 32, 0, duration, saturate=sat)
+            print(json.dumps({"bench": "offline", "target": target, "objective": obj, "saturate": sat,
+                              "parameters": params,
+                              "run": fig, "iterations": 8, "candidates": 32,
+                              "optimisation_time_s": time.perf_counter() - t0}), flush=True)
         if mpc:
             from ..mpc.scenarios import run_mpc
             ctl, plant, res, mrep = run_mpc(target, duration=duration or 20.0, progress=False)

@@ -343,3 +343,26 @@ def figures(ser, eps, hold, cost):
             "tracking_error_rms_m": float(np.sqrt(np.mean(e * e))),
             "max_abs_input": [float(v) for v in np.max(np.abs(ser["u"]), axis=0)],
             "converged": bool(np.all(e[last] <= eps))}
+
+
+def optimise_offline(target="line", objective="itse", iterations=8, candidates=32, seed=0, duration=None,
+                     saturate=False):
+    """The column "SMC with parameters optimised once offline": the cascade's candidate search, but each
+    candidate held over the whole run from the start (one batched rollout of the full duration per
+    iteration, ``iterations`` iterations); returns (parameters by name, the run's costs, reach time)."""
+    B, x0, I0, eps = setup(target, duration=duration, saturate=saturate)
+    # the candidate machinery of the cascade (its horizon and period are unused here: the whole run is predicted)
+    C = Cascade(B, objective, eps, B.dt, B.dt, candidates=candidates, seed=seed)
+    for _ in range(int(iterations)):
+        theta = C.candidates()
+        pred = rollout(B, x0, I0, 0.0, C.params_matrix(theta), B.nsteps, eps)
+        J = C.cost(pred)
+        best = int(np.argmin(J)) if np.isfinite(J).any() else 0
+        improved = best != 0 and J[best] < J[0] * (1 - 1e-9)
+        C.sigma = float(np.clip(C.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
+        C.current = theta[best if improved or not np.isfinite(J[0]) else 0].copy()
+    run = rollout(B, x0, I0, 0.0, C.params_matrix(C.current[None, :]), B.nsteps, eps, want=True)
+    ser = {key: run["series"][key][:, 0] for key in ("x", "u", "e", "s")}
+    ser["t"] = run["series"]["t"]
+    fig = figures(ser, eps, B.P["hold"], {n: float(run[n][0]) for n in OBJECTIVES})
+    return {n: float(v) for n, v in zip(C.tuned, C.current)}, fig
