@@ -139,3 +139,18 @@ def test_cli_writes_report_and_plot(tmp_path, capsys):
     assert png.stat().st_size > 10_000
     assert len(rep["parameter_evolution"]["t"]) == 4 and rep["solve_time_ms"]["median"] > 0
     assert math.isfinite(rep["cost_ratio"]["time"])
+
+
+def test_offline_optimum_no_worse_than_the_nominal_gains_and_inside_the_box():
+    """The offline column: the search never accepts a worse whole-run cost than the set it holds,
+    and it starts at the nominal gains, so its ITSE is at most the fixed-gain SMC's (same run)."""
+    from nhgen.cascade.core import optimise_offline
+
+    params, fig = optimise_offline("line", "itse", iterations=2, candidates=8, duration=2.0)
+    B, x0, I0, eps = setup("line", duration=2.0)
+    fixed = rollout(B, x0, I0, 0.0, np.asarray(B.P["law_params"], dtype=float)[None, :], B.nsteps, eps)
+    assert fig["cost"]["itse"] <= float(fixed["itse"][0])
+    nominal = B.P["law_params"]
+    for n, v in params.items():
+        nom = nominal[B.law_names.index(n)]
+        assert nom / 4 * (1 - 1e-12) <= v <= 4 * nom * (1 + 1e-12)
