@@ -137,7 +137,9 @@ def test_cli_writes_report_and_plot(tmp_path, capsys):
     rep = json.loads(js.read_text())
     assert code == (0 if rep["converged"] else 1)
     assert png.stat().st_size > 10_000
-    assert len(rep["parameter_evolution"]["t"]) == 4 and rep["solve_time_ms"]["median"] > 0
+    ev = rep["parameter_evolution"]
+    assert len(ev["t"]) == 4 and len(ev["solve_time_ms"]) == 4 and rep["solve_time_ms"]["median"] > 0
+    assert ev["t"] == pytest.approx([0.0, 0.5, 1.0, 1.5]) and not any(ev["failed"])
     assert math.isfinite(rep["cost_ratio"]["time"])
 
 

@@ -321,6 +321,9 @@ def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, dur
         "cost_ratio": {n: (cascade_fig["cost"][n] / fixed_fig["cost"][n]) if fixed_fig["cost"][n] else None
                        for n in tot},
         "parameter_evolution": {"t": [u["t"] for u in updates],
+                                "predicted_cost": [u["predicted_cost"] for u in updates],
+                                "solve_time_ms": [1e3 * u["solve_time_s"] for u in updates],
+                                "failed": [u["failed"] for u in updates],
                                 **{n: [float(u["params"][j]) for u in updates] for j, n in enumerate(C.tuned)}},
         "updates": len(updates), "failed_updates": sum(u["failed"] for u in updates),
         "solve_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * float(np.percentile(times, 99)),
