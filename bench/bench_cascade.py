@@ -1,6 +1,6 @@
 """Bench of the predictive sliding-mode cascade: outer-update time and closed-loop costs, measured in one run.
 
-    .venv/bin/python -m nhgen.cascade.bench [--quick] [--no-mpc]
+    .venv/bin/python bench/bench_cascade.py [--quick] [--no-mpc]
 
 Prints one JSON line per measurement:
 
@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from .core import OBJECTIVES, TARGETS, Cascade, optimise_offline, setup, simulate
+from nhgen.cascade.core import OBJECTIVES, TARGETS, Cascade, optimise_offline, setup, simulate
 
 
 def _stats(v):
@@ -103,7 +103,7 @@ def bench_runs(duration, peer, mpc):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m nhgen.cascade.bench")
+    ap = argparse.ArgumentParser(prog="bench/bench_cascade.py")
     ap.add_argument("--quick", action="store_true", help="fewer repeats, 10 s runs")
     ap.add_argument("--no-mpc", action="store_true", help="leave out the NMPC runs")
     a = ap.parse_args(argv)
