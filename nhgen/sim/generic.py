@@ -63,7 +63,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..errors import ArgumentError, ModelError, SimulationError
-from ..fileio import atomic_write_bytes, check_writable, write_json
+from .output import add_output_arguments, check_output_paths, exit_code, new_figure, save_figure, write_json_result
 
 from .loop import MAX_RATE, MAX_STEPS  # noqa: E402  (the bounds of every simulation)
 _SECTIONS = {"scenario", "controller", "plant", "initial", "measure", "target", "setpoint", "report"}
@@ -659,15 +659,10 @@ def run_scenario(sc: dict, progress=True) -> dict:
 
 
 def plot_scenario(res: dict, path) -> None:
-    import io
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     s = res["_series"]
     t = s["t"]
-    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    fig, axes = new_figure(3, 1, figsize=(8, 9), sharex=True)
+    axes = axes[:, 0]
     for i, n in enumerate(s["states"]):
         unit = s["units"].get(n, "")
         axes[0].plot(t, s["x"][:, i], label=f"{n} ({unit})" if unit else n)
@@ -688,38 +683,27 @@ def plot_scenario(res: dict, path) -> None:
     for ax in axes:
         ax.legend(loc="best", fontsize="small")
         ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue(), "--plot")
+    save_figure(fig, path, dpi=100)
 
 
 def cmd_scenario(args) -> int:
-    for opt, val in (("--plot", args.plot), ("--json", args.json)):
-        if val is not None:
-            if not str(val).strip():
-                raise ArgumentError(opt, "empty path")
-            check_writable(val, opt)
-    if args.plot and args.json and Path(args.plot).resolve() == Path(args.json).resolve():
-        raise ArgumentError("--json", "the same path as --plot")
+    check_output_paths(args)
     sc = load_scenario(args.file)
-    res = run_scenario(sc)
+    res = run_scenario(sc, progress=not args.quiet)
     public = {k: v for k, v in res.items() if not k.startswith("_")}
     if args.json:
-        write_json(args.json, public)
+        write_json_result(args.json, public)
     if args.plot:
         plot_scenario(res, args.plot)
     reach = f"{res['reach_time_s']:.2f} s" if res["reach_time_s"] is not None else "not reached"
     print(f"{res['scenario']}: {'converged' if res['converged'] else 'NOT converged'}; reach time {reach}; "
           "final surfaces " + ", ".join(f"{k} = {v:.3g}" for k, v in res["final_surfaces"].items()))
-    return 0 if res["converged"] else 1
+    return exit_code(res["converged"])
 
 
 def register_scenarios(subparsers) -> None:
     p = subparsers.add_parser("scenario", help="run a scenario file (any model and controller; "
                                                "also `nhgen simulate FILE.toml`)")
     p.add_argument("file", metavar="FILE", help="scenario TOML file")
-    p.add_argument("--plot", metavar="FILE", default=None, help="write a PNG figure")
-    p.add_argument("--json", metavar="FILE", default=None, help="write the report as JSON")
+    add_output_arguments(p)
     p.set_defaults(func=cmd_scenario)

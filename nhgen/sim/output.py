@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import io
 import math
-import os
 from pathlib import Path
 from typing import Mapping
 
@@ -136,22 +135,9 @@ def save_figure(fig, path, argument: str = "--plot", dpi: int = 120) -> None:
 
 def check_output_paths(args) -> None:
     """Fail fast, before a long run: an empty ``--plot=``/``--json=``, the same file for both, an
-    unsupported plot suffix or an unwritable path is a one-line error (nothing is run or written).
-
-    Uses :func:`nhgen.fileio.check_output_paths` when the file layer provides it."""
+    unwritable path (:func:`nhgen.fileio.check_output_paths`) or an unsupported plot suffix is a
+    one-line error (nothing is run or written)."""
     plot, js = getattr(args, "plot", None), getattr(args, "json", None)
-    for arg, p in (("--plot", plot), ("--json", js)):
-        if p is not None and not str(p).strip():
-            raise ArgumentError(arg, "empty file name")
+    fileio.check_output_paths({"--plot": plot, "--json": js})
     if plot is not None:
         _plot_format(plot)
-    shared = getattr(fileio, "check_output_paths", None)
-    if shared is not None:
-        shared({"--plot": plot, "--json": js})
-        return
-    if plot is not None and js is not None and os.path.realpath(plot) == os.path.realpath(js):
-        raise ArgumentError("--json", f"same file as --plot ({plot}): one would overwrite the other")
-    if plot is not None:
-        fileio.check_writable(plot, "--plot")
-    if js is not None:
-        fileio.check_writable(js, "--json")
