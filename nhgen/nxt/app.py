@@ -552,9 +552,12 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
             ctl = _controller(cname)
         except NhgenError as exc:
             raise ModelError(file, "hybrid.controller", f"controller {cname!r}: {exc}") from None
-        if "z5_switch" not in ctl.gains or "dwell" not in ctl.hybrid:
-            raise ModelError(file, "hybrid.controller",
-                             f"{cname}: needs the gain z5_switch and [hybrid] dwell")
+        # the threshold is the gain [hybrid.switch] names, the dwell [hybrid] dwell
+        sw = ctl.hybrid.get("switch")
+        if not isinstance(sw, dict) or sw.get("threshold") not in ctl.gains or "dwell" not in ctl.hybrid:
+            raise ModelError(file, "hybrid.controller", f"{cname}: needs a [hybrid.switch] table (the generated "
+                                                        "mode switch) naming a threshold gain, and [hybrid] dwell")
+        threshold = sw["threshold"]
         names = {c.name: c for c in calls}
         main_c, surge_c = (names.get(_req(hy, k, str, file, "hybrid.")) for k in ("main", "surge"))
         if main_c is None or surge_c is None:
@@ -566,16 +569,13 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         if heading is not None and (len(_vars(heading, "hybrid.heading")) != 2):
             raise ModelError(file, "hybrid.heading", "expected [heading, setpoint heading]")
         hybrid = {"controller": cname, "main": main_c.name, "surge": surge_c.name, "pivot": hy["pivot"],
-                  "mode_var": hy["mode_var"], "heading": heading, "switch": float(ctl.gains["z5_switch"].value),
+                  "mode_var": hy["mode_var"], "heading": heading, "switch": float(ctl.gains[threshold].value),
                   "dwell": float(ctl.hybrid["dwell"]),
                   # the mode switch is the generated one ([hybrid.switch] of the controller file),
                   # the same code the simulation runs: nh_<model>_<bundle>_hybrid_step
                   "step_fn": f"nh_{ctl.model.name}_{ctl.name}_hybrid_step"}
-        if not isinstance(ctl.hybrid.get("switch"), dict):
-            raise ModelError(file, "hybrid.controller", f"{cname}: needs a [hybrid.switch] table (the generated "
-                                                        "mode switch)")
         if not hybrid["dwell"] >= 0.0 or not hybrid["switch"] > 0.0:
-            raise ModelError(file, "hybrid.controller", f"{cname}: z5_switch must be > 0 and dwell >= 0")
+            raise ModelError(file, "hybrid.controller", f"{cname}: {threshold} must be > 0 and dwell >= 0")
 
     res = App(name=name, settable_vars=settable, hybrid=hybrid, start=start_mode, source=file, doc=str(a.get("doc", "")), period_ms=per, comm_period_ms=comm,
                telemetry_period_ms=tele, link_timeout_ms=timeout, reconnect_ms=reconnect, bt_pin=pin, stacks=stacks, timing=timing,

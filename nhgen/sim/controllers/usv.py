@@ -80,7 +80,7 @@ class SetpointController:
         self._surge_law = self.fn_surge.impl
         # one parameter layout for both functions of the bundle
         self.params = self.params_surge = self.ctl.param_vector({"f_lim": f_lim, "T_lim": T_lim})
-        self.z5_switch = self.ctl["z5_switch"]
+        self.z5_switch = self.ctl[b.manifest["supervisor"]["threshold"]]   # [hybrid.switch] threshold
         self.f_lim, self.T_lim = f_lim, T_lim
         self.setpoint = tuple(setpoint)
         self.hy = hy = self.ctl.hybrid
