@@ -33,6 +33,7 @@ PORTS = {"A": "NXT_PORT_A", "B": "NXT_PORT_B", "C": "NXT_PORT_C"}
 #: task priorities: control preempts communication, which preempts background
 TASK_PRIORITY = {"Control": 3, "Comm": 2, "Background": 1}
 from .protocol import MAX_COMMAND_FLOATS, MAX_TELEMETRY_FLOATS  # noqa: E402  (the packet limits)
+from .protocol import VERSION as PROTOCOL_VERSION  # noqa: E402
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -114,16 +115,23 @@ class App:
         counts: dict[str, int] = {}
         for _, f in fields:
             counts[f] = counts.get(f, 0) + 1
+        anyf = (*f32_bounds(-math.inf, math.inf, False, False), "any finite value")
         table = [
-            {"name": f if counts[f] == 1 else f"{var}.{f}", "lvalue": f"{var}.{f}",
-             "default": self._default(var, f)}
+            {"name": f if counts[f] == 1 else f"{var}.{f}", "lvalue": f"{var}.{f}", "block": var, "field": f,
+             "default": self._default(var, f), "limits": self._limits(var, f) or anyf}
             for var, f in fields
         ]
         if self.drive["kind"] == "speed_loop":
             for k in ("ff", "kp", "ki", "alpha"):
-                table.append({"name": f"speed_{k}", "lvalue": f"nh_speed_{k}",
-                              "default": self.drive["speed_loop"][k]})
+                lim = (*f32_bounds(0.0, 1.0, False, True), "drive.speed_loop.alpha: (0, 1]") if k == "alpha" else anyf
+                table.append({"name": f"speed_{k}", "lvalue": f"nh_speed_{k}", "block": None, "field": k,
+                              "default": self.drive["speed_loop"][k], "limits": lim})
         return table
+
+    def _limits(self, var: str, f: str):
+        if var == "V":
+            return None
+        return next(p for p in self.params if p["var"] == var).get("limits", {}).get(f)
 
     def _default(self, var: str, f: str) -> float:
         if var == "V":
@@ -162,13 +170,16 @@ class App:
         """What the host needs to talk to this app (written as nhgen_app.json)."""
         return {
             "app": self.name,
-            "protocol_version": 1,
+            "protocol_version": PROTOCOL_VERSION,
             "period_ms": self.period_ms,
             "link_timeout_ms": self.link_timeout_ms,
             "reconnect_ms": self.reconnect_ms,
             "telemetry_period_ms": self.telemetry_period_ms,
             "modes": [{"name": m["name"], "id": m["id"], "sets": m["sets"]} for m in self.modes],
-            "params": [{"index": i, "name": p["name"], "default": p["default"]} for i, p in enumerate(self.param_table)],
+            # lo, hi: the closed float32 bounds the NXT checks every PARAM_SET value against
+            "params": [{"index": i, "name": p["name"], "default": p["default"], "block": p["block"],
+                        "field": p["field"], "lo": p["limits"][0], "hi": p["limits"][1], "bounds": p["limits"][2]}
+                       for i, p in enumerate(self.param_table)],
             "telemetry": self.telemetry,
             "motors": [m["port"] for m in self.motors],
             "vars": [v["name"] for v in self.vars],
@@ -289,7 +300,7 @@ STACK_DEFAULTS = {"control": 1024, "comm": 768, "background": 512}
 
 
 def load_app(app: str | Path, period_ms: int | None = None, generated: Path | None = None,
-             start: str | None = None) -> App:
+             start: str | None = None, telemetry_period_ms: int | None = None) -> App:
     """Parse and validate an app description; every error names the file and key.
     The parameter blocks are resolved against the controller headers of
     ``generated`` (default generated/) when they exist; render_app resolves them
@@ -314,6 +325,10 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
             raise ArgumentError("--period", f"{per} ms: the control period must be at least 1 ms (the counter tick)")
     comm = _req(a, "comm_period_ms", int, file, "app.")
     tele = _req(a, "telemetry_period_ms", int, file, "app.")
+    if telemetry_period_ms is not None:
+        tele = int(telemetry_period_ms)
+        if not 1 <= tele <= 10000:
+            raise ArgumentError("--telemetry-period", f"{tele} ms is outside 1..10000")
     timeout = _req(a, "link_timeout_ms", int, file, "app.")
     for key, v in (("period_ms", per), ("comm_period_ms", comm), ("telemetry_period_ms", tele)):
         if not 1 <= v <= 10000:
@@ -373,21 +388,38 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
         _ident(var, file, f"params.{var}")
         typ = _ident(_req(p, "type", str, file, f"params.{var}."), file, f"params.{var}.type")
         for k in p:
-            if k not in ("type", "model", "controller", "values"):
-                raise ModelError(file, f"params.{var}.{k}", "unknown key (allowed: type, model, controller, values)")
+            if k not in ("type", "model", "controller", "values", "bounds"):
+                raise ModelError(file, f"params.{var}.{k}", "unknown key (allowed: type, model, controller, values, "
+                                                            "bounds)")
+        bounds_kind = p.get("bounds", "declared")
+        if bounds_kind not in ("declared", "cascade"):
+            raise ModelError(file, f"params.{var}.bounds", f"{bounds_kind!r}: expected 'declared' (each field's "
+                             "declared interval) or 'cascade' (and the cascade's search box of the tuned gains)")
+        if bounds_kind == "cascade" and "controller" not in p:
+            raise ModelError(file, f"params.{var}.bounds", "'cascade' needs the block's controller")
         # Values come from their one source, read at deploy time: the model file's
         # parameters, the controller file's gains, and only then the app's own values.
         available: dict[str, float] = {}
         origin: dict[str, str] = {}
+        #: admissible interval of each field (lo, hi, lo_closed, hi_closed, where it is declared):
+        #: a positive model parameter (0, inf), a gain its declared interval, else any finite value
+        intervals: dict[str, tuple] = {}
         model = None
+        cname = None
         if "model" in p:
             model = _model(_req(p, "model", str, file, f"params.{var}."), file, f"params.{var}.model")
             for n, par in model.parameters.items():
                 available[n], origin[n] = float(par.value), f"models/{model.name}.toml"
+                if par.positive:
+                    intervals[n] = (0.0, math.inf, False, False, f"models/{model.name}.toml parameters.{n} (positive)")
         if "controller" in p:
             cname = _req(p, "controller", str, file, f"params.{var}.")
             for n, v in _controller_gains(cname, file, f"params.{var}.controller").items():
                 available[n], origin[n] = v, f"models/controllers/{cname}.toml"
+            if cname != "kanayama":
+                for n, g in _controller(cname).gains.items():
+                    intervals[n] = (*(float(x) for x in g.interval[:2]), *g.interval[2:],
+                                    f"models/controllers/{cname}.toml gains.{n}.interval")
         vals = p.get("values", {})
         if not isinstance(vals, dict):
             raise ModelError(file, f"params.{var}.values", "expected a table")
@@ -404,8 +436,14 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
             raise ModelError(file, f"params.{var}", "no values: give model, controller or values")
         # a block of the app's own values only is complete as given (checked against the struct later)
         own_only = "model" not in p and "controller" not in p
+        for f in own:
+            iv = intervals.get(f)
+            if iv is not None and not _inside(available[f], iv):
+                raise ModelError(file, f"params.{var}.values.{f}", f"{available[f]:g} is outside the interval "
+                                                                   f"declared in {iv[4]}")
         params.append({"var": var, "type": typ, "available": available, "origin": origin, "own": own,
-                       "fields": list(available.items()) if own_only else None})
+                       "fields": list(available.items()) if own_only else None, "intervals": intervals,
+                       "bounds": bounds_kind, "controller": cname})
 
     rv = raw.get("vars", {})
     if not isinstance(rv, dict) or not rv:
@@ -583,7 +621,7 @@ def load_app(app: str | Path, period_ms: int | None = None, generated: Path | No
                motors=motors, telemetry=tel, raw=raw)
     gen = Path(generated) if generated is not None else _project.current().generated
     try:
-        resolve_params(res, _c_headers(gen, res))
+        resolve_params(res, _c_headers(gen, res), gen)
     except AppError:
         pass        # no generated laws yet: render_app reports it
     return res
@@ -646,7 +684,7 @@ def _c_files(gen: Path, app: App) -> dict[str, str]:
     return files
 
 
-def _check_functions(app: App, cfiles: dict[str, str]) -> None:
+def _check_functions(app: App, cfiles: dict[str, str], gen: Path | None = None) -> None:
     """Every called function is declared in a copied header, with the number of
     array arguments the description gives it."""
     headers = "\n".join(t for n, t in cfiles.items() if n.endswith(".h"))
@@ -660,7 +698,7 @@ def _check_functions(app: App, cfiles: dict[str, str]) -> None:
         if nargs != want:
             raise AppError(f"{app.source}: call {c.name}: {c.function} takes {nargs} arguments, "
                            f"the description gives {want} ({len(c.inputs)} inputs, {len(c.outputs)} outputs)")
-    resolve_params(app, headers)
+    resolve_params(app, headers, gen)
 
 
 def _c_headers(gen: Path, app: App) -> str:
@@ -673,10 +711,55 @@ def _c_headers(gen: Path, app: App) -> str:
     return _COMMENT.sub(" ", "\n".join(texts))
 
 
-def resolve_params(app: App, headers: str) -> None:
+def _inside(v: float, iv) -> bool:
+    lo, hi, lc, hc = iv[:4]
+    return (v >= lo if lc else v > lo) and (v <= hi if hc else v < hi)
+
+
+def f32_bounds(lo: float, hi: float, lo_closed: bool = True, hi_closed: bool = True) -> tuple[float, float]:
+    """The closed float32 interval [lo32, hi32] that the NXT compares a received float32 against:
+    a closed end is the bound's nearest float32 (so the float32 of the bound itself is accepted, as
+    the host sends float32 values), an open end the first float32 strictly inside it, an infinite
+    end the largest finite float32 (only finite values are accepted)."""
+    import numpy as np
+
+    inf = np.float32(np.inf)
+    big = np.finfo(np.float32).max
+    a = np.float32(max(lo, -float(big)))
+    if not lo_closed and float(a) <= lo:
+        a = np.nextafter(a, inf)
+    b = np.float32(min(hi, float(big)))
+    if not hi_closed and float(b) >= hi:
+        b = np.nextafter(b, -inf)
+    if not a <= b:
+        raise AppError(f"the interval ({lo:g}, {hi:g}) holds no float32 value")
+    return float(a), float(b)
+
+
+def _cascade_box(app: App, p: dict, gen: Path | None) -> dict[str, tuple[float, float, str]]:
+    """bounds = "cascade": the search box of the gains the cascade tunes (nhgen.cascade.core.search_bounds,
+    default [nominal/4, 4 nominal] inside the declared interval), from the generated bundle's manifest."""
+    from .. import runtime
+    from ..cascade.core import DEFAULT_TUNED, search_bounds
+
+    ctl = _controller(p["controller"])
+    fields = [f for f, _ in p["fields"]]
+    tuned = [n for n in DEFAULT_TUNED if n in fields]
+    try:
+        law_b = runtime.load_bundle(ctl.model.name, ctl.name, root=gen)
+        box = search_bounds(law_b, tuned)
+    except NhgenError as exc:
+        raise AppError(f"{app.source_text}: params.{p['var']}.bounds: {exc}") from None
+    where = f"the cascade's search box of {ctl.model.name}/{ctl.name}"
+    return {n: (float(lo), float(hi), where) for n, (lo, hi) in zip(tuned, box)}
+
+
+def resolve_params(app: App, headers: str, gen: Path | None = None) -> None:
     """Each parameter block gets the fields of its C struct, in the struct's order, with the
     values of its sources (model, controller, the app's own).  A field with no value, or an
-    app value for a field the struct does not have, is an error."""
+    app value for a field the struct does not have, is an error.  Each field also gets its
+    float32 bounds (``p["limits"]``): the declared interval, and with ``bounds = "cascade"`` the
+    cascade's search box of the tuned gains."""
     for p in app.params:
         m = re.search(r"typedef\s+struct\s*\{([^}]*)\}\s*" + re.escape(p["type"]) + r"\s*;", headers)
         if not m:
@@ -690,6 +773,20 @@ def resolve_params(app: App, headers: str) -> None:
                            + (f"; no value for {', '.join(missing)}" if missing else "")
                            + (f"; unknown {', '.join(extra)}" if extra else ""))
         p["fields"] = [(f, p["available"][f]) for f in have]
+        limits = {}
+        for f in have:
+            iv = p["intervals"].get(f, (-math.inf, math.inf, False, False, "any finite value"))
+            limits[f] = (*f32_bounds(*iv[:4]), iv[4])
+        if p["bounds"] == "cascade":
+            for f, (lo, hi, where) in _cascade_box(app, p, gen).items():
+                a, b = f32_bounds(lo, hi)
+                limits[f] = (max(a, limits[f][0]), min(b, limits[f][1]), where)
+        for f, v in p["fields"]:
+            lo, hi, where = limits[f]
+            if not lo <= v <= hi:
+                raise AppError(f"{app.source_text}: params.{p['var']}: {f} = {v:g} is outside [{lo:g}, {hi:g}] "
+                               f"({where})")
+        p["limits"] = limits
 
 
 # --------------------------------------------------------------------------- rendering
@@ -714,7 +811,7 @@ def render_app(app: App, generated: Path | None = None) -> dict[str, str]:
     """Every file of the app, rendered in memory: relative name -> text."""
     gen = Path(generated) if generated is not None else _project.current().generated
     cfiles = _c_files(gen, app)
-    _check_functions(app, cfiles)
+    _check_functions(app, cfiles, gen)
     env = _env()
     ctx = {"app": app}
     files = {

@@ -5,7 +5,7 @@ payload bytes, at most 126 towards the NXT (``ecrobot_read_bt_packet``) and 254
 from it.  A payload is one message::
 
     off  size  field
-    0    1     version (1)
+    0    1     version (2)
     1    1     type
     2    4     sequence number, u32 LE (host and NXT count separately)
     6    n     body
@@ -18,15 +18,20 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-VERSION = 1
+#: 2: the telemetry carries the last refused PARAM_SET (seq, reason, entry, count) at bytes 28..35
+VERSION = 2
 HEADER = 6
 OVERHEAD = 8
 MAX_TO_NXT = 126
 MAX_FROM_NXT = 254
 #: one COMMAND fits in a 126-byte packet: 8 bytes overhead + mode byte + floats
 MAX_COMMAND_FLOATS = (MAX_TO_NXT - 8 - 1) // 4
-#: a TELEMETRY frame: 8 bytes overhead + 28 fixed bytes + up to 3 PWM bytes + floats
-MAX_TELEMETRY_FLOATS = (MAX_FROM_NXT - 8 - 28 - 3) // 4
+#: the fixed part of a TELEMETRY body, before the PWM bytes
+TELEMETRY_FIXED = 36
+#: a TELEMETRY frame: 8 bytes overhead + 36 fixed bytes + up to 3 PWM bytes + floats
+MAX_TELEMETRY_FLOATS = (MAX_FROM_NXT - 8 - TELEMETRY_FIXED - 3) // 4
+#: a PARAM_SET fits in a 126-byte packet: 8 bytes overhead + count byte + (index, f32) entries
+MAX_PARAM_ENTRIES = (MAX_TO_NXT - 8 - 1) // 5
 
 HELLO = 0x01
 HEARTBEAT = 0x02
@@ -44,6 +49,17 @@ STOP_REASONS = {
     5: "host stop",
     6: "bad message",
     7: "law non-finite",
+}
+
+#: why the NXT refused a PARAM_SET (telemetry byte ``param_refusal``); a refused update changes no
+#: parameter and does not stop the motors.  A frame that fails the CRC is not known to be a
+#: PARAM_SET: it is counted as corrupt and stops the motors (reason 3), as every corrupt frame does.
+REFUSALS = {
+    0: "none",
+    1: "malformed body",
+    2: "index out of the table",
+    3: "non-finite value",
+    4: "value out of bounds",
 }
 
 
@@ -151,18 +167,41 @@ class Telemetry:
     tx_dropped: int
     pwm: tuple[int, ...]
     values: dict[str, float] = field(default_factory=dict)
+    #: the last refused PARAM_SET: its seq (0: none yet), reason (REFUSALS), the entry that failed
+    #: (its position in the PARAM_SET) and the number of refusals so far
+    refused_seq: int = 0
+    refusal: int = 0
+    refused_entry: int = 0
+    refusals: int = 0
 
     @property
     def reason(self) -> str:
         return STOP_REASONS.get(self.stop_reason, f"reason {self.stop_reason}")
 
+    @property
+    def refusal_text(self) -> str:
+        return REFUSALS.get(self.refusal, f"refusal {self.refusal}")
+
+
+TELEMETRY_HEAD = "<IIIIBBBBHHHHIBBH"
+
+
+def telemetry_body(time_ms: int, last_rx_seq: int, param_seq: int, control_ms: int, running: int,
+                   stop_reason: int, law_status: int, mode: int, counters=(0, 0, 0, 0),
+                   refused=(0, 0, 0, 0), pwm=(), values=()) -> bytes:
+    """A TELEMETRY body as the NXT writes it (for tests and fake ports)."""
+    return (struct.pack(TELEMETRY_HEAD, time_ms, last_rx_seq, param_seq, control_ms, running, stop_reason,
+                        law_status, mode, *counters, *refused)
+            + struct.pack(f"<{len(pwm)}b", *pwm) + b"".join(struct.pack("<f", v) for v in values))
+
 
 def parse_telemetry(seq: int, body: bytes, n_motors: int, names: list[str]) -> Telemetry:
-    need = 28 + n_motors + 4 * len(names)
+    need = TELEMETRY_FIXED + n_motors + 4 * len(names)
     if len(body) != need:
         raise ProtocolError(f"telemetry body of {len(body)} bytes, expected {need}")
-    t, last, pseq, cms, st, rs, ls, md, ok, cor, se, txd = struct.unpack_from("<IIIIBBBBHHHH", body, 0)
-    pwm = struct.unpack_from(f"<{n_motors}b", body, 28)
-    vals = struct.unpack_from(f"<{len(names)}f", body, 28 + n_motors)
+    (t, last, pseq, cms, st, rs, ls, md, ok, cor, se, txd,
+     rseq, rr, rent, rcount) = struct.unpack_from(TELEMETRY_HEAD, body, 0)
+    pwm = struct.unpack_from(f"<{n_motors}b", body, TELEMETRY_FIXED)
+    vals = struct.unpack_from(f"<{len(names)}f", body, TELEMETRY_FIXED + n_motors)
     return Telemetry(seq, t, last, pseq, cms, bool(st), rs, ls, md, ok, cor, se, txd, tuple(pwm),
-                     dict(zip(names, vals)))
+                     dict(zip(names, vals)), rseq, rr, rent, rcount)

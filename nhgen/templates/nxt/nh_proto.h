@@ -18,7 +18,7 @@
 #ifndef NH_PROTO_H
 #define NH_PROTO_H
 
-#define NH_PROTO_VERSION 1u
+#define NH_PROTO_VERSION 2u
 #define NH_PROTO_HEADER 6u
 #define NH_PROTO_OVERHEAD 8u
 #define NH_PROTO_MAX_RX 126u
@@ -42,6 +42,13 @@
 #define NH_STOP_HOST 5u
 #define NH_STOP_BAD_MESSAGE 6u
 #define NH_STOP_LAW_NONFINITE 7u
+
+/* why a PARAM_SET was refused (telemetry byte "param_refusal"); nothing of it is applied */
+#define NH_PAR_OK 0u
+#define NH_PAR_MALFORMED 1u
+#define NH_PAR_INDEX 2u
+#define NH_PAR_NONFINITE 3u
+#define NH_PAR_BOUNDS 4u
 
 unsigned short nh_crc16(const unsigned char *data, unsigned int len);
 

@@ -17,7 +17,11 @@
  * Time is real time in ms (CLOCK_MONOTONIC), stepped in 1 ms ticks; the
  * communication, control and background steps run at their periods as the OSEK
  * alarms and the background loop would.  Usage:
- *   sim FD DURATION_MS LOGFILE [TX_DROP_EVERY]
+ *   sim FD DURATION_MS LOGFILE [TX_DROP_EVERY [lockstep]]
+ * With "lockstep" the host sets the time instead: each stdin line "G UNTIL RX" runs the ticks
+ * up to UNTIL ms once RX bytes in all have arrived on the link (so every frame the host wrote
+ * before is in), and answers "D TICK TX" on stdout, TX the bytes written to the link in all
+ * (so the host knows when it has every frame sent up to TICK).  A closed stdin ends the run.
  * Log lines (sim time t in ms):
  *   I t e0 e1 e2          encoder counts at nh_app_init (ECRobot zeroes them afterwards)
  *   R t HEX               the bytes ecrobot_read_bt handed to the app
@@ -25,6 +29,8 @@
  *   C t e0 e1 e2          a control step with these encoder counts
  *   O t p0 p1 p2 r VARS   its outputs: PWM, stop reason, float bits of every app variable
  *   A t seq | J t seq reason | S t reason   applied, rejected, stopped
+ *   F t seq reason        a PARAM_SET refused (NH_PAR_*); nothing of it applied
+ *   M t seq               the parameters of PARAM_SET seq in use from this control step
  *   T t seq ok            a telemetry packet sent (ok=0: dropped, transmitter busy)
  *   K t                   the end of a communication step (its R and T lines come before)
  *   B t status            a background step, with the bt_status it saw
@@ -50,6 +56,8 @@ static int link_fd = -1;
 static unsigned long now_ms;
 static unsigned long tx_drop_every;
 static unsigned long tx_count;
+static unsigned long rx_total, tx_total;   /* bytes read from / written to the link fd */
+static int lockstep;                        /* the host sets the time over stdin */
 
 /* ---- plant ---- */
 #define MOTOR_GAIN 0.178   /* rad/s per % PWM: about 170 rpm unloaded at 100 % */
@@ -138,6 +146,7 @@ static void pump_rx(void)
         }
         n = read(link_fd, rxbuf + rxlen, sizeof rxbuf - rxlen);
         if (n > 0) {
+            rx_total += (unsigned long)n;
             if (bt_status == BT_STREAM && !link_broken && host_connected) {
                 rxlen += (size_t)n;    /* otherwise the bytes are lost on the air */
             }
@@ -216,6 +225,7 @@ static U32 bt_out(const unsigned char *out, size_t n)
         ssize_t w = write(link_fd, out + off, n - off);
         if (w > 0) {
             off += (size_t)w;
+            tx_total += (unsigned long)w;
         } else if (w < 0 && errno == EAGAIN) {
             fprintf(simlog, "T %lu %lu 0\n", now_ms, tx_count);
             return 0;
@@ -269,6 +279,11 @@ void nh_sim_trace_reject(unsigned long seq, unsigned int reason, unsigned long n
 }
 void nh_sim_trace_stop(unsigned int reason, unsigned long now) { fprintf(simlog, "S %lu %u\n", now, reason); }
 void nh_sim_trace_packet(unsigned int len, unsigned long now) { fprintf(simlog, "P %lu %u\n", now, len); }
+void nh_sim_trace_refuse(unsigned long seq, unsigned int reason, unsigned long now)
+{
+    fprintf(simlog, "F %lu %lu %u\n", now, seq, reason);
+}
+void nh_sim_trace_params(unsigned long seq, unsigned long now) { fprintf(simlog, "M %lu %lu\n", now, seq); }
 
 static unsigned long mono_ms(void)
 {
@@ -291,6 +306,59 @@ static void log_outputs(void)
     fprintf(simlog, "\n");
 }
 
+static void run_tick(unsigned long tick)
+{
+    now_ms = tick;
+    plant_step(0.001);
+    if (!lockstep) {
+        poll_host();                /* C / D on stdin; in lockstep mode stdin carries the time */
+    }
+    pump_rx();
+    if (tick % NH_APP_COMM_PERIOD_MS == 0 && bt_status == BT_STREAM) {
+        nh_app_comm_step(tick);     /* the Comm task runs while BT_STREAM */
+        fprintf(simlog, "K %lu\n", tick);
+    }
+    if (tick % NH_APP_PERIOD_MS == 0) {
+        fprintf(simlog, "C %lu %ld %ld %ld\n", tick, enc(0), enc(1), enc(2));
+        nh_app_control_step(tick);
+        log_outputs();
+    }
+    if (tick % 10 == 0) {
+        fprintf(simlog, "B %lu %d\n", tick, (int)bt_status);
+        nh_app_background_step(tick);
+    }
+}
+
+/* the host sets the time: "G UNTIL RX" lines on stdin, "D TICK TX" answers on stdout */
+static int run_lockstep(unsigned long duration)
+{
+    char line[128];
+    unsigned long tick = 0;
+    struct timespec pause = {0, 200000L};
+    while (fgets(line, sizeof line, stdin)) {
+        unsigned long until, need, waited = 0;
+        if (sscanf(line, "G %lu %lu", &until, &need) != 2) {
+            fprintf(stderr, "sim: bad lockstep line\n");
+            return 2;
+        }
+        for (pump_rx(); rx_total < need; pump_rx()) {
+            if (++waited > 50000ul) {   /* 10 s: the host's bytes never came */
+                fprintf(stderr, "sim: waited 10 s for %lu bytes, have %lu\n", need, rx_total);
+                return 2;
+            }
+            nanosleep(&pause, NULL);
+        }
+        while (tick < until && tick < duration) {
+            tick++;
+            run_tick(tick);
+        }
+        fflush(simlog);
+        printf("D %lu %lu\n", tick, tx_total);
+        fflush(stdout);
+    }
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     unsigned long duration, start, tick = 0;
@@ -299,6 +367,7 @@ int main(int argc, char **argv)
         fprintf(stderr, "usage: %s FD DURATION_MS LOGFILE [TX_DROP_EVERY]\n", argv[0]);
         return 2;
     }
+    lockstep = argc > 5 && strcmp(argv[5], "lockstep") == 0;
     link_fd = atoi(argv[1]);
     duration = strtoul(argv[2], NULL, 10);
     simlog = fopen(argv[3], "w");
@@ -310,7 +379,9 @@ int main(int argc, char **argv)
         tx_drop_every = strtoul(argv[4], NULL, 10);
     }
     fcntl(link_fd, F_SETFL, fcntl(link_fd, F_GETFL) | O_NONBLOCK);
-    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+    if (!lockstep) {
+        fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+    }
     /* power-on: the motors were turned by hand, so the counters are not 0 */
     motor_angle[0] = 3.0;
     motor_angle[1] = -2.0;
@@ -322,28 +393,18 @@ int main(int argc, char **argv)
         enc_zero[tick] = motor_angle[tick];
     }
     tick = 0;
+    if (lockstep) {
+        int rc = run_lockstep(duration);
+        fprintf(simlog, "X %lu %.6f %.6f %.6f\n", now_ms, px, py, pth);
+        fclose(simlog);
+        return rc;
+    }
     start = mono_ms();
     while (tick < duration) {
         unsigned long real = mono_ms() - start;
         while (tick < real && tick < duration) {
             tick++;
-            now_ms = tick;
-            plant_step(0.001);
-            poll_host();
-            pump_rx();
-            if (tick % NH_APP_COMM_PERIOD_MS == 0 && bt_status == BT_STREAM) {
-                nh_app_comm_step(tick);     /* the Comm task runs while BT_STREAM */
-                fprintf(simlog, "K %lu\n", tick);
-            }
-            if (tick % NH_APP_PERIOD_MS == 0) {
-                fprintf(simlog, "C %lu %ld %ld %ld\n", tick, enc(0), enc(1), enc(2));
-                nh_app_control_step(tick);
-                log_outputs();
-            }
-            if (tick % 10 == 0) {
-                fprintf(simlog, "B %lu %d\n", tick, (int)bt_status);
-                nh_app_background_step(tick);
-            }
+            run_tick(tick);
         }
         nanosleep(&pause, NULL);
     }
