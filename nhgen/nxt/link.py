@@ -6,8 +6,11 @@ Rules the host keeps (docs/nxt.md):
   message is never sent twice (a lost command is superseded by the next one);
 * on (re)connect the host sends HELLO; the NXT answers with telemetry carrying
   the last sequence number it accepted, and the host continues above it;
-* a parameter update is confirmed by the ``param_seq`` field of telemetry; if
-  it is not confirmed in time the update is sent again as a *new* message;
+* a parameter update is checked against the bounds of the app manifest before it is sent
+  (each value as the float32 it travels as), confirmed by the ``param_seq`` field of telemetry
+  (the NXT's control step uses it), or refused by the NXT (the telemetry's refusal fields name
+  the seq, the reason and the entry): :class:`ParamRefused`; if neither comes in time the update
+  is sent again as a *new* message;
 * gaps in the NXT's telemetry sequence numbers are counted and reported.
 """
 from __future__ import annotations
@@ -24,6 +27,14 @@ from . import protocol as P
 
 class LinkError(NhgenError):
     """The port cannot be opened or the link failed."""
+
+
+class ParamRefused(LinkError):
+    """The NXT refused a parameter update: nothing of it was applied, the law runs on."""
+
+    def __init__(self, seq: int, reason: int, name: str | None, text: str):
+        super().__init__(text)
+        self.seq, self.reason, self.name = seq, reason, name
 
 
 def default_port_factory(url: str):
@@ -94,6 +105,13 @@ def validate_manifest(m, file) -> dict:
     for i, pa in enumerate(params):
         if not isinstance(pa, dict) or not _int(pa.get("index"), 0, 255) or not isinstance(pa.get("name"), str):
             bad(f"params[{i}]", "must be an object with index (0..255) and name")
+        for k in ("lo", "hi"):
+            v = pa.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                                  or not abs(v) <= P.F32_MAX):
+                bad(f"params[{i}].{k}", f"must be a finite float32 bound, got {v!r}")
+        if pa.get("lo") is not None and pa.get("hi") is not None and not pa["lo"] <= pa["hi"]:
+            bad(f"params[{i}]", f"lo {pa['lo']!r} is above hi {pa['hi']!r}")
     tel = m["telemetry"]
     if not isinstance(tel, list) or not all(isinstance(x, str) for x in tel) or len(tel) > P.MAX_TELEMETRY_FLOATS:
         bad("telemetry", f"must be a list of at most {P.MAX_TELEMETRY_FLOATS} names")
@@ -130,6 +148,10 @@ class Link:
         self.decoder = P.FrameDecoder()
         self._last_tel_seq: int | None = None
         self._params = {p["name"]: p["index"] for p in self.manifest["params"]}
+        self._pinfo = {p["index"]: p for p in self.manifest["params"]}
+        #: (seq, {name: value}) of every parameter update the NXT refused, and of every one confirmed
+        self.refused: list[tuple[int, str, str | None]] = []
+        self.confirmed: list[tuple[int, dict]] = []
         self._modes = {m["name"]: m for m in self.manifest["modes"]}
 
     # ---------------------------------------------------------------- connection
@@ -210,33 +232,86 @@ class Link:
             raise LinkError(f"mode {mode}: {exc}") from None
         return self._send(P.COMMAND, body)
 
+    def hello(self) -> int:
+        """One HELLO (seq 0): the NXT answers with telemetry carrying the last seq it accepted."""
+        return self._send(P.HELLO)
+
     def heartbeat(self) -> int:
         return self._send(P.HEARTBEAT)
 
     def stop(self) -> int:
         return self._send(P.STOP)
 
-    def param_updates(self, assignments: dict[str, float]) -> list[tuple[int, float]]:
+    def param_updates(self, assignments: dict[str, float], check: bool = True) -> list[tuple[int, float]]:
+        """(index, value) of each assignment; with ``check`` every value, as the float32 it is
+        sent as, must lie within the manifest's bounds [lo, hi] of its parameter (the bounds the
+        NXT checks): a one-line error naming the parameter otherwise."""
+        import struct
+
         out = []
         for name, value in assignments.items():
             if name not in self._params:
                 raise LinkError(f"--set {name}: unknown parameter (known: {', '.join(self._params)})")
-            out.append((self._params[name], float(value)))
+            idx = self._params[name]
+            v = float(value)
+            if check:
+                try:
+                    v32 = struct.unpack("<f", P.f32(v))[0]
+                except P.ProtocolError as exc:
+                    raise LinkError(f"--set {name}: {exc}") from None
+                info = self._pinfo[idx]
+                lo, hi = info.get("lo"), info.get("hi")
+                if lo is not None and hi is not None and not lo <= v32 <= hi:
+                    where = f" ({info['bounds']})" if info.get("bounds") else ""
+                    raise LinkError(f"--set {name}: {v:.9g} is outside its bounds [{lo:.9g}, {hi:.9g}]{where}")
+            out.append((idx, v))
+        if len(out) > P.MAX_PARAM_ENTRIES:
+            raise LinkError(f"--set: {len(out)} parameters do not fit one PARAM_SET (at most {P.MAX_PARAM_ENTRIES})")
         return out
 
-    def set_params(self, assignments: dict[str, float], timeout: float = 0.5, tries: int = 3) -> int:
-        """Send a parameter update and wait for the NXT to confirm it; returns the confirmed seq."""
-        updates = self.param_updates(assignments)
+    def send_params(self, assignments: dict[str, float], check: bool = True) -> int:
+        """Send one PARAM_SET (checked against the manifest's bounds unless ``check`` is False);
+        returns its seq.  :meth:`param_outcome` tells whether the NXT used or refused it."""
+        updates = self.param_updates(assignments, check)
+        try:
+            body = P.param_body(updates)
+        except P.ProtocolError as exc:
+            raise LinkError(f"--set: {exc}") from None
+        return self._send(P.PARAM_SET, body)
+
+    def send_raw(self, mtype: int, body: bytes) -> int:
+        """A numbered message with any body (no check): for tests of the NXT's own checks."""
+        return self._send(mtype, body)
+
+    def param_outcome(self, seq: int, t: P.Telemetry, names: list[str] | None = None):
+        """"applied", a :class:`ParamRefused`, or None (not known yet) for the PARAM_SET ``seq``
+        from one telemetry frame."""
+        if t.refused_seq == seq:
+            name = names[t.refused_entry] if names and t.refused_entry < len(names) else None
+            what = f"{name}: " if name else ""
+            return ParamRefused(seq, t.refusal, name, f"parameter update (seq {seq}) refused by the NXT: "
+                                                        f"{what}{t.refusal_text}; the last parameters are kept")
+        if t.param_seq >= seq:
+            return "applied"
+        return None
+
+    def set_params(self, assignments: dict[str, float], timeout: float = 0.5, tries: int = 3,
+                   check: bool = True) -> int:
+        """Send a parameter update and wait until the NXT's control step uses it; returns the
+        confirmed seq.  Raises :class:`ParamRefused` when the NXT refuses it (reason and
+        parameter named), LinkError when it is confirmed after none of ``tries`` sends."""
+        names = list(assignments)
         for _ in range(tries):
-            try:
-                body = P.param_body(updates)
-            except P.ProtocolError as exc:
-                raise LinkError(f"--set: {exc}") from None
-            seq = self._send(P.PARAM_SET, body)
+            seq = self.send_params(assignments, check)
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
                 for t in self.poll():
-                    if t.param_seq >= seq:
+                    res = self.param_outcome(seq, t, names)
+                    if isinstance(res, ParamRefused):
+                        self.refused.append((seq, res.reason, res.name))
+                        raise res
+                    if res == "applied":
+                        self.confirmed.append((seq, dict(assignments)))
                         return seq
                 time.sleep(0.002)
         raise LinkError(f"parameter update not confirmed after {tries} tries")
