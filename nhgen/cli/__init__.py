@@ -10,6 +10,7 @@ Verbs and the modules that own them:
   runs a scenario file (nhgen.sim.generic)
 * ``deploy``    nhgen.nxt.cli            (nxtOSEK apps)
 * ``link``      nhgen.nxt.cli            (Bluetooth host tool)
+* ``run usv-cascade``  nhgen.nxt.cli     (the Chapter 5 cascade over the NXT link)
 
 ``--project DIR`` (before the verb) selects the project; see nhgen.project.
 
@@ -34,6 +35,7 @@ VERBS = {
     "verify": "nhgen.cli.derive",
     "deploy": "nhgen.nxt.cli",
     "link": "nhgen.nxt.cli",
+    "run-usv-cascade": "nhgen.nxt.cli",   # `nhgen run usv-cascade` (see _run_cascade_form)
     "camera": "nhgen.vision.cli",
     "run": "nhgen.vision.cli",
     "study": "nhgen.study.cli",
@@ -121,8 +123,20 @@ def _scenario_file_form(argv: list[str]) -> list[str]:
     return argv
 
 
+def _run_cascade_form(argv: list[str]) -> list[str]:
+    """``nhgen run usv-cascade ...`` (the cascade over the NXT link, nhgen.nxt.cli) is the verb
+    ``run-usv-cascade``; ``nhgen run --calib ...`` stays the camera loop."""
+    argv = list(argv)
+    for i, a in enumerate(argv):
+        if not a.startswith("-") and (i == 0 or argv[i - 1] != "--project"):
+            if a == "run" and i + 1 < len(argv) and argv[i + 1] == "usv-cascade":
+                argv[i:i + 2] = ["run-usv-cascade"]
+            break
+    return argv
+
+
 def main(argv=None) -> int:
-    argv = _scenario_file_form(sys.argv[1:] if argv is None else list(argv))
+    argv = _run_cascade_form(_scenario_file_form(sys.argv[1:] if argv is None else list(argv)))
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     from .. import project

@@ -1,4 +1,5 @@
-"""CLI verbs ``deploy nxt`` and ``link`` (thin wrappers over deploy_nxt and Link)."""
+"""CLI verbs ``deploy nxt``, ``link`` and ``run usv-cascade`` (thin wrappers over deploy_nxt, Link and
+nhgen.nxt.cascade_link)."""
 from __future__ import annotations
 
 import math
@@ -179,3 +180,128 @@ def register(subparsers) -> None:
                     help="command/heartbeat interval, below the NXT's link timeout (default 0.05 s)")
     ln.add_argument("--keep-running", action="store_true", help="do not send STOP at the end")
     ln.set_defaults(func=_link)
+    register_run_cascade(subparsers)
+
+
+# ---------------------------------------------------------------------- nhgen run usv-cascade
+def _cascade_plot(report, ser, path):
+    from ..sim.output import new_figure, save_figure
+    import numpy as np
+
+    fig, ax = new_figure(2, 2, figsize=(12.0, 8.0))
+    a = ax[0][0]
+    a.plot(ser["x"][:, 0], ser["x"][:, 1], label="boat path (host plant, law on the NXT)")
+    a.plot(ser["target"][:, 0], ser["target"][:, 1], ":", color="k", label="target")
+    a.set_xlabel("x (m)"); a.set_ylabel("y (m)"); a.set_aspect("equal", adjustable="datalim")
+    a.set_title(report["scenario"])
+    a = ax[0][1]
+    a.semilogy(ser["t"], np.maximum(ser["e"], 1e-9), label="|e|")
+    a.axhline(ser["eps"], color="k", ls=":", label=f"tube {ser['eps']:g} m")
+    a.set_xlabel("time (s)"); a.set_ylabel("distance to the target (m, floor 1e-9)"); a.set_title("tracking error")
+    a = ax[1][0]
+    a.step(ser["t"], ser["u"][:, 0], where="post", label="f (N), from the NXT")
+    a.step(ser["t"], ser["u"][:, 1], where="post", label="T (N m), from the NXT")
+    a.set_xlabel("time (s)"); a.set_ylabel("input (N, N m)"); a.set_title("inputs")
+    a = ax[1][1]
+    ev = report["parameter_evolution"]
+    t_end = float(ser["t"][-1]) + report["control_period_s"]
+    for n in ser["tuned"]:     # each set held until the next update, the last to the end of the run
+        v = np.array(ev[n] + ev[n][-1:]) / ser["nominal"][n]
+        a.step(ev["t"] + [t_end], v, where="post", label=f"{n} / {ser['nominal'][n]:g}")
+    a.set_yscale("log")
+    a.set_xlabel("time (s)"); a.set_ylabel("parameter / nominal (1)"); a.set_title("parameter updates sent")
+    for row in ax:
+        for a in row:
+            a.grid(True, alpha=0.3)
+            a.legend(loc="best", fontsize="small")
+    save_figure(fig, path)
+
+
+def _run_cascade(args) -> int:
+    import tempfile
+    from pathlib import Path
+
+    from ..cascade.cli import _integer, _number, parse_bounds
+    from ..cascade.core import OBJECTIVES, TARGETS
+    from ..sim.output import check_output_paths, exit_code, write_json_result
+    from .cascade_link import run_cascade_link
+    from .hostsim import HostSim, LockStepClock, RealTimeClock
+
+    if args.target not in TARGETS:
+        raise ArgumentError("--target", f"unknown target {args.target!r} (known: {', '.join(TARGETS)})")
+    if args.objective not in OBJECTIVES:
+        raise ArgumentError("--objective", f"unknown objective {args.objective!r} for the {args.target} target "
+                                           f"(known: {', '.join(OBJECTIVES)})")
+    horizon = _number(args.horizon, "--horizon")
+    period = _number(args.outer_period, "--outer-period")
+    duration = None if args.duration is None else _number(args.duration, "--duration")
+    candidates = _integer(args.candidates, "--candidates", 8)
+    seed = _integer(args.seed, "--seed", 0)
+    bounds = parse_bounds(args.bound)
+    if (args.port is None) == (not args.host_sim):
+        raise ArgumentError("--port", "give --port URL (a brick) or --host-sim (the app's host build), not both")
+    check_output_paths(args)
+    quiet = args.quiet or not sys.stderr.isatty()
+
+    def progress(k, n):
+        if not quiet and (k % 100 == 0 or k == n):
+            print(f"\rnhgen run usv-cascade: {100 * k // n}%", end="" if k < n else "\n", file=sys.stderr)
+
+    sim = None
+    with tempfile.TemporaryDirectory(prefix="nhgen-cascade-") as work:
+        if args.host_sim:
+            from .app import load_app
+            # the app with the scenario's 10 ms control period and telemetry after every step
+            app = load_app(args.app, period_ms=10, telemetry_period_ms=5)
+            sim = HostSim(app, Path(work), 1000 * int(math.ceil((duration or 20.0) + 1.0)))
+            link = Link(sim.url, app.manifest(), port_factory=sim.port_factory, hello_timeout=0.0)
+            clock = LockStepClock(sim)
+        else:
+            manifest = load_manifest(args.manifest or args.app)
+            link = Link(args.port, manifest, port_factory=link_mod.default_port_factory)
+            clock = RealTimeClock()
+        link.open()
+        try:
+            report, ser = run_cascade_link(link, clock, args.target, args.objective, horizon, period, duration,
+                                           candidates, seed, bounds, progress)
+        finally:
+            link.close()
+            if sim is not None:
+                sim.finish()
+    if args.json:
+        write_json_result(args.json, report)
+    if args.plot:
+        _cascade_plot(report, ser, args.plot)
+    pe = report["parameter_evolution"]
+    print(f"{report['scenario']}: {'converged' if report['converged'] else 'NOT converged'}; ITSE "
+          f"{report['itse']:.4g}; final error {report['tracking_error_final_m']:.3g} m; {report['updates']} parameter "
+          f"updates ({pe['outcome'].count('applied')} used by the NXT, {len(report['refused_updates'])} refused, "
+          f"{report['failed_updates']} failed solves); outer update median {report['solve_time_ms']['median']:.1f} ms; "
+          f"telemetry frames {report['link']['telemetry_frames']}, gaps {report['link']['gaps']}")
+    for r in report["refused_updates"]:
+        print(f"  {r['text']}", file=sys.stderr)
+    return exit_code(report["converged"])
+
+
+def register_run_cascade(subparsers) -> None:
+    from ..sim.output import add_output_arguments
+
+    p = subparsers.add_parser("run-usv-cascade", help="`nhgen run usv-cascade`: the Chapter 5 cascade on the host, "
+                                                      "the tracking law on the NXT, parameter updates over the link")
+    g = p.add_argument_group("the board")
+    g.add_argument("--port", default=None, metavar="URL", help="pyserial URL of a brick's link (/dev/rfcomm0)")
+    g.add_argument("--host-sim", action="store_true",
+                   help="the app's host build instead of a brick, in lock step (the same C, over a pty)")
+    p.add_argument("--app", default="usv", help="app with a track mode (default usv)")
+    p.add_argument("--manifest", default=None, help="nhgen_app.json of a deployed app (overrides --app)")
+    p.add_argument("--target", default="line", help="target path (line, circle); default line")
+    p.add_argument("--objective", default="itse", help="outer objective (itse, time, energy); default itse")
+    p.add_argument("--horizon", default="2.0", help="prediction horizon (s); default 2")
+    p.add_argument("--outer-period", default="0.5", help="period of the outer update (s); default 0.5")
+    p.add_argument("--duration", default=None, help="run duration (s); default that of the scenario file")
+    p.add_argument("--candidates", default="32", help="candidate parameter sets per update (8-512); default 32")
+    p.add_argument("--seed", default="0", help="seed of the candidate samples; default 0")
+    p.add_argument("--bound", action="append", metavar="NAME=LO,HI",
+                   help="search interval of a tuned parameter, within the app's bounds")
+    add_output_arguments(p)
+    p.set_defaults(func=_run_cascade)
