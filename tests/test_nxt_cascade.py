@@ -1,0 +1,269 @@
+"""The Chapter 5 cascade with its inner law on the NXT: the host cascade against the USV app's
+host build over a pty, in lock step (nhgen/nxt/cascade_link.py, nhgen/nxt/hostsim.py,
+docs/nxt.md "Parameter updates from the cascade").
+
+* The closed loop over the link is the pure simulation's (``nhgen.cascade.core.simulate`` with
+  the same settings): the same parameter sequence, bit for bit, each set used by the board from
+  the control step after it arrived, and the true tracking error within 1e-6 m.
+* Every control step on board is the float32 mirror of the generated law with the parameters
+  the host sent, bit for bit, and its integrals are the explicit Euler of the simulation.
+* A corrupted, out-of-table, out-of-bounds, non-finite or malformed PARAM_SET is refused on
+  board and reported; the last good parameters stay in use, and the law never stops (a frame
+  that fails the CRC stops the motors as every corrupt frame does, and the law resumes with the
+  next command).
+"""
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from nhgen.nxt import protocol as P
+from nhgen.nxt.app import load_app
+from nhgen.nxt.cascade_link import run_cascade_link
+from nhgen.nxt.hostsim import HostSim, LockStepClock
+from nhgen.nxt.link import Link, LinkError
+from nhgen.runtime import load_bundle, load_mirror
+
+DURATION = 3.0          # s of simulated time: 300 control steps, 6 outer updates
+CANDIDATES = 16
+#: |e_link - e_sim| bound, m (justified in docs/nxt.md): the board's law is float32, the
+#: simulation's float64; float32 rounds the law's inputs (|x|, |y| < 2 m) to within 1.2e-7 m
+#: and the stable closed loop does not grow such a perturbation over 3 s (measured: 1e-8 m)
+E_BOUND = 1e-6
+
+
+def _app():
+    # the USV app with the scenario's 10 ms control period and telemetry after every step
+    return load_app("usv", period_ms=10, telemetry_period_ms=5)
+
+
+def _log_steps(log_path, app):
+    """(time, params seq in use, stop reason, vars) of every control step, in log order."""
+    names = app.manifest()["vars"]
+    rows, in_use = [], 0
+    for line in log_path.read_text().splitlines():
+        parts = line.split()
+        if parts[0] == "M":
+            in_use = int(parts[2])
+        elif parts[0] == "O":
+            # O t pwm0 pwm1 pwm2 reason vars...
+            bits = np.array([int(h, 16) for h in parts[6:]], dtype=np.uint32)
+            assert len(bits) == len(names)
+            rows.append((int(parts[1]), in_use, int(parts[5]), dict(zip(names, bits.view(np.float32)))))
+    return rows
+
+
+def _check_law_steps(rows, params_of_seq, law_names, min_steps):
+    """Each running track step: f, T, s1, s2, the integrands and the diagnostics equal the float32
+    mirror of the generated law with the parameters of the set in use, bit for bit; I1, I2
+    advance by the explicit Euler step I + T dI in float32 (the simulation's scheme)."""
+    mirror = load_mirror("usv", "tracking_smc")
+    st_names = ["x", "y", "psi", "vx", "vy", "omega"]
+    tg_names = ["xt", "xt_d1", "xt_d2", "xt_d3", "yt", "yt_d1", "yt_d2", "yt_d3"]
+    T = np.float32(0.01)
+    prev_running, prev_I, checked = False, None, 0
+    for t, seq, reason, v in rows:
+        running = reason == 0
+        if running:
+            I_in = (np.array([v["I1_0"], v["I2_0"]], dtype=np.float32) if not prev_running else prev_I)
+            p = np.asarray([params_of_seq[seq][n] for n in law_names], dtype=np.float32)
+            out = mirror.tracking_law(np.array([[v[n] for n in st_names]], dtype=np.float32), I_in[None, :],
+                                      np.array([[v[n] for n in tg_names]], dtype=np.float32), p)
+            inp, surf, integ, diag = (np.asarray(o, dtype=np.float32)[0] for o in out[:4])
+            got = {"input": [v["f"], v["T_z"]], "surfaces": [v["s1"], v["s2"]], "integrands": [v["dI1"], v["dI2"]],
+                   "diagnostics": [v[n] for n in ("trk_b", "trk_k1", "trk_k2", "vrx", "vry")]}
+            for key, want in (("input", inp), ("surfaces", surf), ("integrands", integ), ("diagnostics", diag)):
+                assert (np.array(got[key], dtype=np.float32).view(np.uint32) == want.view(np.uint32)).all(), (t, key)
+            I_out = np.array([v["I1"], v["I2"]], dtype=np.float32)
+            assert (I_out.view(np.uint32) == (I_in + T * integ).view(np.uint32)).all(), t
+            prev_I = I_out
+            checked += 1
+        prev_running = running
+    assert checked >= min_steps
+
+
+@pytest.fixture(scope="module")
+def cascade(tmp_path_factory):
+    from nhgen.cascade.core import simulate
+
+    app = _app()
+    sim = HostSim(app, tmp_path_factory.mktemp("nxtcascade"), int(DURATION * 1000) + 500)
+    link = Link(sim.url, app.manifest(), port_factory=sim.port_factory, hello_timeout=0.0)
+    link.open()
+    try:
+        report, ser = run_cascade_link(link, LockStepClock(sim), "line", "itse", 2.0, 0.5, DURATION, CANDIDATES, 0)
+    finally:
+        link.close()
+        log = sim.finish()
+    pure, pser = simulate("line", "itse", 2.0, 0.5, DURATION, CANDIDATES, 0)
+    return {"app": app, "report": report, "ser": ser, "pure": pure, "pser": pser, "log": log, "link": link}
+
+
+def test_cascade_over_the_link_chooses_the_pure_simulations_parameters(cascade):
+    rep, pure = cascade["report"], cascade["pure"]
+    pe, ppe = rep["parameter_evolution"], pure["parameter_evolution"]
+    assert rep["updates"] == pure["updates"] == 6
+    assert pe["t"] == ppe["t"]
+    for n in rep["tuned"]:
+        assert pe[n] == ppe[n], n                               # float64, bit for bit
+    # the sets change: the test would notice a board that ignored them
+    assert len({tuple(pe[n][i] for n in rep["tuned"]) for i in range(rep["updates"])}) == rep["updates"]
+    # each one used by the board from the control step after it arrived: the step of its update
+    assert pe["outcome"] == ["applied"] * 6
+    assert pe["applied_board_ms"] == [u["sent_board_ms"] for u in cascade["ser"]["updates"]]
+    assert rep["refused_updates"] == [] and rep["steps_without_law"] == 0
+    assert rep["link"]["gaps"] == 0 and rep["link"]["bad_frames"] == 0
+
+
+def test_cascade_over_the_link_tracks_as_the_pure_simulation(cascade):
+    ser, pser = cascade["ser"], cascade["pser"]["cascade"]
+    assert len(ser["e"]) == len(pser["e"]) == int(round(DURATION / 0.01))
+    de = np.abs(ser["e"] - pser["e"])
+    print(f"\n|e_link - e_sim| max {de.max():.3g} m; states max {np.abs(ser['x'] - pser['x']).max(axis=0)}")
+    assert de.max() <= E_BOUND
+    assert np.abs(ser["x"][:, :2] - pser["x"][:, :2]).max() <= E_BOUND
+    # the loop does track: the error falls by a factor of 5 over the run
+    assert ser["e"][-1] < 0.2 * ser["e"][0]
+    assert math.isclose(cascade["report"]["itse"], cascade["pure"]["cascade"]["cost"]["itse"], rel_tol=1e-5)
+
+
+def test_board_runs_the_generated_law_with_the_parameters_sent(cascade):
+    """Every step of the board's log = the float32 mirror with the set of the last M line (the
+    sync of the law's block, then each update): the sets are applied whole, at one step."""
+    rep, ser = cascade["report"], cascade["ser"]
+    law = load_bundle("usv", "tracking_smc")
+    names = list(law.param_names)
+    from nhgen.cascade.core import setup
+    B, *_ = setup("line", rate=100.0, duration=DURATION)
+    base = dict(zip(B.law_names, map(float, B.P["law_params"])))
+    params = {}
+    rows = _log_steps(cascade["log"], cascade["app"])
+    assert not any(r[2] == 0 for r in rows if r[1] == 0)        # no law step before the sync
+    seqs = sorted({r[1] for r in rows} - {0})
+    assert len(seqs) == 1 + rep["updates"]                      # the sync, then one per update
+    params[seqs[0]] = base
+    for u in ser["updates"]:
+        params[u["seq"]] = dict(base, **{n: float(v) for n, v in zip(rep["tuned"], u["params"])})
+    _check_law_steps([r for r in rows if r[1] in params], params, names, min_steps=290)
+
+
+# ------------------------------------------------------------------ refusals on board
+class Board:
+    """The USV app's host build in lock step, in track mode at a fixed state and target."""
+
+    def __init__(self, tmp):
+        self.app = _app()
+        self.sim = HostSim(self.app, tmp, 3000)
+        self.link = Link(self.sim.url, self.app.manifest(), port_factory=self.sim.port_factory, hello_timeout=0.0)
+        self.link.open()
+        self.clock = LockStepClock(self.sim)
+        self.t = self.clock.start(self.link)
+        self.link.hello()
+        self.t += 10
+        self.clock.run_to(self.t - 5, self.link)
+        self.mode = next(m for m in self.app.manifest()["modes"] if m["name"] == "track")
+        self.idx = {p["name"]: p["index"] for p in self.app.manifest()["params"]}
+        self.frames = []
+
+    def step(self):
+        """One control step with a track command; the telemetry of that step."""
+        vals = dict(x=0.4, y=0.5, psi=0.5, vx=0.1, vy=0.0, omega=0.0, xt=0.5, xt_d1=0.17, xt_d2=0.0, xt_d3=0.0,
+                    yt=0.6, yt_d1=0.1, yt_d2=0.0, yt_d3=0.0, I1_0=0.3, I2_0=0.05)
+        self.link.command("track", [vals[n] for n in self.mode["sets"]])
+        tel = self.clock.run_to(self.t + 5, self.link)
+        snap = next(t for t in reversed(tel) if t.control_ms == self.t)
+        self.frames.append(snap)
+        self.t += 10
+        return snap
+
+    def corrupt_param_set(self, updates):
+        self.link.seq += 1
+        pl = bytearray(P.encode_payload(P.PARAM_SET, self.link.seq, P.param_body(updates)))
+        pl[8] ^= 0x5A                                           # a bit error in the body: the CRC fails
+        self.link.port.write(P.frame(bytes(pl)))
+        return self.link.seq
+
+
+@pytest.fixture(scope="module")
+def refusals(tmp_path_factory):
+    b = Board(tmp_path_factory.mktemp("nxtrefuse"))
+    lam = b.idx["lambda1"]
+    out = {"board": b, "cases": {}}
+    for _ in range(3):
+        b.step()
+    good = b.link.send_params({"lambda1": 2.0})
+    out["good"] = (good, b.step())
+    host_seq = b.link.seq
+    with pytest.raises(LinkError, match=r"--set lambda1: 10 is outside its bounds \[0\.25, 4\]"):
+        b.link.send_params({"lambda1": 10.0})                   # refused on the host: nothing sent
+    out["host_check_sent_nothing"] = b.link.seq == host_seq
+    nan = struct.pack("<f", math.nan)
+    cases = {
+        "corrupt": lambda: b.corrupt_param_set([(lam, 3.0)]),
+        "index": lambda: b.link.send_raw(P.PARAM_SET, P.param_body([(lam, 3.0), (250, 1.0)])),
+        "bounds": lambda: b.link.send_params({"kr": 1.0, "lambda1": 10.0}, check=False),
+        "nan": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BB", 1, lam) + nan),
+        "malformed": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BB", 2, lam) + struct.pack("<f", 3.0)),
+    }
+    for name, send in cases.items():
+        before = b.frames[-1]
+        seq = send()
+        snaps = [b.step() for _ in range(3)]
+        out["cases"][name] = (seq, before, snaps)
+    last = b.link.send_params({"lambda1": 3.0})
+    out["last"] = (last, b.step())
+    for _ in range(2):
+        b.step()
+    b.link.close()
+    out["log"] = b.sim.finish()
+    return out
+
+
+REFUSAL = {"index": (2, 1), "bounds": (4, 1), "nan": (3, 0), "malformed": (1, 0)}   # reason, entry
+
+
+@pytest.mark.parametrize("case", ["index", "bounds", "nan", "malformed"])
+def test_bad_param_set_is_refused_reported_and_the_law_runs_on(refusals, case):
+    seq, before, snaps = refusals["cases"][case]
+    good_seq = refusals["good"][0]
+    reason, entry = REFUSAL[case]
+    t = snaps[0]
+    assert (t.refused_seq, t.refusal, t.refused_entry) == (seq, reason, entry)
+    assert t.refusals == before.refusals + 1
+    assert all(s.param_seq == good_seq for s in snaps)         # the last good parameters stay in use
+    assert all(s.running and s.stop_reason == 0 and s.mode == 4 for s in snaps)    # never stopped
+    assert t.rx_corrupt == before.rx_corrupt
+
+
+def test_corrupt_param_set_is_refused_and_control_continues(refusals):
+    seq, before, snaps = refusals["cases"]["corrupt"]
+    good_seq = refusals["good"][0]
+    assert snaps[0].rx_corrupt == before.rx_corrupt + 1        # counted as corrupt ...
+    assert snaps[0].stop_reason == 3 and not snaps[0].running  # ... and stops that step, as every corrupt frame
+    assert snaps[0].refused_seq != seq
+    assert all(s.param_seq == good_seq for s in snaps)         # nothing of it applied
+    assert snaps[-1].running and snaps[-1].stop_reason == 0    # the next commands run the law again
+
+
+def test_host_checks_bounds_before_sending(refusals):
+    assert refusals["host_check_sent_nothing"]
+
+
+def test_refusals_keep_the_last_good_parameters_in_every_law_step(refusals):
+    """Bit for bit, every running step before the last update ran lambda1 = 2.0 (the good set),
+    none the values of the refused sets (3.0, 10.0, kr = 1.0), and the last update (3.0) is used
+    from its step on: the refused sets changed nothing, not even their valid entries."""
+    b = refusals["board"]
+    good, last = refusals["good"][0], refusals["last"][0]
+    assert refusals["good"][1].param_seq == good and refusals["last"][1].param_seq == last
+    law_names = list(load_bundle("usv", "tracking_smc").param_names)
+    p_trk = dict(next(p for p in b.app.params if p["var"] == "P_trk")["fields"])
+    params = {0: p_trk, good: dict(p_trk, lambda1=2.0), last: dict(p_trk, lambda1=3.0)}
+    rows = _log_steps(refusals["log"], b.app)
+    assert {r[1] for r in rows} == {0, good, last}
+    ev = [line.split() for line in refusals["log"].read_text().splitlines() if line[0] == "F"]
+    assert sorted(int(f[3]) for f in ev) == [1, 2, 3, 4]         # one refusal of each kind traced
+    _check_law_steps(rows, params, law_names, min_steps=15)
