@@ -76,7 +76,7 @@ class FaultyPort:
 
 
 def parse_log(path: Path):
-    ev = {k: [] for k in "IRPCOAJSTKXBZNL"}
+    ev = {k: [] for k in "IRPCOAJSTKXBZNLFM"}   # F: a refused PARAM_SET, M: parameters in use
     for line in path.read_text().splitlines():
         parts = line.split()
         ev[parts[0]].append(parts[1:])

@@ -52,8 +52,8 @@ def manifest_file(tmp_path_factory):
 
 
 def _telemetry_frame(man: dict, seq: int, corrupt: bool = False) -> bytes:
-    body = struct.pack("<IIIIBBBBHHHH", 10 * seq, 0, 0, 10 * seq, 1, 0, 0, 1, seq, 0, 0, 0)
-    body += bytes(len(man["motors"])) + b"".join(struct.pack("<f", 0.5) for _ in man["telemetry"])
+    body = P.telemetry_body(10 * seq, 0, 0, 10 * seq, 1, 0, 0, 1, (seq, 0, 0, 0), pwm=(0,) * len(man["motors"]),
+                            values=[0.5] * len(man["telemetry"]))
     pl = bytearray(P.encode_payload(P.TELEMETRY, seq, body))
     if corrupt:
         pl[7] ^= 0x41

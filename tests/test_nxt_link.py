@@ -13,6 +13,7 @@ from nhgen import project
 
 GENERATED_DIR = project.current().generated
 from nhgen.nxt.app import load_app
+from nhgen.nxt.link import ParamRefused
 from nxt_harness import (TX_DROP_EVERY, SimRun, applied_seqs, check_arm_replay_matches_host,
                          check_bluetooth_reconnect, check_first_step_no_encoder_jump,
                          check_fault_outcomes, check_link_loss_stop_and_resume, check_no_command_applied_twice,
@@ -113,9 +114,16 @@ def test_parameter_update_confirmed(tmp_path):
     seq = link.set_params({"kx": 5.0, "speed_kp": 3.0})
     assert seq >= 1
     assert link.telemetry[-1].param_seq == seq
+    # refused on board (speed_alpha is in (0, 1]): reported, named, nothing applied
+    with pytest.raises(ParamRefused, match="speed_alpha: value out of bounds") as exc:
+        link.set_params({"kx": 6.0, "speed_alpha": 1.5}, check=False)
+    assert exc.value.reason == 4 and exc.value.name == "speed_alpha"
+    assert link.telemetry[-1].param_seq == seq
     link.close()
-    applied = applied_seqs(run.finish(timeout=10))
-    assert applied.count(seq) == 1
+    ev = run.finish(timeout=10)
+    in_use = [int(m[1]) for m in ev["M"]]          # the control step that took each set into use
+    assert in_use == [seq]
+    assert [int(f[1]) for f in ev["F"]] == [exc.value.seq]
 
 
 @pytest.mark.arm
