@@ -49,7 +49,7 @@ def test_real_laws_are_present():
 def test_crc16_check_value_and_framing():
     assert P.crc16(b"123456789") == 0x29B1          # CRC-16/CCITT-FALSE check value
     pl = P.encode_payload(P.COMMAND, 0x01020304, P.command_body(1, [0.5, -0.25]))
-    assert pl[:6] == bytes([1, 0x10, 4, 3, 2, 1])
+    assert pl[:6] == bytes([2, 0x10, 4, 3, 2, 1])        # protocol 2: telemetry with the PARAM_SET refusals
     assert pl[6] == 1 and struct.unpack("<ff", pl[7:15]) == (0.5, -0.25)
     fr = P.frame(pl)
     assert fr[:2] == bytes([len(pl), 0])
