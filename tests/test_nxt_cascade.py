@@ -207,13 +207,16 @@ def refusals(tmp_path_factory):
         "bounds": lambda: b.link.send_params({"kr": 1.0, "lambda1": 10.0}, check=False),
         "nan": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BB", 1, lam) + nan),
         "malformed": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BB", 2, lam) + struct.pack("<f", 3.0)),
+        # one float32 above the box's upper end 0.2 of Phi1 (the end itself is accepted below)
+        "above": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BBf", 1, b.idx["Phi1"],
+                                                                  np.nextafter(np.float32(0.2), np.float32(1)))),
     }
     for name, send in cases.items():
         before = b.frames[-1]
         seq = send()
         snaps = [b.step() for _ in range(3)]
         out["cases"][name] = (seq, before, snaps)
-    last = b.link.send_params({"lambda1": 3.0})
+    last = b.link.send_params({"lambda1": 4.0, "Phi1": 0.2})      # both at the box's upper ends
     out["last"] = (last, b.step())
     for _ in range(2):
         b.step()
@@ -222,10 +225,10 @@ def refusals(tmp_path_factory):
     return out
 
 
-REFUSAL = {"index": (2, 1), "bounds": (4, 1), "nan": (3, 0), "malformed": (1, 0)}   # reason, entry
+REFUSAL = {"index": (2, 1), "bounds": (4, 1), "nan": (3, 0), "malformed": (1, 0), "above": (4, 0)}   # reason, entry
 
 
-@pytest.mark.parametrize("case", ["index", "bounds", "nan", "malformed"])
+@pytest.mark.parametrize("case", sorted(REFUSAL))
 def test_bad_param_set_is_refused_reported_and_the_law_runs_on(refusals, case):
     seq, before, snaps = refusals["cases"][case]
     good_seq = refusals["good"][0]
@@ -254,16 +257,28 @@ def test_host_checks_bounds_before_sending(refusals):
 
 def test_refusals_keep_the_last_good_parameters_in_every_law_step(refusals):
     """Bit for bit, every running step before the last update ran lambda1 = 2.0 (the good set),
-    none the values of the refused sets (3.0, 10.0, kr = 1.0), and the last update (3.0) is used
-    from its step on: the refused sets changed nothing, not even their valid entries."""
+    none the values of the refused sets (3.0, 10.0, kr = 1.0, Phi1 just above 0.2), and the last
+    update (lambda1 = 4.0, Phi1 = 0.2, the box's ends) is used from its step on: the refused sets
+    changed nothing, not even their valid entries."""
     b = refusals["board"]
     good, last = refusals["good"][0], refusals["last"][0]
     assert refusals["good"][1].param_seq == good and refusals["last"][1].param_seq == last
     law_names = list(load_bundle("usv", "tracking_smc").param_names)
     p_trk = dict(next(p for p in b.app.params if p["var"] == "P_trk")["fields"])
-    params = {0: p_trk, good: dict(p_trk, lambda1=2.0), last: dict(p_trk, lambda1=3.0)}
+    params = {0: p_trk, good: dict(p_trk, lambda1=2.0), last: dict(p_trk, lambda1=4.0, Phi1=0.2)}
     rows = _log_steps(refusals["log"], b.app)
     assert {r[1] for r in rows} == {0, good, last}
     ev = [line.split() for line in refusals["log"].read_text().splitlines() if line[0] == "F"]
-    assert sorted(int(f[3]) for f in ev) == [1, 2, 3, 4]         # one refusal of each kind traced
+    assert sorted(int(f[3]) for f in ev) == [1, 2, 3, 4, 4]      # each refusal traced
     _check_law_steps(rows, params, law_names, min_steps=15)
+
+
+def test_f32_key_orders_floats_as_the_reals():
+    """The keys of the NXT's bounds check (nh_f32_key) order float32 values as numpy does."""
+    from nhgen.nxt.app import f32_key
+    rng = np.random.default_rng(1)
+    a = (rng.standard_normal(3000) * 10.0 ** rng.integers(-40, 38, 3000)).astype(np.float32)
+    a = np.concatenate([a[np.isfinite(a)], np.float32([0.0, -0.0, 1e-45, -1e-45, 3.4028235e38, -3.4028235e38])])
+    keys = np.array([f32_key(float(v)) for v in a], dtype=np.uint64)
+    i, j = rng.integers(0, len(a), (2, 20000))
+    assert ((keys[i] < keys[j]) == (a[i] < a[j])).all() and ((keys[i] == keys[j]) == (a[i] == a[j])).all()

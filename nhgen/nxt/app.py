@@ -800,10 +800,22 @@ def _cfloat(v: float) -> str:
     return r + "F"
 
 
+def f32_key(v: float) -> int:
+    """The unsigned key of a float32 that orders finite values as the reals (-0 = +0): the NXT checks
+    a PARAM_SET value against its bounds with two integer compares (nh_f32_key of nh_app.c)."""
+    import struct
+
+    u = struct.unpack("<I", struct.pack("<f", float(v)))[0]
+    if u == 0x80000000:
+        u = 0
+    return (~u & 0xFFFFFFFF) if u & 0x80000000 else (u | 0x80000000)
+
+
 def _env() -> jinja2.Environment:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(NXT_TEMPLATES)), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True, trim_blocks=False, lstrip_blocks=False)
     env.filters["cfloat"] = _cfloat
+    env.filters["f32key"] = lambda v: f"0x{f32_key(v):08x}u"
     return env
 
 
