@@ -150,6 +150,53 @@ def test_board_runs_the_generated_law_with_the_parameters_sent(cascade):
     _check_law_steps([r for r in rows if r[1] in params], params, names, min_steps=290)
 
 
+def test_corrupted_update_is_refused_resent_and_used(tmp_path):
+    """The frame of the second update fails the CRC on board: counted, the motors stop for that
+    step (reason 3, as for every corrupt frame), the law resumes at the next command from the
+    integrals it had, and the host sends the update again as a new message, which the board
+    uses from the step it arrives before; every law step is the mirror with the set in use."""
+    import serial
+    from nhgen.nxt.hostsim import CountingPort
+    from nxt_harness import FaultyPort
+
+    app = _app()
+    sim = HostSim(app, tmp_path, 1600)
+    second = 3 + 1 + 50             # seqs: sync 1, heartbeat 2, update 3, 50 commands, then the second update
+
+    def factory(url):
+        sim.port = CountingPort(FaultyPort(serial.serial_for_url(url, timeout=0), {second: "corrupt"}))
+        return sim.port
+
+    link = Link(sim.url, app.manifest(), port_factory=factory, hello_timeout=0.0)
+    link.open()
+    try:
+        rep, ser = run_cascade_link(link, LockStepClock(sim), "line", "itse", 2.0, 0.5, 1.0, 8, 0)
+    finally:
+        link.close()
+        log = sim.finish()
+    pe, rec = rep["parameter_evolution"], ser["updates"][1]
+    assert pe["seq"] == [3, second] and pe["outcome"] == ["applied", "applied"]
+    assert len(rec["resent_as"]) == 1
+    assert pe["applied_board_ms"][1] == rec["sent_board_ms"] + 50         # resent 5 steps later
+    assert rep["steps_without_law"] == 1 and not rep["converged"]
+    assert any(t.stop_reason == 3 for t in link.telemetry) and link.telemetry[-1].rx_corrupt == 1
+    from nhgen.cascade.core import setup
+    B, *_ = setup("line", rate=100.0, duration=1.0)
+    base = dict(zip(B.law_names, map(float, B.P["law_params"])))
+    params = {1: base}
+    for u, seq in zip(ser["updates"], (3, rec["resent_as"][0])):
+        params[seq] = dict(base, **{n: float(v) for n, v in zip(rep["tuned"], u["params"])})
+    rows = _log_steps(log, app)
+    assert {r[1] for r in rows} - {0} == set(params)
+    running = [r for r in rows if r[2] == 0]
+    _check_law_steps([r for r in rows if r[1] in params], params, list(load_bundle("usv", "tracking_smc").param_names),
+                     min_steps=95)
+    # after the stop the law resumed from the integrals it had, not from the surface start
+    i = next(k for k, r in enumerate(rows) if r[2] == 3)
+    assert rows[i + 1][2] == 0 and rows[i + 1][3]["I1_0"] == rows[i - 1][3]["I1"]
+    assert len(running) == 100 - 1
+
+
 # ------------------------------------------------------------------ refusals on board
 class Board:
     """The USV app's host build in lock step, in track mode at a fixed state and target."""

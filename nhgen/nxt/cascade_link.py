@@ -34,6 +34,11 @@ from ..errors import ArgumentError
 from .link import LinkError, ParamRefused
 
 TRACK_MODE = "track"
+#: how long a brick has to confirm the parameter block before the run (s)
+SYNC_WAIT_S = 1.0
+#: an update neither used nor refused after this many control steps is sent again, as a new message
+RESEND_STEPS = 5
+MAX_SENDS = 3
 
 
 def _f32(v: float) -> float:
@@ -138,14 +143,18 @@ def run_cascade_link(link, clock, target: str = "line", objective: str = "itse",
     sync = {n: float(v) for n, v in zip(law_names, C.base)}
     seq_sync = link.send_params({block[n]["name"]: v for n, v in sync.items()})
     pending[seq_sync] = {"kind": "sync", "t": None, "seq": seq_sync}
-    # one heartbeat period for the sync to be confirmed before the first track step
-    link.heartbeat()
-    t_next += period_ms
-    tel = clock.run_to(t_next - period_ms // 2 if clock.lockstep else t_next, link)
-    _outcomes(link, tel, pending, refusals, None)
-    if pending.get(seq_sync, {}).get("outcome") != "applied":
-        raise LinkError(f"the NXT did not confirm the law's parameter block (seq {seq_sync}): "
-                        + (refusals[-1]["text"] if refusals else "no answer"))
+    # heartbeats until the board confirms the sync: one control period in lock step, at most
+    # SYNC_WAIT_S of a brick's time
+    for _ in range(1 if clock.lockstep else max(1, int(SYNC_WAIT_S * 1000 / period_ms))):
+        link.heartbeat()
+        t_next += period_ms
+        tel = clock.run_to(t_next - period_ms // 2 if clock.lockstep else t_next, link)
+        _outcomes(link, tel, pending, refusals, None)
+        if "outcome" in pending[seq_sync]:
+            break
+    if pending[seq_sync].get("outcome") != "applied":
+        raise LinkError(f"the NXT did not take the law's parameter block (seq {seq_sync}): "
+                        + (refusals[-1]["text"] if refusals else "no confirmation"))
 
     ts, xs, us, es, Is = [], [], [], [], []
     updates = []
@@ -161,10 +170,23 @@ def run_cascade_link(link, clock, target: str = "line", objective: str = "itse",
             seq = link.send_params(names)
             rec = dict(rec, seq=seq, sent_board_ms=board_t)
             updates.append(rec)
-            pending[seq] = {"kind": "update", "t": t, "seq": seq, "record": rec}
+            pending[seq] = {"kind": "update", "t": t, "seq": seq, "record": rec, "names": names,
+                            "sent_ms": board_t, "sends": 1}
+        for p in list(pending.values()):    # unconfirmed (lost or corrupted on the way): send again
+            if p["kind"] == "update" and "outcome" not in p and not p.get("superseded") \
+                    and p["record"] is updates[-1] \
+                    and board_t - p["sent_ms"] >= RESEND_STEPS * period_ms and p["sends"] < MAX_SENDS:
+                p["superseded"] = True
+                rec = p["record"]
+                seq = link.send_params(p["names"])
+                rec.setdefault("resent_as", []).append(seq)
+                pending[seq] = dict(p, seq=seq, sent_ms=board_t, sends=p["sends"] + 1, superseded=False)
         tgt = [float(v) for v in path(t)]
+        # I1_0, I2_0: the integrals the board (re)starts the mode with, the newest the host has
+        # (the surface start, then the board's own of the step before): after a stop (a corrupt
+        # frame) the law resumes from where it was, not from the start
         vals = dict(zip(state_names, plant.x.tolist())) | dict(zip(target_names, tgt)) | \
-            {"I1_0": float(I0[0]), "I2_0": float(I0[1])}
+            {"I1_0": float(I[0]), "I2_0": float(I[1])}
         link.command(TRACK_MODE, [vals[n] for n in mode["sets"]])
         tel = clock.run_to(board_t + (period_ms // 2 if clock.lockstep else 0), link)
         _outcomes(link, tel, pending, refusals, board_t)
@@ -184,8 +206,8 @@ def run_cascade_link(link, clock, target: str = "line", objective: str = "itse",
     link.stop()
     clock.run_to(t_next + B.nsteps * period_ms + period_ms, link)
     wall = time.perf_counter() - t_wall
-    for p in pending.values():
-        if p["kind"] == "update":
+    for p in pending.values():              # the outcome of each update: its last send's
+        if p["kind"] == "update" and (not p.get("superseded") or "outcome" in p):
             p["record"]["outcome"] = p.get("outcome", "unconfirmed")
             p["record"]["applied_board_ms"] = p.get("at_ms")
 
