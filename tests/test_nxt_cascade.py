@@ -329,3 +329,25 @@ def test_f32_key_orders_floats_as_the_reals():
     keys = np.array([f32_key(float(v)) for v in a], dtype=np.uint64)
     i, j = rng.integers(0, len(a), (2, 20000))
     assert ((keys[i] < keys[j]) == (a[i] < a[j])).all() and ((keys[i] == keys[j]) == (a[i] == a[j])).all()
+
+
+# ------------------------------------------------------------------ bad input, one line, exit code 2
+@pytest.mark.parametrize("argv, text", [
+    (["link", "--port", "loop://", "--app", "usv", "--set", "lambda1=10"],
+     "--set lambda1: 10 is outside its bounds [0.25, 4] (the cascade's search box of usv/tracking_smc)"),
+    (["link", "--port", "loop://", "--app", "usv", "--set", "gamma1=1"], "--set gamma1: 1 is outside its bounds"),
+    (["run", "usv-cascade", "--host-sim", "--objective", "fastest"], "--objective: unknown objective 'fastest'"),
+    (["run", "usv-cascade", "--host-sim", "--target", "spiral"], "--target: unknown target 'spiral'"),
+    (["run", "usv-cascade", "--host-sim", "--outer-period", "0"], "--outer-period: must be a positive number"),
+    (["run", "usv-cascade"], "--port: give --port URL (a brick) or --host-sim"),
+    (["run", "usv-cascade", "--host-sim", "--bound", "kr=0.1,1"],
+     "--bound: kr: the search box [0.1, 1] leaves the app's bounds [0.2, 3.2]"),
+    (["run", "usv-cascade", "--host-sim", "--bound", "kr=1,3"], "--bound: kr: [1, 3] excludes the nominal value 0.8"),
+])
+def test_bad_input_is_one_line_exit_2(capsys, tmp_path, argv, text):
+    from nhgen.cli import main
+    out_json = tmp_path / "r.json"
+    code = main(argv + (["--json", str(out_json)] if argv[0] == "run" else []))
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and text in err, err
+    assert not out_json.exists()
