@@ -98,7 +98,8 @@ def cascade(tmp_path_factory):
     finally:
         link.close()
         log = sim.finish()
-    pure, pser = simulate("line", "itse", 2.0, 0.5, DURATION, CANDIDATES, 0)
+    pure, pser = simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=DURATION,
+                          candidates=CANDIDATES, seed=0)
     return {"app": app, "report": report, "ser": ser, "pure": pure, "pser": pser, "log": log, "link": link}
 
 
