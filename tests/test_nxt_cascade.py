@@ -352,3 +352,14 @@ def test_bad_input_is_one_line_exit_2(capsys, tmp_path, argv, text):
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and text in err, err
     assert not out_json.exists()
+
+
+@pytest.mark.arm
+def test_cascade_run_replays_bit_for_bit_on_emulated_armv4t(cascade, tmp_path):
+    """The recorded inputs of the cascade run, replayed by the host build and by the ARMv4T build
+    under qemu-arm: every control step (PWM, stop reason, the bits of every app variable, the
+    tracking law's included) equal, and equal to the live run."""
+    from types import SimpleNamespace
+    from nxt_harness import check_arm_replay_matches_host, parse_log
+    run = SimpleNamespace(dir=cascade["log"].parent / "app", tmp=tmp_path, log=cascade["log"])
+    check_arm_replay_matches_host(run, parse_log(cascade["log"]), 300)

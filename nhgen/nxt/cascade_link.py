@@ -85,15 +85,15 @@ class HostPlant:
         self.x = x + h / 6 * (k1 + 2.0 * (k2 + k3) + k4)
 
 
-def run_cascade_link(link, clock, target: str = "line", objective: str = "itse", horizon: float = 2.0,
-                     outer_period: float = 0.5, duration: float | None = None, candidates: int = 32, seed: int = 0,
-                     bounds: dict | None = None, progress=None, max_steps: int = 100000):
-    """The host cascade against the inner law on the NXT over ``link``; ``clock`` steps the board
-    (nhgen.nxt.hostsim).  Returns the report (JSON-ready) and the series."""
+def prepare_cascade(man: dict, target: str = "line", objective: str = "itse", horizon: float = 2.0,
+                    outer_period: float = 0.5, duration: float | None = None, candidates: int = 32, seed: int = 0,
+                    bounds: dict | None = None, lockstep: bool = False, max_steps: int = 100000) -> dict:
+    """Every check of a cascade run against an app manifest, before any port is opened: the app's
+    mode ``track``, telemetry and control period, the cascade's settings (nhgen.cascade.core) and
+    its search box within the app's bounds.  Returns what :func:`run_cascade_link` needs."""
     from .. import runtime
     from ..cascade.core import DEFAULT_TUNED, Cascade, setup
 
-    man = link.manifest
     mode = next((m for m in man["modes"] if m["name"] == TRACK_MODE), None)
     if mode is None:
         raise ArgumentError("--app", f"app {man.get('app')!r} has no {TRACK_MODE} mode (modes: "
@@ -123,10 +123,30 @@ def run_cascade_link(link, clock, target: str = "line", objective: str = "itse",
     for n in ("f", "T_z", "I1", "I2"):
         if n not in man["telemetry"]:
             raise ArgumentError("--app", f"the app's telemetry lacks {n!r} (needed by the host cascade)")
-    if clock.lockstep and int(man.get("telemetry_period_ms", 50)) > period_ms // 2:
+    if lockstep and int(man.get("telemetry_period_ms", 50)) > period_ms // 2:
         raise ArgumentError("--app", f"lock step needs telemetry after every control step: the app's telemetry "
                                      f"period {man.get('telemetry_period_ms')} ms is above half its control "
                                      f"period {period_ms} ms")
+    return {"B": B, "x0": x0, "I0": I0, "eps": eps, "C": C, "law_names": law_names, "block": block, "mode": mode,
+            "period_ms": period_ms, "target_names": target_names, "state_names": state_names,
+            "target": target, "objective": objective, "seed": seed}
+
+
+def run_cascade_link(link, clock, target: str = "line", objective: str = "itse", horizon: float = 2.0,
+                     outer_period: float = 0.5, duration: float | None = None, candidates: int = 32, seed: int = 0,
+                     bounds: dict | None = None, progress=None, prepared: dict | None = None):
+    """The host cascade against the inner law on the NXT over ``link``; ``clock`` steps the board
+    (nhgen.nxt.hostsim).  ``prepared``: the result of :func:`prepare_cascade` (else made here).
+    Returns the report (JSON-ready) and the series."""
+    man = link.manifest
+    if prepared is None:
+        prepared = prepare_cascade(man, target, objective, horizon, outer_period, duration, candidates, seed,
+                                   bounds, clock.lockstep)
+    g = prepared
+    B, x0, I0, eps, C = g["B"], g["x0"], g["I0"], g["eps"], g["C"]
+    law_names, block, mode, period_ms = g["law_names"], g["block"], g["mode"], g["period_ms"]
+    target_names, state_names = g["target_names"], g["state_names"]
+    target, objective, seed = g["target"], g["objective"], g["seed"]
     path = B.P["path"]
     dt = B.dt
     plant = HostPlant(x0, dt)

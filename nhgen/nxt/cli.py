@@ -224,7 +224,7 @@ def _run_cascade(args) -> int:
     from ..cascade.cli import _integer, _number, parse_bounds
     from ..cascade.core import OBJECTIVES, TARGETS
     from ..sim.output import check_output_paths, exit_code, write_json_result
-    from .cascade_link import run_cascade_link
+    from .cascade_link import prepare_cascade, run_cascade_link
     from .hostsim import HostSim, LockStepClock, RealTimeClock
 
     if args.target not in TARGETS:
@@ -247,23 +247,29 @@ def _run_cascade(args) -> int:
         if not quiet and (k % 100 == 0 or k == n):
             print(f"\rnhgen run usv-cascade: {100 * k // n}%", end="" if k < n else "\n", file=sys.stderr)
 
+    app = None
+    if args.host_sim:
+        from .app import load_app
+        # the app with the scenario's 10 ms control period and telemetry after every step
+        app = load_app(args.app, period_ms=10, telemetry_period_ms=5)
+        manifest = app.manifest()
+    else:
+        manifest = load_manifest(args.manifest or args.app)
+    # every check before a port is opened or anything is built
+    prepared = prepare_cascade(manifest, args.target, args.objective, horizon, period, duration, candidates, seed,
+                               bounds, lockstep=args.host_sim)
     sim = None
     with tempfile.TemporaryDirectory(prefix="nhgen-cascade-") as work:
         if args.host_sim:
-            from .app import load_app
-            # the app with the scenario's 10 ms control period and telemetry after every step
-            app = load_app(args.app, period_ms=10, telemetry_period_ms=5)
-            sim = HostSim(app, Path(work), 1000 * int(math.ceil((duration or 20.0) + 1.0)))
-            link = Link(sim.url, app.manifest(), port_factory=sim.port_factory, hello_timeout=0.0)
+            sim = HostSim(app, Path(work), prepared["B"].nsteps * prepared["period_ms"] + 1000)
+            link = Link(sim.url, manifest, port_factory=sim.port_factory, hello_timeout=0.0)
             clock = LockStepClock(sim)
         else:
-            manifest = load_manifest(args.manifest or args.app)
             link = Link(args.port, manifest, port_factory=link_mod.default_port_factory)
             clock = RealTimeClock()
         link.open()
         try:
-            report, ser = run_cascade_link(link, clock, args.target, args.objective, horizon, period, duration,
-                                           candidates, seed, bounds, progress)
+            report, ser = run_cascade_link(link, clock, progress=progress, prepared=prepared)
         finally:
             link.close()
             if sim is not None:
