@@ -363,3 +363,20 @@ def test_cascade_run_replays_bit_for_bit_on_emulated_armv4t(cascade, tmp_path):
     from nxt_harness import check_arm_replay_matches_host, parse_log
     run = SimpleNamespace(dir=cascade["log"].parent / "app", tmp=tmp_path, log=cascade["log"])
     check_arm_replay_matches_host(run, parse_log(cascade["log"]), 300)
+
+
+def test_run_usv_cascade_host_sim_writes_json_and_plot(tmp_path, capsys):
+    """`nhgen run usv-cascade --host-sim`: the app's host build in lock step, the JSON and the plot."""
+    import json
+    from nhgen.cli import main
+    js, png = tmp_path / "run.json", tmp_path / "run.png"
+    code = main(["run", "usv-cascade", "--host-sim", "--duration", "0.6", "--candidates", "8", "--json", str(js),
+                 "--plot", str(png), "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 1 and "NOT converged" in out                 # 0.6 s is too short to reach the tube
+    rep = json.loads(js.read_text())
+    pe = rep["parameter_evolution"]
+    assert rep["lockstep"] and rep["updates"] == 2 and pe["outcome"] == ["applied", "applied"]
+    assert pe["applied_board_ms"][1] - pe["applied_board_ms"][0] == 500
+    assert rep["steps_without_law"] == 0 and rep["link"]["bad_frames"] == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
