@@ -190,25 +190,69 @@ def _steps(value, dt, arg):
     return int(round(n))
 
 
+#: the objectives of each target, as the sections of Chapter 5 list them: (objective, constrained)
+CATALOGUE = {"circle": (("itse", False), ("time", False), ("energy", False)),       # Section 5.2
+             "line": (("itse", False), ("itse", True), ("time", False))}            # Section 5.3
+METHODS = ("gn", "es")
+MAX_BLOCKS = 20
+
+
+def catalogue_text(target):
+    return ", ".join(o + (" --constrained" if c else "") for o, c in CATALOGUE[target])
+
+
+def check_objective(target, objective, constrained=False, saturate=False):
+    """One-line error for an objective unknown for the target (the thesis sections' catalogue)."""
+    if target not in TARGETS:
+        raise ArgumentError("--target", f"unknown target {target!r} (known: {', '.join(TARGETS)})")
+    if objective not in OBJECTIVES:
+        raise ArgumentError("--objective", f"unknown objective {objective!r} for the {target} target "
+                                           f"(known: {catalogue_text(target)})")
+    if (objective, bool(constrained)) not in CATALOGUE[target]:
+        raise ArgumentError("--objective", f"{objective}{' --constrained' if constrained else ''} is not an "
+                                           f"objective of the {target} target (known: {catalogue_text(target)})")
+    if constrained and saturate:
+        raise ArgumentError("--constrained", "the input limits are constraints of the outer problem here; "
+                                             "--saturate would clip them inside the law already")
+
+
 class Cascade:
-    """The outer predictive layer around the batched tracking law of a prepared scenario."""
+    """The outer predictive layer around the tracking law of a prepared scenario.
+
+    ``method`` "gn": Gauss-Newton steps on the compiled CasADi closed loop (:mod:`.predict`,
+    :mod:`.solve`), ``iterations`` per update, the parameters following ``blocks`` blocks over the
+    horizon; "es": the batched-numpy candidate search (``candidates`` sets per update).
+    ``constrained``: the model's input limits as path constraints of the outer problem."""
 
     def __init__(self, B, objective, eps, horizon=2.0, outer_period=0.5, tuned=DEFAULT_TUNED, bounds=None,
-                 candidates=32, seed=0, predict_period=None):
-        if objective not in OBJECTIVES:
-            raise ArgumentError("--objective", f"unknown objective {objective!r} for the {B.P['path'].kind} "
-                                               f"target (known: {', '.join(OBJECTIVES)})")
-        if not (isinstance(horizon, (int, float)) and 0 < horizon <= MAX_HORIZON_S):
-            raise ArgumentError("--horizon", f"must be in (0, {MAX_HORIZON_S:g}] s, got {horizon!r}")
+                 candidates=32, seed=0, predict_period=None, method="gn", blocks=1, iterations=2,
+                 constrained=False, compile=True, try_nominal=True, max_horizon=MAX_HORIZON_S):
+        target = B.P["path"].kind
+        check_objective(target, objective, constrained, B.P["limits"] is not None)
+        if method not in METHODS:
+            raise ArgumentError("--method", f"unknown method {method!r} (known: {', '.join(METHODS)})")
+        if not (isinstance(horizon, (int, float)) and 0 < horizon <= max_horizon * (1 + 1e-12)):
+            raise ArgumentError("--horizon", f"must be in (0, {max_horizon:g}] s, got {horizon!r}")
         self.h_steps = _steps(horizon, B.dt, "--horizon")
         self.o_steps = _steps(outer_period, B.dt, "--outer-period")
         if predict_period is not None:
             _steps(predict_period, B.dt, "--predict-period")
         self.p_dt = B.dt if predict_period is None else predict_period
         self.p_steps = _steps(horizon, self.p_dt, "--horizon")   # whole prediction steps
+        self.p_ratio = int(round(self.p_dt / B.dt))
         if not 8 <= candidates <= MAX_CANDIDATES:
             raise ArgumentError("--candidates", f"must be in [8, {MAX_CANDIDATES}], got {candidates}")
+        if not (isinstance(blocks, int) and 1 <= blocks <= MAX_BLOCKS and self.p_steps % blocks == 0):
+            raise ArgumentError("--blocks", f"must be an integer in [1, {MAX_BLOCKS}] dividing the "
+                                            f"{self.p_steps} prediction steps, got {blocks!r}")
+        if not (isinstance(iterations, int) and 1 <= iterations <= 50):
+            raise ArgumentError("--iterations", f"must be an integer in [1, 50], got {iterations!r}")
+        if method == "es" and (blocks != 1 or constrained):
+            raise ArgumentError("--method", "the candidate search (es) holds one set over the horizon, "
+                                            "without constraints")
         self.B, self.objective, self.eps = B, objective, eps
+        self.method, self.nb, self.iterations = method, blocks, iterations
+        self.constrained, self.try_nominal = bool(constrained), bool(try_nominal)
         law_b_names = B.law_names
         self.tuned = tuple(tuned)
         self.idx = [law_b_names.index(n) for n in self.tuned]
@@ -222,6 +266,24 @@ class Cascade:
         self.rng = np.random.default_rng(seed)
         self.sigma = 0.3
         self.log_lo, self.log_hi = np.log(self.bounds[:, 0]), np.log(self.bounds[:, 1])
+        declared = law_b.data.get("limits") or {}
+        self.input_limits = np.array([float(declared[f"{n}_max"]) for n in B.P["inputs"]]) \
+            if all(f"{n}_max" in declared for n in B.P["inputs"]) else None
+        if constrained and self.input_limits is None:
+            raise ArgumentError("--constrained", f"the model declares no input limits <input>_max")
+        self.block_s = self.p_steps * self.p_dt / self.nb
+        self.schedule = [(0.0, self.current.copy())]
+        self._jets = {}
+        self.pred = None
+        if method == "gn":
+            from .predict import ClosedLoopPrediction
+            from .solve import GaussNewton, Objective
+            self.pred = ClosedLoopPrediction(B, self.idx, self.p_steps, self.p_dt, self.nb, compile=compile)
+            self.obj = Objective(objective, eps, self.p_dt, self.input_limits, constrained, TIME_PULL)
+            d = len(self.idx)
+            self.gn = GaussNewton(d * self.nb, np.tile(self.log_lo, self.nb), np.tile(self.log_hi, self.nb))
+            self.z = np.tile(np.log(self.nominal)[:, None], (1, self.nb))
+            self.t_prev = 0.0
 
     def params_matrix(self, theta):
         lp = np.repeat(self.base[None, :], theta.shape[0], axis=0)
@@ -251,7 +313,11 @@ class Cascade:
         return pred[self.objective]
 
     def update(self, x, I, t):
-        """One outer update from the measured (x, I) at time t; returns a record of the update."""
+        """One outer update from the measured (x, I) at time t; returns a record of the update:
+        ``params`` (the set to apply now), ``schedule`` ([(t_start, params)] over the horizon's blocks),
+        the predicted costs, ``failed`` and the solve time."""
+        if self.method == "gn":
+            return self._update_gn(np.asarray(x, dtype=float), np.asarray(I, dtype=float), float(t))
         t_start = time.perf_counter()
         theta = self.candidates()
         pred = rollout(self.B, x, I, t, self.params_matrix(theta), self.p_steps, self.eps, dt=self.p_dt)
@@ -266,37 +332,171 @@ class Cascade:
                 best = 0
         self.sigma = float(np.clip(self.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
         self.current = theta[best].copy()
-        return {"t": t, "params": self.current.copy(), "predicted_cost": float(J[best]) if not failed else None,
+        self.schedule = [(t, self.current.copy())]
+        return {"t": t, "params": self.current.copy(), "schedule": list(self.schedule),
+                "predicted_cost": float(J[best]) if not failed else None,
                 "predicted_cost_keep": float(J[0]) if np.isfinite(J[0]) else None,
-                "failed": failed, "solve_time_s": time.perf_counter() - t_start}
+                "predicted_cost_nominal": float(J[1]) if np.isfinite(J[1]) else None,
+                "iterations": 0, "failed": failed, "solve_time_s": time.perf_counter() - t_start}
+
+    # --------------------------------------------------------------- Gauss-Newton ---
+    def _jet(self, k):
+        """(target jet, target position) at control instant k, memoised (the path's closed form)."""
+        v = self._jets.get(k)
+        if v is None:
+            t = k * self.B.dt
+            v = (self.B.P["path"](t), self.B.P["path"].position(t))
+            self._jets[k] = v
+        return v
+
+    def horizon_data(self, t):
+        k0 = int(round(t / self.B.dt))
+        ks = [k0 + j * self.p_ratio for j in range(self.p_steps + 1)]
+        jets = [self._jet(k) for k in ks]
+        TG = np.array([j[0] for j in jets[:-1]]).T
+        POS = np.array([j[1] for j in jets]).T
+        tk = np.array(ks[:-1], dtype=float) * self.B.dt
+        if len(self._jets) > 4 * (self.p_steps + 1) * 4 + 4096:      # bounded memo: drop the past
+            for k in [k for k in self._jets if k < k0]:
+                del self._jets[k]
+        return TG, POS, tk
+
+    def _warm(self, t):
+        """The previous blocks shifted to the new horizon (each new block takes the old block that
+        covers its midpoint; the last one is repeated)."""
+        shift = (t - self.t_prev) / self.block_s
+        cols = [min(self.nb - 1, max(0, int(np.floor(shift + j + 0.5)))) for j in range(self.nb)]
+        return self.z[:, cols].ravel(order="F")
+
+    def _update_gn(self, x, I, t):
+        from .solve import finite, merit
+
+        t_start = time.perf_counter()
+        TG, POS, tk = self.horizon_data(t)
+        xI0 = np.r_[x, I]
+        pp = self.B.P["pvec_arr"]
+        d, nb = len(self.idx), self.nb
+
+        def ev(zf, jac=False):
+            return self.pred.evaluate(zf.reshape(d, nb, order="F"), xI0, TG, POS, self.base, pp, jac)
+
+        z0 = self._warm(t)
+        znom = np.tile(np.log(self.nominal), nb)
+        allowed, nom_cost, nom = None, None, None
+        if self.objective == "energy" or self.try_nominal:
+            nom = ev(znom)
+            if self.objective == "energy":
+                e_end = float(np.hypot(*nom["D"][:, -1])) if finite(nom) else self.eps
+                allowed = max(self.eps, e_end)
+            if finite(nom):
+                nom_cost = self.obj.terms(nom, tk, allowed)
+        failed, qp_failed, its = False, False, 0
+        z = z0
+        p = ev(z, jac=True)
+        if not finite(p) and nom is not None and finite(nom):      # the warm start diverges: restart at nominal
+            z = znom
+            p = ev(z, jac=True)
+        keep_cost = None
+        if not finite(p):
+            failed = True
+        else:
+            cost, r, Jr, g, Jg = self.obj.terms(p, tk, allowed)
+            keep_cost = cost
+            c0 = cost
+            m_cur = merit(cost, g, c0)
+            for it in range(self.iterations):
+                delta = self.gn.step(z, cost, r, Jr, g, Jg)
+                if delta is None:
+                    qp_failed = it == 0
+                    break
+                accepted = None
+                for alpha in (1.0, 0.5, 0.25):
+                    zt = np.clip(z + alpha * delta, self.gn.lo, self.gn.hi)
+                    pt = ev(zt)
+                    if not finite(pt):
+                        continue
+                    ct, _, _, gt, _ = self.obj.terms(pt, tk, allowed)
+                    mt = merit(ct, gt, c0)
+                    if mt < m_cur * (1 - 1e-12):
+                        accepted = (alpha, zt, ct, gt, mt)
+                        break
+                self.gn.mu = max(self.gn.mu / 3.0, 1e-6) if accepted and accepted[0] == 1.0 \
+                    else min(self.gn.mu * 4.0, 1e3)
+                if accepted is None:
+                    break
+                its += 1
+                _, z, cost, g, m_cur = accepted
+                if it < self.iterations - 1:
+                    p = ev(z, jac=True)
+                    cost, r, Jr, g, Jg = self.obj.terms(p, tk, allowed)
+            failed = qp_failed
+            if not failed and nom_cost is not None:   # the nominal gains as a candidate (robustness)
+                mn = merit(nom_cost[0], nom_cost[3], c0)
+                if mn < m_cur * (1 - 1e-12):
+                    z, cost, g, m_cur = znom, nom_cost[0], nom_cost[3], mn
+        if failed:                 # keep the last parameters; the inner law runs on with them
+            z = z0
+        self.z = z.reshape(d, nb, order="F").copy()
+        self.t_prev = t
+        self.current = np.exp(self.z[:, 0])
+        self.schedule = [(t + j * self.block_s, np.exp(self.z[:, j])) for j in range(nb)]
+        viol = None if failed or not len(g) else float(max(0.0, np.max(g)))
+        return {"t": t, "params": self.current.copy(), "schedule": list(self.schedule),
+                "predicted_cost": None if failed else float(cost),
+                "predicted_cost_keep": keep_cost,
+                "predicted_cost_nominal": None if nom_cost is None else float(nom_cost[0]),
+                "predicted_violation": viol, "iterations": its, "failed": failed,
+                "solve_time_s": time.perf_counter() - t_start}
+
+
+def running_costs(ser, dt, eps):
+    """Running integrals of the three objectives over a run's series (left sums, as :func:`rollout`)."""
+    from .solve import Objective
+
+    t, e, u = ser["t"], ser["e"], ser["u"]
+    phi = Objective("time", eps, dt, time_pull=TIME_PULL).phi(e)
+    return {"itse": np.cumsum(dt * t * e * e), "time": np.cumsum(dt * phi),
+            "energy": np.cumsum(dt * np.sum(u * u, axis=1))}
 
 
 def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=None, candidates=32,
-             seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None, saturate=False, predict_period=None):
-    """Run the cascade and the fixed-gain SMC on the same plant; the report and the series."""
+             seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None, saturate=False, predict_period=None,
+             method="gn", blocks=1, iterations=2, constrained=False, compile=True):
+    """Run the cascade and the fixed-gain SMC on the same plant; the report and the series.
+    ``constrained``: the plant and law without clipping, the input limits as constraints of the
+    outer problem (checked on the true run)."""
+    check_objective(target, objective, constrained, saturate)
     B, x0, I0, eps = setup(target, duration=duration, saturate=saturate)
-    C = Cascade(B, objective, eps, horizon, outer_period, tuned, bounds, candidates, seed, predict_period)
+    C = Cascade(B, objective, eps, horizon, outer_period, tuned, bounds, candidates, seed, predict_period,
+                method=method, blocks=blocks, iterations=iterations, constrained=constrained, compile=compile)
     nsteps = B.nsteps
     dt = B.dt
     # fixed-gain SMC (the thesis gains of the controller file) on the same plant
     fixed = rollout(B, x0, I0, 0.0, C.base[None, :], nsteps, eps, want=True)
     x, I = x0[None, :].copy(), I0[None, :].copy()
-    updates, parts = [], []
+    updates, parts, applied = [], [], []
     k = 0
     tot = {"itse": 0.0, "time": 0.0, "energy": 0.0}
     ok = True
     while k < nsteps:
         t = k * dt
-        rec = C.update(x[0], I[0], t)
+        rec = C.update(x[0], I[0], t)       # a failed update keeps the last parameters: the inner law runs on
         updates.append(rec)
-        m = min(C.o_steps, nsteps - k)
-        seg = rollout(B, x, I, t, C.params_matrix(rec["params"][None, :]), m, eps, want=True)
-        for name in tot:
-            tot[name] += float(seg[name][0])
-        ok &= bool(seg["ok"][0])
-        parts.append(seg["series"])
-        x, I = seg["x"], seg["I"]
-        k += m
+        end = min(k + C.o_steps, nsteps)
+        sched = rec["schedule"]
+        for j, (ts, params) in enumerate(sched):
+            ks = max(k, int(round(ts / dt)))
+            ke = end if j == len(sched) - 1 else min(end, int(round(sched[j + 1][0] / dt)))
+            if ke <= ks:
+                continue
+            applied.append((ks * dt, params))
+            seg = rollout(B, x, I, ks * dt, C.params_matrix(params[None, :]), ke - ks, eps, want=True)
+            for name in tot:
+                tot[name] += float(seg[name][0])
+            ok &= bool(seg["ok"][0])
+            parts.append(seg["series"])
+            x, I = seg["x"], seg["I"]
+        k = end
         if progress is not None:
             progress(k, nsteps)
     ser = {key: np.concatenate([p[key][:, 0] for p in parts]) for key in ("x", "u", "e", "s")}
@@ -308,12 +508,20 @@ def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, dur
     cascade_fig = figures(ser, eps, hold, {k: v for k, v in tot.items()})
     fixed_fig = figures(fser, eps, hold, {n: float(fixed[n][0]) for n in tot})
     times = np.array([u["solve_time_s"] for u in updates])
+    run_c, run_f = running_costs(ser, dt, eps), running_costs(fser, dt, eps)
+    lim = C.input_limits
     report = {
-        "scenario": f"usv-cascade {target} {objective}", "target": target, "objective": objective,
+        "scenario": f"usv-cascade {target} {objective}{' constrained' if constrained else ''}",
+        "target": target, "objective": objective, "constrained": bool(constrained),
+        "method": method, "prediction_backend": None if C.pred is None else C.pred.backend,
+        "prediction_backend_note": "batched numpy rollout" if C.pred is None else C.pred.note,
+        "blocks": C.nb, "iterations": C.iterations if method == "gn" else None,
         "horizon_s": C.h_steps * dt, "outer_period_s": C.o_steps * dt, "control_period_s": dt,
         "prediction_step_s": C.p_dt, "saturate": saturate,
         "input_limits": None if B.P["limits"] is None else [float(v) for v in B.P["limits"]],
-        "duration_s": nsteps * dt, "candidates": C.N, "seed": seed, "tuned": list(C.tuned),
+        "model_input_limits": None if lim is None else [float(v) for v in lim],
+        "duration_s": nsteps * dt, "candidates": C.N if method == "es" else None, "seed": seed,
+        "tuned": list(C.tuned),
         "bounds": {n: list(b) for n, b in zip(C.tuned, C.bounds.tolist())},
         "nominal": {n: float(v) for n, v in zip(C.tuned, C.nominal)},
         "tracking_tolerance_m": eps, "hold_s": hold,
@@ -322,16 +530,27 @@ def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, dur
                        for n in tot},
         "parameter_evolution": {"t": [u["t"] for u in updates],
                                 "predicted_cost": [u["predicted_cost"] for u in updates],
+                                "predicted_cost_nominal": [u["predicted_cost_nominal"] for u in updates],
+                                "predicted_violation": [u.get("predicted_violation") for u in updates],
+                                "iterations": [u["iterations"] for u in updates],
                                 "solve_time_ms": [1e3 * u["solve_time_s"] for u in updates],
                                 "failed": [u["failed"] for u in updates],
                                 **{n: [float(u["params"][j]) for u in updates] for j, n in enumerate(C.tuned)}},
+        "applied_parameters": {"t": [a[0] for a in applied],
+                               **{n: [float(a[1][j]) for a in applied] for j, n in enumerate(C.tuned)}},
         "updates": len(updates), "failed_updates": sum(u["failed"] for u in updates),
+        "failed_update_times_s": [u["t"] for u in updates if u["failed"]],
         "solve_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * float(np.percentile(times, 99)),
                           "max": 1e3 * float(np.max(times))},
         "converged": bool(ok and cascade_fig["converged"]),
     }
+    if lim is not None:
+        peak = np.max(np.abs(ser["u"]), axis=0)
+        report["input_limits_hold_on_true_run"] = bool(np.all(peak <= lim * (1 + 1e-9)))
+        report["peak_input_over_limit"] = [float(v) for v in peak / lim]
     return report, {"cascade": ser, "fixed": fser, "updates": updates, "tuned": C.tuned, "eps": eps,
-                    "inputs": B.P["inputs"]}
+                    "inputs": B.P["inputs"], "running_cost": {"cascade": run_c, "fixed": run_f},
+                    "applied": applied, "limits": lim}
 
 
 def figures(ser, eps, hold, cost):
@@ -349,21 +568,30 @@ def figures(ser, eps, hold, cost):
 
 
 def optimise_offline(target="line", objective="itse", iterations=8, candidates=32, seed=0, duration=None,
-                     saturate=False):
-    """The column "SMC with parameters optimised once offline": the cascade's candidate search, but each
-    candidate held over the whole run from the start (one batched rollout of the full duration per
-    iteration, ``iterations`` iterations); returns (parameters by name, the run's costs, reach time)."""
+                     saturate=False, method="es", constrained=False, compile=True):
+    """The column "SMC with parameters optimised once offline": one parameter set held over the whole
+    run from the start.  ``method`` "es": the cascade's candidate search, one batched rollout of the
+    full duration per iteration; "gn": Gauss-Newton on the compiled whole-run prediction (one update
+    of ``iterations`` iterations with a horizon of the whole run).  Returns (parameters by name, the
+    run's figures)."""
+    check_objective(target, objective, constrained, saturate)
     B, x0, I0, eps = setup(target, duration=duration, saturate=saturate)
-    # the candidate machinery of the cascade (its horizon and period are unused here: the whole run is predicted)
-    C = Cascade(B, objective, eps, B.dt, B.dt, candidates=candidates, seed=seed)
-    for _ in range(int(iterations)):
-        theta = C.candidates()
-        pred = rollout(B, x0, I0, 0.0, C.params_matrix(theta), B.nsteps, eps)
-        J = C.cost(pred)
-        best = int(np.argmin(J)) if np.isfinite(J).any() else 0
-        improved = best != 0 and J[best] < J[0] * (1 - 1e-9)
-        C.sigma = float(np.clip(C.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
-        C.current = theta[best if improved or not np.isfinite(J[0]) else 0].copy()
+    T = B.nsteps * B.dt
+    if method == "gn":
+        C = Cascade(B, objective, eps, T, T, iterations=int(iterations), constrained=constrained,
+                    compile=compile, max_horizon=T)
+        C.update(x0, I0, 0.0)
+    else:
+        # the candidate machinery of the cascade (its horizon and period are unused: the whole run is predicted)
+        C = Cascade(B, objective, eps, B.dt, B.dt, candidates=candidates, seed=seed, method="es")
+        for _ in range(int(iterations)):
+            theta = C.candidates()
+            pred = rollout(B, x0, I0, 0.0, C.params_matrix(theta), B.nsteps, eps)
+            J = C.cost(pred)
+            best = int(np.argmin(J)) if np.isfinite(J).any() else 0
+            improved = best != 0 and J[best] < J[0] * (1 - 1e-9)
+            C.sigma = float(np.clip(C.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
+            C.current = theta[best if improved or not np.isfinite(J[0]) else 0].copy()
     run = rollout(B, x0, I0, 0.0, C.params_matrix(C.current[None, :]), B.nsteps, eps, want=True)
     ser = {key: run["series"][key][:, 0] for key in ("x", "u", "e", "s")}
     ser["t"] = run["series"]["t"]
