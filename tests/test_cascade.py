@@ -55,7 +55,7 @@ def test_chosen_parameters_stay_inside_their_declared_intervals():
 
     law_b = runtime.load_bundle("usv", "tracking_smc", "batch")
     for objective in ("itse", "energy"):
-        rep, ser = simulate("circle", objective, horizon=0.5, outer_period=0.25, duration=3.0, candidates=16)
+        rep, ser = simulate("circle", objective, horizon=0.5, outer_period=0.25, duration=3.0, compile=False)
         assert rep["updates"] == 12
         for j, n in enumerate(rep["tuned"]):
             lo, hi = rep["bounds"][n]
@@ -67,7 +67,7 @@ def test_chosen_parameters_stay_inside_their_declared_intervals():
         assert any(np.any(np.array(rep["parameter_evolution"][n]) != rep["nominal"][n]) for n in rep["tuned"])
     # every candidate set the outer layer generates is inside the box, whatever sigma
     B, x0, I0, eps = setup("line", duration=1.0)
-    C = Cascade(B, "itse", eps, 0.5, 0.5, candidates=64)
+    C = Cascade(B, "itse", eps, 0.5, 0.5, candidates=64, method="es")
     for sigma in (0.02, 0.7, 5.0):
         C.sigma = sigma
         th = C.candidates()
@@ -76,7 +76,7 @@ def test_chosen_parameters_stay_inside_their_declared_intervals():
 
 def test_cascade_itse_below_fixed_gain_smc_on_the_line():
     """Measured: the issue's target is at most 0.8 of the fixed-gain SMC's ITSE on the same plant."""
-    rep, ser = simulate("line", "itse", horizon=2.0, outer_period=0.5, duration=10.0, candidates=16)
+    rep, ser = simulate("line", "itse", horizon=2.0, outer_period=0.5, duration=10.0, compile=False)
     c, f = rep["cascade"]["cost"]["itse"], rep["fixed_gain_smc"]["cost"]["itse"]
     assert c <= 0.8 * f, (c, f)
     assert rep["cascade"]["converged"] and rep["failed_updates"] == 0
@@ -100,8 +100,8 @@ def test_search_bounds_refuse_a_box_without_the_nominal_value():
 def test_saturated_plant_inputs_within_the_propeller_limits_and_coarse_prediction_close():
     """With --saturate the applied inputs never exceed f_max, T_max (and reach them); the cascade with
     the coarse 0.05 s prediction step still has a lower ITSE than the fixed-gain SMC."""
-    fine, _ = simulate("line", "itse", 2.0, 0.5, 2.5, 16, 0, saturate=True)
-    coarse, _ = simulate("line", "itse", 2.0, 0.5, 2.5, 16, 0, saturate=True, predict_period=0.05)
+    fine, _ = simulate("line", "itse", 2.0, 0.5, 2.5, saturate=True, compile=False)
+    coarse, _ = simulate("line", "itse", 2.0, 0.5, 2.5, saturate=True, predict_period=0.05, compile=False)
     lim = fine["input_limits"]
     assert lim is not None and all(a <= b * (1 + 1e-12) for a, b in zip(fine["cascade"]["max_abs_input"], lim))
     assert max(fine["cascade"]["max_abs_input"][0] / lim[0], fine["cascade"]["max_abs_input"][1] / lim[1]) > 0.99
@@ -117,6 +117,13 @@ def test_saturated_plant_inputs_within_the_propeller_limits_and_coarse_predictio
     (["--predict-period", "0.015"], "--predict-period: 0.015 s is not a whole multiple of the control period"),
     (["--horizon", "2", "--predict-period", "0.3"], "--horizon: 2 s is not a whole multiple of the control period 0.3 s"),
     (["--bound", "lambda1=2,3"], "--bound: lambda1: [2, 3] excludes the nominal value 1"),
+    (["--outer-period", "0"], "--outer-period: must be a positive number"),
+    (["--outer-period", "-0.5"], "--outer-period: must be a positive number"),
+    (["--objective", "energy"], "--objective: energy is not an objective of the line target"),
+    (["--target", "circle", "--constrained"], "--objective: itse --constrained is not an objective of the circle"),
+    (["--constrained", "--saturate"], "--constrained: the input limits are constraints of the outer problem"),
+    (["--blocks", "3"], "--blocks: must be an integer in [1, 20] dividing the 200 prediction steps"),
+    (["--method", "newton"], "--method: unknown method 'newton'"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, needle):
     js = tmp_path / "out.json"
@@ -130,7 +137,7 @@ def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, needle):
 def test_cli_writes_report_and_plot(tmp_path, capsys):
     js, png = tmp_path / "r.json", tmp_path / "r.png"
     code = main(["simulate", "usv-cascade", "--target", "line", "--objective", "time", "--horizon", "0.5",
-                 "--outer-period", "0.5", "--duration", "2", "--candidates", "8", "--json", str(js),
+                 "--outer-period", "0.5", "--duration", "2", "--vm", "--json", str(js),
                  "--plot", str(png), "--quiet"])
     import json
 
@@ -156,3 +163,123 @@ def test_offline_optimum_no_worse_than_the_nominal_gains_and_inside_the_box():
     for n, v in params.items():
         nom = nominal[B.law_names.index(n)]
         assert nom / 4 * (1 - 1e-12) <= v <= 4 * nom * (1 + 1e-12)
+
+
+def _horizon(target, saturate, horizon, nb, compile=False):
+    from nhgen.cascade.predict import ClosedLoopPrediction
+
+    B, x0, I0, eps = setup(target, saturate=saturate)
+    C = Cascade(B, "itse", eps, horizon, horizon, compile=False, blocks=nb)
+    x = x0 + np.array([0.0, 0.0, 0.0, 0.05, 0.01, 0.02])      # moving, so no velocity is exactly 0
+    pred = ClosedLoopPrediction(B, C.idx, C.p_steps, C.p_dt, nb, compile=compile)
+    TG, POS, tk = C.horizon_data(1.0)
+    rng = np.random.default_rng(3)
+    z = np.log(C.nominal)[:, None] + 0.3 * rng.standard_normal((len(C.idx), nb))
+    return B, C, pred, (x, I0), (TG, POS, tk), z, eps
+
+
+@pytest.mark.parametrize("saturate", [False, True])
+def test_casadi_prediction_and_gradient_match_the_numpy_rollout_and_central_differences(saturate):
+    """The compiled-form prediction (generated CasADi law and rhs under mapaccum, 2 blocks) against the
+    batched numpy rollout (states, errors, inputs, ITSE) and its AD Jacobian against central differences
+    of the numpy rollout in log-parameter space."""
+    from nhgen.cascade.solve import Objective
+
+    B, C, pred, (x, I), (TG, POS, tk), z, eps = _horizon("line", saturate, 0.5, 2)
+    n, nb, d = C.p_steps, 2, len(C.idx)
+    out = pred.evaluate(z, np.r_[x, I], TG, POS, C.base, B.P["pvec_arr"], jac=True)
+
+    def numpy_run(zz):       # rows: parameter sets; the block schedule stepped segment by segment
+        rows = zz.shape[0]
+        xs, Is = np.repeat(x[None], rows, 0), np.repeat(I[None], rows, 0)
+        itse, es, us = np.zeros(rows), [], []
+        for j in range(nb):
+            lp = C.params_matrix(np.exp(zz[:, :, j]))
+            r = rollout(B, xs, Is, 1.0 + j * n // nb * B.dt, lp, n // nb, eps, want=True)
+            itse += r["itse"]; es.append(r["series"]["e"]); us.append(r["series"]["u"])
+            xs, Is = r["x"], r["I"]
+        return itse, np.concatenate(es), np.concatenate(us), xs, Is
+
+    itse, e, u, xe, Ie = numpy_run(z[None])
+    e_ca = np.hypot(out["D"][0, :n], out["D"][1, :n])
+    assert np.max(np.abs(e_ca - e[:, 0])) < 1e-12
+    assert np.max(np.abs(out["U"].T - u[:, 0])) < 1e-12
+    assert np.max(np.abs(out["xI_end"] - np.r_[xe[0], Ie[0]])) < 1e-12
+    obj = Objective("itse", eps, B.dt)
+    cost, r, Jr, _, _ = obj.terms(out, tk)
+    assert cost == pytest.approx(float(itse[0]), rel=1e-12)
+    # gradient of the ITSE, 2 J^T r, against central differences of the numpy rollout (all 2 d at once)
+    h = 1e-6
+    zz = np.repeat(z[None], 2 * d * nb, 0)
+    for k in range(d * nb):
+        i, j = k % d, k // d
+        zz[2 * k, i, j] += h
+        zz[2 * k + 1, i, j] -= h
+    fd = (numpy_run(zz)[0][0::2] - numpy_run(zz)[0][1::2]) / (2 * h)
+    grad = 2.0 * Jr.T @ r
+    assert np.max(np.abs(grad - fd)) <= 1e-5 * np.max(np.abs(fd)), (grad, fd)
+    assert np.max(np.abs(fd)) > 1e-4                      # the parameters do move the cost
+
+
+def test_compiled_prediction_equals_the_casadi_vm():
+    """The C build of the prediction (here at -O0, a quicker build than the default -O2) gives the
+    virtual machine's numbers, Jacobian included."""
+    B, C, vm, (x, I), (TG, POS, tk), z, eps = _horizon("circle", True, 0.2, 1)
+    from nhgen.cascade.predict import ClosedLoopPrediction
+    c = ClosedLoopPrediction(B, C.idx, C.p_steps, C.p_dt, 1, compile="-O0")
+    assert c.backend == "casadi-c", c.note
+    a = vm.evaluate(z, np.r_[x, I], TG, POS, C.base, B.P["pvec_arr"], jac=True)
+    b = c.evaluate(z, np.r_[x, I], TG, POS, C.base, B.P["pvec_arr"], jac=True)
+    for k in ("D", "U", "xI_end", "jac"):
+        assert np.max(np.abs(a[k] - b[k])) <= 1e-12 * max(1.0, np.max(np.abs(a[k]))), k
+    assert np.max(np.abs(b["jac"])) > 0
+
+
+def test_constrained_itse_keeps_the_inputs_within_the_propeller_limits():
+    """--constrained: plant and law unclipped, |f| <= f_max and |T| <= T_max as path constraints of the outer
+    problem.  Without them the cascade exceeds the limits on the same run; with them the true run stays
+    within, and the cascade still tracks better than the fixed-gain SMC."""
+    free, sf = simulate("line", "itse", 1.0, 0.5, 3.0, compile=False)
+    cons, sc = simulate("line", "itse", 1.0, 0.5, 3.0, constrained=True, compile=False)
+    lim = np.array(cons["model_input_limits"])
+    assert cons["input_limits"] is None and cons["saturate"] is False          # nothing clips on the plant
+    assert np.max(np.abs(sf["cascade"]["u"]) / lim) > 1.05                       # the unconstrained one exceeds
+    peak = np.max(np.abs(sc["cascade"]["u"]), axis=0)
+    assert np.all(peak <= lim * (1 + 1e-9)) and cons["input_limits_hold_on_true_run"]
+    assert cons["peak_input_over_limit"] == pytest.approx(list(peak / lim))
+    assert cons["cascade"]["cost"]["itse"] < cons["fixed_gain_smc"]["cost"]["itse"]
+
+
+def test_a_failed_outer_solve_keeps_the_last_parameters_and_the_inner_law_runs_on(monkeypatch):
+    """A prediction that turns non-finite (updates at 1.0 s and 1.5 s) or a QP that fails (at 2.5 s): the
+    update is reported failed, the parameters of the previous update stay applied, the run completes."""
+    from nhgen.cascade import predict, solve
+
+    state = {"t": None}
+    orig_h, orig_ev, orig_step = Cascade.horizon_data, predict.ClosedLoopPrediction.evaluate, solve.GaussNewton.step
+
+    def horizon_data(self, t):
+        state["t"] = t
+        return orig_h(self, t)
+
+    def evaluate(self, *a, **k):
+        out = orig_ev(self, *a, **k)
+        if 1.0 <= state["t"] < 2.0:
+            out["D"] = out["D"] * np.nan
+        return out
+
+    def step(self, *a, **k):
+        return None if abs(state["t"] - 2.5) < 1e-9 else orig_step(self, *a, **k)
+
+    monkeypatch.setattr(Cascade, "horizon_data", horizon_data)
+    monkeypatch.setattr(predict.ClosedLoopPrediction, "evaluate", evaluate)
+    monkeypatch.setattr(solve.GaussNewton, "step", step)
+    rep, ser = simulate("line", "itse", 0.5, 0.5, 4.0, compile=False)
+    ev = rep["parameter_evolution"]
+    assert rep["failed_update_times_s"] == pytest.approx([1.0, 1.5, 2.5]) and rep["failed_updates"] == 3
+    for tf in (1.0, 1.5, 2.5):
+        i = ev["t"].index(pytest.approx(tf))
+        assert ev["failed"][i] and ev["predicted_cost"][i] is None
+        assert all(ev[n][i] == ev[n][i - 1] for n in rep["tuned"])       # the last parameters kept
+    assert not ev["failed"][1] and not ev["failed"][-1]
+    assert len(ser["cascade"]["t"]) == 400 and np.all(np.isfinite(ser["cascade"]["u"]))   # never stopped

@@ -226,7 +226,8 @@ class Cascade:
 
     def __init__(self, B, objective, eps, horizon=2.0, outer_period=0.5, tuned=DEFAULT_TUNED, bounds=None,
                  candidates=32, seed=0, predict_period=None, method="gn", blocks=1, iterations=2,
-                 constrained=False, compile=True, try_nominal=True, max_horizon=MAX_HORIZON_S):
+                 constrained=False, compile=True, try_nominal=True, max_horizon=MAX_HORIZON_S,
+                 first_iterations=None):
         target = B.P["path"].kind
         check_objective(target, objective, constrained, B.P["limits"] is not None)
         if method not in METHODS:
@@ -252,6 +253,9 @@ class Cascade:
                                             "without constraints")
         self.B, self.objective, self.eps = B, objective, eps
         self.method, self.nb, self.iterations = method, blocks, iterations
+        # the first update (the boat at rest before the run) may iterate longer, like a cold-start solve
+        self.first_iterations = iterations if first_iterations is None else int(first_iterations)
+        self.n_updates = 0
         self.constrained, self.try_nominal = bool(constrained), bool(try_nominal)
         law_b_names = B.law_names
         self.tuned = tuple(tuned)
@@ -404,7 +408,8 @@ class Cascade:
             keep_cost = cost
             c0 = cost
             m_cur = merit(cost, g, c0)
-            for it in range(self.iterations):
+            n_it = self.first_iterations if self.n_updates == 0 else self.iterations
+            for it in range(n_it):
                 delta = self.gn.step(z, cost, r, Jr, g, Jg)
                 if delta is None:
                     qp_failed = it == 0
@@ -426,7 +431,7 @@ class Cascade:
                     break
                 its += 1
                 _, z, cost, g, m_cur = accepted
-                if it < self.iterations - 1:
+                if it < n_it - 1:
                     p = ev(z, jac=True)
                     cost, r, Jr, g, Jg = self.obj.terms(p, tk, allowed)
             failed = qp_failed
@@ -438,6 +443,7 @@ class Cascade:
             z = z0
         self.z = z.reshape(d, nb, order="F").copy()
         self.t_prev = t
+        self.n_updates += 1
         self.current = np.exp(self.z[:, 0])
         self.schedule = [(t + j * self.block_s, np.exp(self.z[:, j])) for j in range(nb)]
         viol = None if failed or not len(g) else float(max(0.0, np.max(g)))
@@ -461,14 +467,15 @@ def running_costs(ser, dt, eps):
 
 def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=None, candidates=32,
              seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None, saturate=False, predict_period=None,
-             method="gn", blocks=1, iterations=2, constrained=False, compile=True):
+             method="gn", blocks=1, iterations=2, constrained=False, compile=True, first_iterations=10):
     """Run the cascade and the fixed-gain SMC on the same plant; the report and the series.
     ``constrained``: the plant and law without clipping, the input limits as constraints of the
     outer problem (checked on the true run)."""
     check_objective(target, objective, constrained, saturate)
     B, x0, I0, eps = setup(target, duration=duration, saturate=saturate)
     C = Cascade(B, objective, eps, horizon, outer_period, tuned, bounds, candidates, seed, predict_period,
-                method=method, blocks=blocks, iterations=iterations, constrained=constrained, compile=compile)
+                method=method, blocks=blocks, iterations=iterations, constrained=constrained, compile=compile,
+                first_iterations=first_iterations)
     nsteps = B.nsteps
     dt = B.dt
     # fixed-gain SMC (the thesis gains of the controller file) on the same plant

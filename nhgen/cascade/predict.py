@@ -43,7 +43,8 @@ def _cache_dir() -> Path:
 class ClosedLoopPrediction:
     """The predicted closed loop over ``nsteps`` steps of ``dt`` of a prepared scenario ``B``
     (:class:`nhgen.study.engine.Batch`), with the law parameters ``tuned_idx`` as decision variables
-    in ``nblocks`` blocks.  ``compile``: True (C, VM fallback without a compiler), False (VM)."""
+    in ``nblocks`` blocks.  ``compile``: True (C at -O2, VM fallback without a compiler), an
+    optimisation flag such as "-O0" (a faster build), or False (VM)."""
 
     def __init__(self, B, tuned_idx, nsteps, dt, nblocks=1, compile=True):
         import casadi as ca
@@ -56,6 +57,7 @@ class ClosedLoopPrediction:
             raise ValueError("nblocks must be in [1, nsteps]")
         self.idx = [int(i) for i in tuned_idx]
         self.d = len(self.idx)
+        self.cc_flags = [compile if isinstance(compile, str) else CC_FLAGS[0], *CC_FLAGS[1:]]
         self.limits = None if P["limits"] is None else np.asarray(P["limits"], dtype=float)
         self.fx, self.fy = P["follows"]
         law_mod = runtime.load_casadi(B.sc["model"], B.sc["controller"])
@@ -65,7 +67,7 @@ class ClosedLoopPrediction:
         key = {"law": law_mod.MANIFEST_SHA256, "dynamics": dyn_mod.MANIFEST_SHA256, "law_name": P["law_name"],
                "n": self.n, "dt": repr(self.dt), "nb": self.nb, "idx": self.idx,
                "limits": None if self.limits is None else [repr(v) for v in self.limits],
-               "follows": [self.fx, self.fy], "version": GRAPH_VERSION, "casadi": ca.__version__, "cc": CC_FLAGS}
+               "follows": [self.fx, self.fy], "version": GRAPH_VERSION, "casadi": ca.__version__, "cc": self.cc_flags}
         self.key = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
         self._build(ca, getattr(law_mod, P["law_name"]), dyn_mod.rhs)
         self.backend = "casadi-vm"
@@ -149,7 +151,7 @@ class ClosedLoopPrediction:
                 cg.generate(tmp + os.sep)
                 out = Path(tmp) / so.name
                 try:
-                    gcc.run([cc, *CC_FLAGS, str(Path(tmp) / f"cascade_{self.key}.c"), "-o", str(out), "-lm"],
+                    gcc.run([cc, *self.cc_flags, str(Path(tmp) / f"cascade_{self.key}.c"), "-o", str(out), "-lm"],
                             what="cc (cascade prediction)")
                 except ToolError as exc:
                     self.note = f"CasADi virtual machine: the C build failed ({exc})"
@@ -158,7 +160,7 @@ class ClosedLoopPrediction:
         self.F = ca.external("cascade_predict", str(so))
         self.J = ca.external("cascade_predict_jac", str(so))
         self.backend = "casadi-c"
-        self.note = f"CasADi C code, {shutil.which(cc) or cc} {' '.join(CC_FLAGS)}, cached {so.name}"
+        self.note = f"CasADi C code, {shutil.which(cc) or cc} {' '.join(self.cc_flags)}, cached {so.name}"
 
     # ------------------------------------------------------------------ calls ---
     def evaluate(self, z, xI0, TG, POS, base, pp, jac=False):
