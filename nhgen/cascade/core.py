@@ -575,30 +575,31 @@ def figures(ser, eps, hold, cost):
 
 
 def optimise_offline(target="line", objective="itse", iterations=8, candidates=32, seed=0, duration=None,
-                     saturate=False, method="es", constrained=False, compile=True):
+                     saturate=False, method="es", constrained=False, compile=True, gn_iterations=30):
     """The column "SMC with parameters optimised once offline": one parameter set held over the whole
-    run from the start.  ``method`` "es": the cascade's candidate search, one batched rollout of the
-    full duration per iteration; "gn": Gauss-Newton on the compiled whole-run prediction (one update
-    of ``iterations`` iterations with a horizon of the whole run).  Returns (parameters by name, the
-    run's figures)."""
+    run from the start.  ``method`` "es": the cascade's candidate search, ``iterations`` batched
+    rollouts of the full duration; "gn": that search (without constraints) as a global start, then
+    ``gn_iterations`` Gauss-Newton iterations on the compiled whole-run prediction (with the path
+    constraints when ``constrained``).  Returns (parameters by name, the run's figures)."""
     check_objective(target, objective, constrained, saturate)
     B, x0, I0, eps = setup(target, duration=duration, saturate=saturate)
-    T = B.nsteps * B.dt
+    # the candidate machinery of the cascade (its horizon and period are unused: the whole run is predicted)
+    E = Cascade(B, objective, eps, B.dt, B.dt, candidates=candidates, seed=seed, method="es")
+    for _ in range(int(iterations) if not constrained else 0):
+        theta = E.candidates()
+        pred = rollout(B, x0, I0, 0.0, E.params_matrix(theta), B.nsteps, eps)
+        J = E.cost(pred)
+        best = int(np.argmin(J)) if np.isfinite(J).any() else 0
+        improved = best != 0 and J[best] < J[0] * (1 - 1e-9)
+        E.sigma = float(np.clip(E.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
+        E.current = theta[best if improved or not np.isfinite(J[0]) else 0].copy()
+    C = E
     if method == "gn":
-        C = Cascade(B, objective, eps, T, T, iterations=int(iterations), constrained=constrained,
+        T = B.nsteps * B.dt
+        C = Cascade(B, objective, eps, T, T, iterations=int(gn_iterations), constrained=constrained,
                     compile=compile, max_horizon=T)
+        C.z = np.log(E.current)[:, None].copy()          # start at the search's best set
         C.update(x0, I0, 0.0)
-    else:
-        # the candidate machinery of the cascade (its horizon and period are unused: the whole run is predicted)
-        C = Cascade(B, objective, eps, B.dt, B.dt, candidates=candidates, seed=seed, method="es")
-        for _ in range(int(iterations)):
-            theta = C.candidates()
-            pred = rollout(B, x0, I0, 0.0, C.params_matrix(theta), B.nsteps, eps)
-            J = C.cost(pred)
-            best = int(np.argmin(J)) if np.isfinite(J).any() else 0
-            improved = best != 0 and J[best] < J[0] * (1 - 1e-9)
-            C.sigma = float(np.clip(C.sigma * (1.5 if improved else 0.7), 0.02, 0.7))
-            C.current = theta[best if improved or not np.isfinite(J[0]) else 0].copy()
     run = rollout(B, x0, I0, 0.0, C.params_matrix(C.current[None, :]), B.nsteps, eps, want=True)
     ser = {key: run["series"][key][:, 0] for key in ("x", "u", "e", "s")}
     ser["t"] = run["series"]["t"]
