@@ -11,7 +11,8 @@ Prints one JSON line per measurement, every peer measured in the same run:
   of its Jacobian, beside the CasADi virtual machine on the same functions, and their difference;
 * ``choice``: ITSE runs (20 s, propeller limits on the plant) of the line and circle targets for each
   design choice (blocks, iterations, horizon, outer period, prediction step, search box, and the
-  batched candidate search), with the update times (median, p99, max);
+  batched candidate search), with the update times (median, p99, max); the 2 s horizon rows at the
+  0.01 s prediction step are the update-time target's measurement;
 * ``table``: for every objective of every target (Chapter 5's catalogue, Tables 5.1-5.6), four columns:
   fixed-gain SMC, SMC optimised once offline, the on-line cascade, and the RTI NMPC of nhgen.mpc on
   the same start and target; each with its cost, reach time, energy and compute per control step
@@ -133,28 +134,41 @@ def _compute(rep, c_ms):
             "control_period_s": rep["control_period_s"]}
 
 
-CHOICES = ([{"label": f"blocks {b}, iterations {i}", "blocks": b, "iterations": i} for b in (1, 2, 4) for i in (1, 2)]
-           + [{"label": "horizon 1 s", "horizon": 1.0}, {"label": "horizon 3 s", "horizon": 3.0},
-              {"label": "outer period 0.25 s", "period": 0.25}, {"label": "outer period 1 s", "period": 1.0},
-              {"label": "prediction step 0.05 s", "predict": 0.05},
-              {"label": "prediction step 0.05 s, outer period 1 s", "predict": 0.05, "period": 1.0},
-              {"label": "search box nominal/10..10 nominal", "box": 10.0},
-              {"label": "no cold-start iterations (first update 2)", "first": 2},
-              {"label": "candidate search (es), 32 candidates, prediction step 0.05 s", "method": "es",
-               "predict": 0.05}])
+#: design choices, each a full configuration (default: horizon 3 s, outer period 0.5 s, prediction step
+#: 0.01 s, box nominal/10..10 nominal, one block, 2 iterations, 10 at the first update)
+BASE = {"horizon": 3.0, "period": 0.5, "predict": None, "box": 10.0, "blocks": 1, "iterations": 2, "first": 10,
+        "method": "gn"}
+CHOICES = ([{"label": "default: horizon 3 s, box 10x"},
+            {"label": "horizon 2 s, box 10x", "horizon": 2.0},
+            {"label": "horizon 2 s, box 4x", "horizon": 2.0, "box": 4.0}]
+           + [{"label": f"horizon 2 s, box 4x, blocks {b}, iterations {i}", "horizon": 2.0, "box": 4.0, "blocks": b,
+               "iterations": i} for b in (1, 2, 4) for i in (1, 2) if (b, i) != (1, 2)]
+           + [{"label": "horizon 1 s, box 4x", "horizon": 1.0, "box": 4.0},
+              {"label": "horizon 3 s, box 4x", "box": 4.0},
+              {"label": "horizon 3 s, box 10x, blocks 3", "blocks": 3},
+              {"label": "horizon 3 s, box 10x, outer period 0.25 s", "period": 0.25},
+              {"label": "horizon 3 s, box 10x, outer period 1 s", "period": 1.0},
+              {"label": "horizon 3 s, box 10x, prediction step 0.05 s", "predict": 0.05},
+              {"label": "horizon 2 s, box 4x, prediction step 0.05 s, outer period 0.25 s", "horizon": 2.0,
+               "box": 4.0, "predict": 0.05, "period": 0.25},
+              {"label": "horizon 2 s, box 4x, prediction step 0.05 s, outer period 1 s", "horizon": 2.0, "box": 4.0,
+               "predict": 0.05, "period": 1.0},
+              {"label": "default without cold-start iterations (first update 2)", "first": 2},
+              {"label": "candidate search (es), 32 candidates, horizon 2 s, box 4x, prediction step 0.05 s",
+               "method": "es", "horizon": 2.0, "box": 4.0, "predict": 0.05}])
 
 
 def bench_choices(duration, c_ms):
     for target in ("line", "circle"):
         for ch in CHOICES:
-            core.BOX_FACTOR = ch.get("box", 4.0)
+            c = dict(BASE, **ch)
+            core.BOX_FACTOR = c["box"]
             t0 = time.perf_counter()
-            rep, ser = simulate(target, "itse", ch.get("horizon", 2.0), ch.get("period", 0.5), duration,
-                                saturate=True, predict_period=ch.get("predict"), method=ch.get("method", "gn"),
-                                blocks=ch.get("blocks", 1), iterations=ch.get("iterations", 2),
-                                first_iterations=ch.get("first", 10))
-            core.BOX_FACTOR = 4.0
-            print(json.dumps({"bench": "choice", "target": target, "choice": ch["label"],
+            rep, ser = simulate(target, "itse", c["horizon"], c["period"], duration, saturate=True,
+                                predict_period=c["predict"], method=c["method"], blocks=c["blocks"],
+                                iterations=c["iterations"], first_iterations=c["first"])
+            core.BOX_FACTOR = BASE["box"]
+            print(json.dumps({"bench": "choice", "target": target, "choice": ch["label"], "config": c,
                               "itse": rep["cascade"]["cost"]["itse"],
                               "itse_fixed_gain": rep["fixed_gain_smc"]["cost"]["itse"],
                               "itse_trapezoid": _trapz_itse(ser["cascade"]["t"], ser["cascade"]["e"]),
@@ -202,7 +216,8 @@ def bench_tables(duration, c_ms, mpc):
         nmpc = run_nmpc(target, duration or 20.0) if mpc else None
         for objective, constrained in CATALOGUE[target]:
             sat = not constrained
-            rep, ser = simulate(target, objective, 2.0, 0.5, duration, saturate=sat, constrained=constrained)
+            rep, ser = simulate(target, objective, BASE["horizon"], BASE["period"], duration, saturate=sat,
+                                constrained=constrained)
             t0 = time.perf_counter()
             params, off = optimise_offline(target, objective, 4, 32, 0, duration, saturate=sat, method="gn",
                                            constrained=constrained)

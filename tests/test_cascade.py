@@ -116,13 +116,14 @@ def test_saturated_plant_inputs_within_the_propeller_limits_and_coarse_predictio
     (["--target", "spiral"], "--target: unknown target 'spiral'"),
     (["--predict-period", "0.015"], "--predict-period: 0.015 s is not a whole multiple of the control period"),
     (["--horizon", "2", "--predict-period", "0.3"], "--horizon: 2 s is not a whole multiple of the control period 0.3 s"),
+    (["--horizon", "11"], "--horizon: must be in (0, 10] s, got 11.0"),
     (["--bound", "lambda1=2,3"], "--bound: lambda1: [2, 3] excludes the nominal value 1"),
     (["--outer-period", "0"], "--outer-period: must be a positive number"),
     (["--outer-period", "-0.5"], "--outer-period: must be a positive number"),
     (["--objective", "energy"], "--objective: energy is not an objective of the line target"),
     (["--target", "circle", "--constrained"], "--objective: itse --constrained is not an objective of the circle"),
     (["--constrained", "--saturate"], "--constrained: the input limits are constraints of the outer problem"),
-    (["--blocks", "3"], "--blocks: must be an integer in [1, 20] dividing the 200 prediction steps"),
+    (["--blocks", "7"], "--blocks: must be an integer in [1, 20] dividing the 300 prediction steps"),
     (["--method", "newton"], "--method: unknown method 'newton'"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, needle):
@@ -159,10 +160,12 @@ def test_offline_optimum_no_worse_than_the_nominal_gains_and_inside_the_box():
     B, x0, I0, eps = setup("line", duration=2.0)
     fixed = rollout(B, x0, I0, 0.0, np.asarray(B.P["law_params"], dtype=float)[None, :], B.nsteps, eps)
     assert fig["cost"]["itse"] <= float(fixed["itse"][0])
+    from nhgen.cascade.core import BOX_FACTOR
+
     nominal = B.P["law_params"]
     for n, v in params.items():
         nom = nominal[B.law_names.index(n)]
-        assert nom / 4 * (1 - 1e-12) <= v <= 4 * nom * (1 + 1e-12)
+        assert nom / BOX_FACTOR * (1 - 1e-12) <= v <= BOX_FACTOR * nom * (1 + 1e-12)
 
 
 def _horizon(target, saturate, horizon, nb, compile=False):

@@ -156,9 +156,10 @@ def register_scenarios(subparsers) -> None:
     p = subparsers.add_parser("usv-cascade", help="predictive sliding-mode cascade (Chapter 5): SMC parameters "
                                                   "chosen on line over a horizon")
     p.add_argument("--target", default="line", help=f"target path ({', '.join(TARGETS)}); default line")
-    p.add_argument("--objective", default="itse", help=f"outer objective ({', '.join(OBJECTIVES)}); default itse")
-    p.add_argument("--horizon", default="2.0", help="prediction horizon (s, a whole number of control periods); "
-                                                    "default 2")
+    p.add_argument("--objective", default="itse", help="outer objective: itse, time, energy (circle: itse, time, "
+                                                       "energy; line: itse, itse --constrained, time); default itse")
+    p.add_argument("--horizon", default="3.0", help="prediction horizon (s, a whole number of prediction steps); "
+                                                    "default 3")
     p.add_argument("--outer-period", default="0.5", help="period of the outer update (s, a whole multiple of the "
                                                          "control period); default 0.5")
     p.add_argument("--constrained", action="store_true", help="the propeller limits f_max, T_max as path "
@@ -179,7 +180,7 @@ def register_scenarios(subparsers) -> None:
                                                       "(8-512); default 32")
     p.add_argument("--seed", default="0", help="seed of the candidate samples; default 0")
     p.add_argument("--bound", action="append", metavar="NAME=LO,HI",
-                   help="search interval of a tuned parameter (default nominal/4 to 4 nominal, within the "
+                   help="search interval of a tuned parameter (default nominal/10 to 10 nominal, within the "
                         "declared interval, containing the nominal value)")
     add_output_arguments(p)
     p.set_defaults(func=cmd_cascade)

@@ -41,7 +41,7 @@ TARGETS = ("line", "circle")
 #: default decision variables: surface bandwidths, boundary layers, reference gain
 DEFAULT_TUNED = ("lambda1", "lambda2", "Phi1", "Phi2", "kr")
 #: default search box around the nominal value, as factors (within the declared interval)
-BOX_FACTOR = 4.0
+BOX_FACTOR = 10.0
 MAX_HORIZON_S = 10.0
 MAX_CANDIDATES = 512
 TIME_PULL = 0.01          # weight of the distance-outside term of the minimum-time objective
@@ -67,7 +67,7 @@ def _inside(v, iv):
 
 
 def search_bounds(law_b, tuned, overrides=None):
-    """Search box of each tuned gain: the override ``(lo, hi)`` or [nominal/4, 4 nominal], checked
+    """Search box of each tuned gain: the override ``(lo, hi)`` or [nominal/10, 10 nominal], checked
     to lie inside the gain's declared interval and to contain its nominal value."""
     overrides = dict(overrides or {})
     for k in overrides:
@@ -444,8 +444,9 @@ class Cascade:
         self.z = z.reshape(d, nb, order="F").copy()
         self.t_prev = t
         self.n_updates += 1
-        self.current = np.exp(self.z[:, 0])
-        self.schedule = [(t + j * self.block_s, np.exp(self.z[:, j])) for j in range(nb)]
+        lo, hi = self.bounds[:, 0], self.bounds[:, 1]     # exp(log(hi)) may round above hi
+        self.current = np.clip(np.exp(self.z[:, 0]), lo, hi)
+        self.schedule = [(t + j * self.block_s, np.clip(np.exp(self.z[:, j]), lo, hi)) for j in range(nb)]
         viol = None if failed or not len(g) else float(max(0.0, np.max(g)))
         return {"t": t, "params": self.current.copy(), "schedule": list(self.schedule),
                 "predicted_cost": None if failed else float(cost),
@@ -465,7 +466,7 @@ def running_costs(ser, dt, eps):
             "energy": np.cumsum(dt * np.sum(u * u, axis=1))}
 
 
-def simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=None, candidates=32,
+def simulate(target="line", objective="itse", horizon=3.0, outer_period=0.5, duration=None, candidates=32,
              seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None, saturate=False, predict_period=None,
              method="gn", blocks=1, iterations=2, constrained=False, compile=True, first_iterations=10):
     """Run the cascade and the fixed-gain SMC on the same plant; the report and the series.
