@@ -45,6 +45,8 @@ BOX_FACTOR = 10.0
 MAX_HORIZON_S = 10.0
 MAX_CANDIDATES = 512
 TIME_PULL = 0.01          # weight of the distance-outside term of the minimum-time objective
+#: minimum energy: the predicted end error may be at most max(this fraction of the tube, the nominal gains')
+ENERGY_END_FRACTION = 0.5
 
 
 def _sigmoid(z):
@@ -391,7 +393,7 @@ class Cascade:
             nom = ev(znom)
             if self.objective == "energy":
                 e_end = float(np.hypot(*nom["D"][:, -1])) if finite(nom) else self.eps
-                allowed = max(self.eps, e_end)
+                allowed = max(ENERGY_END_FRACTION * self.eps, e_end)
             if finite(nom):
                 nom_cost = self.obj.terms(nom, tk, allowed)
         failed, qp_failed, its = False, False, 0
@@ -408,6 +410,7 @@ class Cascade:
             keep_cost = cost
             c0 = cost
             m_cur = merit(cost, g, c0)
+            feasible = not len(g) or np.max(g) <= 0.0
             n_it = self.first_iterations if self.n_updates == 0 else self.iterations
             for it in range(n_it):
                 delta = self.gn.step(z, cost, r, Jr, g, Jg)
@@ -422,6 +425,8 @@ class Cascade:
                         continue
                     ct, _, _, gt, _ = self.obj.terms(pt, tk, allowed)
                     mt = merit(ct, gt, c0)
+                    if feasible and len(gt) and np.max(gt) > 0.0:
+                        continue        # from a feasible point, only feasible steps (the limits hold on the run)
                     if mt < m_cur * (1 - 1e-12):
                         accepted = (alpha, zt, ct, gt, mt)
                         break
@@ -431,13 +436,15 @@ class Cascade:
                     break
                 its += 1
                 _, z, cost, g, m_cur = accepted
+                feasible = not len(g) or np.max(g) <= 0.0
                 if it < n_it - 1:
                     p = ev(z, jac=True)
                     cost, r, Jr, g, Jg = self.obj.terms(p, tk, allowed)
             failed = qp_failed
             if not failed and nom_cost is not None:   # the nominal gains as a candidate (robustness)
                 mn = merit(nom_cost[0], nom_cost[3], c0)
-                if mn < m_cur * (1 - 1e-12):
+                nom_feasible = not len(nom_cost[3]) or np.max(nom_cost[3]) <= 0.0
+                if mn < m_cur * (1 - 1e-12) and (nom_feasible or not feasible):
                     z, cost, g, m_cur = znom, nom_cost[0], nom_cost[3], mn
         if failed:                 # keep the last parameters; the inner law runs on with them
             z = z0
