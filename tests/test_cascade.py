@@ -184,8 +184,8 @@ def _horizon(target, saturate, horizon, nb, compile=False):
 @pytest.mark.parametrize("saturate", [False, True])
 def test_casadi_prediction_and_gradient_match_the_numpy_rollout_and_central_differences(saturate):
     """The compiled-form prediction (generated CasADi law and rhs under mapaccum, 2 blocks) against the
-    batched numpy rollout (states, errors, inputs, ITSE) and its AD Jacobian against central differences
-    of the numpy rollout in log-parameter space."""
+    batched numpy rollout (errors, inputs, final state, and the ITSE, time and energy sums), and the
+    gradients from its AD Jacobian against central differences of the numpy rollout in log-parameter space."""
     from nhgen.cascade.solve import Objective
 
     B, C, pred, (x, I), (TG, POS, tk), z, eps = _horizon("line", saturate, 0.5, 2)
@@ -195,33 +195,38 @@ def test_casadi_prediction_and_gradient_match_the_numpy_rollout_and_central_diff
     def numpy_run(zz):       # rows: parameter sets; the block schedule stepped segment by segment
         rows = zz.shape[0]
         xs, Is = np.repeat(x[None], rows, 0), np.repeat(I[None], rows, 0)
-        itse, es, us = np.zeros(rows), [], []
+        out = {"itse": np.zeros(rows), "time": np.zeros(rows), "energy": np.zeros(rows), "e": [], "u": []}
         for j in range(nb):
             lp = C.params_matrix(np.exp(zz[:, :, j]))
             r = rollout(B, xs, Is, 1.0 + j * n // nb * B.dt, lp, n // nb, eps, want=True)
-            itse += r["itse"]; es.append(r["series"]["e"]); us.append(r["series"]["u"])
+            for k in ("itse", "time", "energy"):
+                out[k] += r[k]
+            out["e"].append(r["series"]["e"]); out["u"].append(r["series"]["u"])
             xs, Is = r["x"], r["I"]
-        return itse, np.concatenate(es), np.concatenate(us), xs, Is
+        out["e"], out["u"], out["xI"] = np.concatenate(out["e"]), np.concatenate(out["u"]), np.hstack([xs, Is])
+        return out
 
-    itse, e, u, xe, Ie = numpy_run(z[None])
+    ref = numpy_run(z[None])
     e_ca = np.hypot(out["D"][0, :n], out["D"][1, :n])
-    assert np.max(np.abs(e_ca - e[:, 0])) < 1e-12
-    assert np.max(np.abs(out["U"].T - u[:, 0])) < 1e-12
-    assert np.max(np.abs(out["xI_end"] - np.r_[xe[0], Ie[0]])) < 1e-12
-    obj = Objective("itse", eps, B.dt)
-    cost, r, Jr, _, _ = obj.terms(out, tk)
-    assert cost == pytest.approx(float(itse[0]), rel=1e-12)
-    # gradient of the ITSE, 2 J^T r, against central differences of the numpy rollout (all 2 d at once)
+    assert np.max(np.abs(e_ca - ref["e"][:, 0])) < 1e-12
+    assert np.max(np.abs(out["U"].T - ref["u"][:, 0])) < 1e-12
+    assert np.max(np.abs(out["xI_end"] - ref["xI"][0])) < 1e-12
+    # each objective's cost from the residuals, and its gradient 2 J^T r against central differences
+    # of the numpy rollout in log-parameter space (all 2 d nb perturbed sets in one batched rollout)
     h = 1e-6
     zz = np.repeat(z[None], 2 * d * nb, 0)
     for k in range(d * nb):
         i, j = k % d, k // d
         zz[2 * k, i, j] += h
         zz[2 * k + 1, i, j] -= h
-    fd = (numpy_run(zz)[0][0::2] - numpy_run(zz)[0][1::2]) / (2 * h)
-    grad = 2.0 * Jr.T @ r
-    assert np.max(np.abs(grad - fd)) <= 1e-5 * np.max(np.abs(fd)), (grad, fd)
-    assert np.max(np.abs(fd)) > 1e-4                      # the parameters do move the cost
+    pert = numpy_run(zz)
+    for kind in ("itse", "time", "energy"):
+        cost, r, Jr, _, _ = Objective(kind, eps, B.dt).terms(out, tk)
+        assert cost == pytest.approx(float(ref[kind][0]), rel=1e-10), kind
+        fd = (pert[kind][0::2] - pert[kind][1::2]) / (2 * h)
+        grad = 2.0 * Jr.T @ r
+        assert np.max(np.abs(grad - fd)) <= 1e-5 * np.max(np.abs(fd)), (kind, grad, fd)
+        assert np.max(np.abs(fd)) > 1e-6 * cost                   # the parameters do move the cost
 
 
 def test_compiled_prediction_equals_the_casadi_vm():

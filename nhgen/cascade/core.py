@@ -53,6 +53,14 @@ def _sigmoid(z):
     return 0.5 * (1.0 + np.tanh(0.5 * z))
 
 
+def time_indicator(e, eps, pull=TIME_PULL):
+    """Smoothed indicator of e > eps (logistic of width eps/4) plus ``pull`` times the softplus-smoothed
+    distance outside the tube in tube widths: the integrand of the minimum-time objective."""
+    w = eps / 4.0
+    z = (e - eps) / w
+    return _sigmoid(z) + pull * w / eps * np.logaddexp(0.0, z)
+
+
 def declared_interval(law_b, name):
     """(lo, hi, lo_closed, hi_closed) of a gain from the manifest's symbols (the controller file)."""
     sym = law_b.symbols.get(name)
@@ -127,8 +135,7 @@ def rollout(B, x, I, t0, lp, nsteps, eps, want=False, dt=None):
         with np.errstate(all="ignore"):
             ok &= (status != 2) & np.isfinite(u).all(axis=1) & np.isfinite(e)
             itse += dt * t * e * e                                        # ITSE
-            z = (e - eps) / w
-            tout += dt * (_sigmoid(z) + TIME_PULL * w / eps * np.logaddexp(0.0, z))  # smoothed time outside
+            tout += dt * time_indicator(e, eps)                          # smoothed time outside
             energy += dt * np.sum(u * u, axis=1)                          # int f^2 + T^2 dt
             np.maximum(emax, e, out=emax)
         if want:
@@ -226,7 +233,7 @@ class Cascade:
     horizon; "es": the batched-numpy candidate search (``candidates`` sets per update).
     ``constrained``: the model's input limits as path constraints of the outer problem."""
 
-    def __init__(self, B, objective, eps, horizon=2.0, outer_period=0.5, tuned=DEFAULT_TUNED, bounds=None,
+    def __init__(self, B, objective, eps, horizon=3.0, outer_period=0.5, tuned=DEFAULT_TUNED, bounds=None,
                  candidates=32, seed=0, predict_period=None, method="gn", blocks=1, iterations=2,
                  constrained=False, compile=True, try_nominal=True, max_horizon=MAX_HORIZON_S,
                  first_iterations=None):
@@ -313,8 +320,8 @@ class Cascade:
 
     def cost(self, pred):
         if self.objective == "energy":
-            # feasible: end error no larger than the nominal gains' (candidate 1), or inside the tube
-            allowed = max(self.eps, float(pred["e_end"][1]))
+            # feasible: end error no larger than the nominal gains' (candidate 1), or than half the tube
+            allowed = max(ENERGY_END_FRACTION * self.eps, float(pred["e_end"][1]))
             return np.where(pred["e_end"] <= allowed * (1 + 1e-9), pred["energy"], np.inf)
         return pred[self.objective]
 

@@ -44,8 +44,8 @@ class Objective:
         self.pull = float(time_pull)
 
     def phi(self, e):
-        z = (e - self.eps) / self.w
-        return _sigmoid(z) + self.pull * self.w / self.eps * np.logaddexp(0.0, z)
+        from .core import time_indicator
+        return time_indicator(e, self.eps, self.pull)
 
     def dphi(self, e):
         z = (e - self.eps) / self.w
