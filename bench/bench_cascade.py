@@ -16,7 +16,7 @@ Prints one JSON line per measurement, every peer measured in the same run:
 * ``table``: for every objective of every target (Chapter 5's catalogue, Tables 5.1-5.6), four columns:
   fixed-gain SMC, SMC optimised once offline, the on-line cascade, and the RTI NMPC of nhgen.mpc on
   the same start and target; each with its cost, reach time, energy and compute per control step
-  and per second of run (inner law counted as the generated C);
+  and per second of run, in wall and in thread CPU time (inner law counted as the generated C);
 * ``nmpc``: the NMPC runs themselves (solve-time figures).
 """
 from __future__ import annotations
@@ -127,9 +127,11 @@ def _compute(rep, c_ms):
     """Compute per second of run and per control step: every outer update's time plus the inner law
     (the generated C) at every control step."""
     upd = float(np.sum(rep["parameter_evolution"]["solve_time_ms"]))
+    cpu = float(np.sum(rep["parameter_evolution"]["solve_cpu_time_ms"]))
     n = round(rep["duration_s"] / rep["control_period_s"])
-    total = upd + n * c_ms
+    total, total_cpu = upd + n * c_ms, cpu + n * c_ms
     return {"per_second_ms": total / rep["duration_s"], "per_control_step_ms": total / n,
+            "cpu_per_second_ms": total_cpu / rep["duration_s"], "cpu_per_control_step_ms": total_cpu / n,
             "updates_per_second_ms": upd / rep["duration_s"], "inner_per_second_ms": n * c_ms / rep["duration_s"],
             "control_period_s": rep["control_period_s"]}
 
@@ -173,7 +175,8 @@ def bench_choices(duration, c_ms):
                               "itse_fixed_gain": rep["fixed_gain_smc"]["cost"]["itse"],
                               "itse_trapezoid": _trapz_itse(ser["cascade"]["t"], ser["cascade"]["e"]),
                               "reach_time_s": rep["cascade"]["reach_time_s"], "converged": rep["converged"],
-                              "update": rep["solve_time_ms"], "failed_updates": rep["failed_updates"],
+                              "update": rep["solve_time_ms"], "update_cpu": rep["solve_cpu_time_ms"],
+                              "failed_updates": rep["failed_updates"],
                               "compute": _compute(rep, c_ms), "wall_s": time.perf_counter() - t0,
                               "backend": rep["prediction_backend_note"]}), flush=True)
 
@@ -202,9 +205,11 @@ def run_nmpc(target, duration):
     e = np.hypot(res.x[:, 0] - pos[:, 0], res.x[:, 1] - pos[:, 1])
     u = np.asarray(res.u)[:len(res.t)]
     fig = _figures_of(np.asarray(res.t), e, u[:len(e)], eps, float(ctl.Ts))
-    times = np.asarray(ctl.times)
+    times, cpu = np.asarray(ctl.times), np.asarray(ctl.cpu_times)
     fig["compute"] = {"per_second_ms": 1e3 * float(np.sum(times)) / duration,
-                      "per_control_step_ms": 1e3 * float(np.mean(times)), "control_period_s": float(ctl.Ts)}
+                      "per_control_step_ms": 1e3 * float(np.mean(times)),
+                      "cpu_per_second_ms": 1e3 * float(np.sum(cpu)) / duration,
+                      "cpu_per_control_step_ms": 1e3 * float(np.mean(cpu)), "control_period_s": float(ctl.Ts)}
     tm = ctl.timing_report()
     tm.pop("failure_log", None)
     print(json.dumps({"bench": "nmpc", "target": target, "figures": fig, "timing": tm}), flush=True)
@@ -238,6 +243,7 @@ def bench_tables(duration, c_ms, mpc):
                                     "optimisation_time_s": t_off, "compute": fixed_comp},
                    "cascade": {"cost": c["cost"], "reach_time_s": c["reach_time_s"],
                                "max_abs_input": c["max_abs_input"], "compute": comp, "update": rep["solve_time_ms"],
+                               "update_cpu": rep["solve_cpu_time_ms"],
                                "failed_updates": rep["failed_updates"], "converged": rep["converged"],
                                "final_parameters": {n: rep["parameter_evolution"][n][-1] for n in rep["tuned"]},
                                "trapezoid": trap["cascade"],
@@ -247,9 +253,12 @@ def bench_tables(duration, c_ms, mpc):
                    "ratio_cascade_to_fixed": rep["cost_ratio"][objective]}
             if nmpc is not None:
                 row["ratio_cascade_to_nmpc_trapezoid"] = trap["cascade"][objective] / nmpc[objective]
+                nc = nmpc["compute"]
                 row["ratio_compute_cascade_to_nmpc"] = {
-                    "per_second": comp["per_second_ms"] / nmpc["compute"]["per_second_ms"],
-                    "per_control_step": comp["per_control_step_ms"] / nmpc["compute"]["per_control_step_ms"]}
+                    "per_second": comp["per_second_ms"] / nc["per_second_ms"],
+                    "per_control_step": comp["per_control_step_ms"] / nc["per_control_step_ms"],
+                    "cpu_per_second": comp["cpu_per_second_ms"] / nc["cpu_per_second_ms"],
+                    "cpu_per_control_step": comp["cpu_per_control_step_ms"] / nc["cpu_per_control_step_ms"]}
             print(json.dumps(row), flush=True)
 
 

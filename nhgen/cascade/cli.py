@@ -78,8 +78,8 @@ def plot(report, ser, path):
         lim = ser.get("limits")
         if lim is not None:
             kind = "constraint" if report["constrained"] else "limit"
-            a.axhline(lim[i], color="r", ls=":", label=f"{n} {kind} +-{lim[i]:g} {units.get(n, '')}")
-            a.axhline(-lim[i], color="r", ls=":")
+            a.hlines([-lim[i], lim[i]], c["t"][0], c["t"][-1], colors="r", linestyles=":",
+                     label=f"{n} {kind} +-{lim[i]:g} {units.get(n, '')}")
         a.set_xlabel("time (s)"); a.set_ylabel(f"{n} ({units.get(n, '1')})"); a.set_title(f"input {n}")
     a = ax[2][0]
     ev = report["applied_parameters"]

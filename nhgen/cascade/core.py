@@ -331,7 +331,7 @@ class Cascade:
         the predicted costs, ``failed`` and the solve time."""
         if self.method == "gn":
             return self._update_gn(np.asarray(x, dtype=float), np.asarray(I, dtype=float), float(t))
-        t_start = time.perf_counter()
+        t_start, c_start = time.perf_counter(), time.thread_time()
         theta = self.candidates()
         pred = rollout(self.B, x, I, t, self.params_matrix(theta), self.p_steps, self.eps, dt=self.p_dt)
         J = self.cost(pred)
@@ -350,7 +350,8 @@ class Cascade:
                 "predicted_cost": float(J[best]) if not failed else None,
                 "predicted_cost_keep": float(J[0]) if np.isfinite(J[0]) else None,
                 "predicted_cost_nominal": float(J[1]) if np.isfinite(J[1]) else None,
-                "iterations": 0, "failed": failed, "solve_time_s": time.perf_counter() - t_start}
+                "iterations": 0, "failed": failed, "solve_time_s": time.perf_counter() - t_start,
+                "solve_cpu_time_s": time.thread_time() - c_start}
 
     # --------------------------------------------------------------- Gauss-Newton ---
     def _jet(self, k):
@@ -384,7 +385,7 @@ class Cascade:
     def _update_gn(self, x, I, t):
         from .solve import finite, merit
 
-        t_start = time.perf_counter()
+        t_start, c_start = time.perf_counter(), time.thread_time()
         TG, POS, tk = self.horizon_data(t)
         xI0 = np.r_[x, I]
         pp = self.B.P["pvec_arr"]
@@ -467,7 +468,7 @@ class Cascade:
                 "predicted_cost_keep": keep_cost,
                 "predicted_cost_nominal": None if nom_cost is None else float(nom_cost[0]),
                 "predicted_violation": viol, "iterations": its, "failed": failed,
-                "solve_time_s": time.perf_counter() - t_start}
+                "solve_time_s": time.perf_counter() - t_start, "solve_cpu_time_s": time.thread_time() - c_start}
 
 
 def running_costs(ser, dt, eps):
@@ -530,6 +531,7 @@ def simulate(target="line", objective="itse", horizon=3.0, outer_period=0.5, dur
     cascade_fig = figures(ser, eps, hold, {k: v for k, v in tot.items()})
     fixed_fig = figures(fser, eps, hold, {n: float(fixed[n][0]) for n in tot})
     times = np.array([u["solve_time_s"] for u in updates])
+    cpu = np.array([u["solve_cpu_time_s"] for u in updates])
     run_c, run_f = running_costs(ser, dt, eps), running_costs(fser, dt, eps)
     lim = C.input_limits
     report = {
@@ -556,6 +558,7 @@ def simulate(target="line", objective="itse", horizon=3.0, outer_period=0.5, dur
                                 "predicted_violation": [u.get("predicted_violation") for u in updates],
                                 "iterations": [u["iterations"] for u in updates],
                                 "solve_time_ms": [1e3 * u["solve_time_s"] for u in updates],
+                                "solve_cpu_time_ms": [1e3 * u["solve_cpu_time_s"] for u in updates],
                                 "failed": [u["failed"] for u in updates],
                                 **{n: [float(u["params"][j]) for u in updates] for j, n in enumerate(C.tuned)}},
         "applied_parameters": {"t": [a[0] for a in applied],
@@ -564,6 +567,8 @@ def simulate(target="line", objective="itse", horizon=3.0, outer_period=0.5, dur
         "failed_update_times_s": [u["t"] for u in updates if u["failed"]],
         "solve_time_ms": {"median": 1e3 * float(np.median(times)), "p99": 1e3 * float(np.percentile(times, 99)),
                           "max": 1e3 * float(np.max(times))},
+        "solve_cpu_time_ms": {"median": 1e3 * float(np.median(cpu)), "p99": 1e3 * float(np.percentile(cpu, 99)),
+                              "max": 1e3 * float(np.max(cpu))},
         "converged": bool(ok and cascade_fig["converged"]),
     }
     if lim is not None:
