@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-import nhgen.cascade.core as core
+from nhgen.cascade import core
 from nhgen.cascade.core import CATALOGUE, Cascade, optimise_offline, setup, simulate
 from nhgen.cascade.solve import Objective
 
@@ -79,7 +79,7 @@ def bench_inner():
         exe = Path(tmp) / "bench"
         gcc.run([gcc.host_cc(), *gcc.WARN_FLAGS, *gcc.HOST_FLAGS, f"-I{gen / 'usv' / 'c'}", f"-I{gen / 'c_common'}",
                  str(src), str(gen / "usv" / "c" / "tracking_smc.c"), "-o", str(exe), "-lm"])
-        ns = [float(x) for x in subprocess.run([str(exe)], capture_output=True, text=True).stdout.split()]
+        ns = [float(x) for x in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()]
     B, x0, I0, eps = setup("line")
     lp = np.asarray(B.P["law_params"], dtype=float)[None, :]
     py = []

@@ -15,9 +15,15 @@ import sys
 import numpy as np
 
 from ..errors import ArgumentError
-from ..sim.output import add_output_arguments, check_output_paths, exit_code, new_figure, save_figure, \
-    write_json_result
-from .core import DEFAULT_TUNED, METHODS, OBJECTIVES, TARGETS, check_objective, simulate
+from ..sim.output import (
+    add_output_arguments,
+    check_output_paths,
+    exit_code,
+    new_figure,
+    save_figure,
+    write_json_result,
+)
+from .core import DEFAULT_TUNED, METHODS, TARGETS, check_objective, simulate
 
 
 def _number(text, arg):

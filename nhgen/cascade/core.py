@@ -117,7 +117,6 @@ def rollout(B, x, I, t0, lp, nsteps, eps, want=False, dt=None):
     I = np.array(np.broadcast_to(I, (N, P["n_int"])), dtype=float)
     lim = P["limits"]
     fx, fy = P["follows"]
-    w = eps / 4.0
     itse = np.zeros(N); tout = np.zeros(N); energy = np.zeros(N); emax = np.zeros(N)
     ok = np.ones(N, dtype=bool)
     h2, h6 = dt / 2.0, dt / 6.0
@@ -283,7 +282,7 @@ class Cascade:
         self.input_limits = np.array([float(declared[f"{n}_max"]) for n in B.P["inputs"]]) \
             if all(f"{n}_max" in declared for n in B.P["inputs"]) else None
         if constrained and self.input_limits is None:
-            raise ArgumentError("--constrained", f"the model declares no input limits <input>_max")
+            raise ArgumentError("--constrained", "the model declares no input limits <input>_max")
         self.block_s = self.p_steps * self.p_dt / self.nb
         self.schedule = [(0.0, self.current.copy())]
         self._jets = {}
