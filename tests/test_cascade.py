@@ -125,6 +125,8 @@ def test_saturated_plant_inputs_within_the_propeller_limits_and_coarse_predictio
     (["--constrained", "--saturate"], "--constrained: the input limits are constraints of the outer problem"),
     (["--blocks", "7"], "--blocks: must be an integer in [1, 20] dividing the 300 prediction steps"),
     (["--method", "newton"], "--method: unknown method 'newton'"),
+    (["--iterations", "0"], "--iterations: must be >= 1, got 0"),
+    (["--first-iterations", "51"], "--first-iterations: must be an integer in [1, 50], got 51"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, needle):
     js = tmp_path / "out.json"

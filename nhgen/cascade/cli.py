@@ -1,7 +1,7 @@
 """``nhgen simulate usv-cascade``: the predictive sliding-mode cascade (thesis Chapter 5).
 
 ``--target line|circle --objective itse|time|energy [--constrained --horizon S --outer-period S
---predict-period S --blocks N --iterations N --method gn|es --vm --saturate --candidates N --seed N
+--predict-period S --blocks N --iterations N --first-iterations N --method gn|es --vm --saturate --candidates N --seed N
 --duration S --bound NAME=LO,HI --plot FILE --json FILE --quiet]``.  Runs the cascade and
 the fixed-gain SMC (the controller file's gains) on the same plant; prints the costs; exit code 0
 when the cascade's tracking error stays within the scenario's tracking tolerance over the last
@@ -127,6 +127,7 @@ def cmd_cascade(args) -> int:
     seed = _integer(args.seed, "--seed", 0)
     blocks = _integer(args.blocks, "--blocks", 1)
     iterations = _integer(args.iterations, "--iterations", 1)
+    first = _integer(args.first_iterations, "--first-iterations", 1)
     bounds = parse_bounds(args.bound)
     check_output_paths(args)
     quiet = args.quiet or not sys.stderr.isatty()
@@ -137,7 +138,8 @@ def cmd_cascade(args) -> int:
 
     report, ser = simulate(args.target, args.objective, horizon, period, duration, candidates, seed, bounds,
                            DEFAULT_TUNED, progress, args.saturate, predict, method=args.method, blocks=blocks,
-                           iterations=iterations, constrained=args.constrained, compile=not args.vm)
+                           iterations=iterations, constrained=args.constrained, compile=not args.vm,
+                           first_iterations=first)
     if args.json:
         write_json_result(args.json, report)
     if args.plot:
@@ -175,6 +177,8 @@ def register_scenarios(subparsers) -> None:
                                                   "default gn")
     p.add_argument("--blocks", default="1", help="parameter blocks over the horizon (gn); default 1")
     p.add_argument("--iterations", default="2", help="Gauss-Newton iterations per outer update; default 2")
+    p.add_argument("--first-iterations", default="10", help="Gauss-Newton iterations of the first update (the "
+                                                              "boat at rest before the run); default 10")
     p.add_argument("--vm", action="store_true", help="evaluate the prediction on the CasADi virtual machine "
                                                      "instead of compiling it to C")
     p.add_argument("--saturate", action="store_true", help="propeller limits f_max, T_max on the plant and in the "

@@ -256,6 +256,8 @@ class Cascade:
                                             f"{self.p_steps} prediction steps, got {blocks!r}")
         if not (isinstance(iterations, int) and 1 <= iterations <= 50):
             raise ArgumentError("--iterations", f"must be an integer in [1, 50], got {iterations!r}")
+        if first_iterations is not None and not (isinstance(first_iterations, int) and 1 <= first_iterations <= 50):
+            raise ArgumentError("--first-iterations", f"must be an integer in [1, 50], got {first_iterations!r}")
         if method == "es" and (blocks != 1 or constrained):
             raise ArgumentError("--method", "the candidate search (es) holds one set over the horizon, "
                                             "without constraints")
