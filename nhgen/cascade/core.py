@@ -43,6 +43,8 @@ DEFAULT_TUNED = ("lambda1", "lambda2", "Phi1", "Phi2", "kr")
 #: default search box around the nominal value, as factors (within the declared interval)
 BOX_FACTOR = 10.0
 MAX_HORIZON_S = 10.0
+#: Gauss-Newton steps at the first outer update (later updates take `iterations`)
+FIRST_ITERATIONS = 10
 MAX_CANDIDATES = 512
 TIME_PULL = 0.01          # weight of the distance-outside term of the minimum-time objective
 #: minimum energy: the predicted end error may be at most max(this fraction of the tube, the nominal gains')
@@ -236,6 +238,8 @@ class Cascade:
                  candidates=32, seed=0, predict_period=None, method="gn", blocks=1, iterations=2,
                  constrained=False, compile=True, try_nominal=True, max_horizon=MAX_HORIZON_S,
                  first_iterations=None):
+        # first_iterations=None: FIRST_ITERATIONS Gauss-Newton steps at the first update (the
+        # same default for simulate(), the host loop over the NXT link and the bench)
         target = B.P["path"].kind
         check_objective(target, objective, constrained, B.P["limits"] is not None)
         if method not in METHODS:
@@ -264,7 +268,7 @@ class Cascade:
         self.B, self.objective, self.eps = B, objective, eps
         self.method, self.nb, self.iterations = method, blocks, iterations
         # the first update (the boat at rest before the run) may iterate longer, like a cold-start solve
-        self.first_iterations = iterations if first_iterations is None else int(first_iterations)
+        self.first_iterations = FIRST_ITERATIONS if first_iterations is None else int(first_iterations)
         self.n_updates = 0
         self.constrained, self.try_nominal = bool(constrained), bool(try_nominal)
         law_b_names = B.law_names
@@ -484,7 +488,7 @@ def running_costs(ser, dt, eps):
 
 def simulate(target="line", objective="itse", horizon=3.0, outer_period=0.5, duration=None, candidates=32,
              seed=0, bounds=None, tuned=DEFAULT_TUNED, progress=None, saturate=False, predict_period=None,
-             method="gn", blocks=1, iterations=2, constrained=False, compile=True, first_iterations=10):
+             method="gn", blocks=1, iterations=2, constrained=False, compile=True, first_iterations=None):
     """Run the cascade and the fixed-gain SMC on the same plant; the report and the series.
     ``constrained``: the plant and law without clipping, the input limits as constraints of the
     outer problem (checked on the true run)."""
@@ -617,7 +621,8 @@ def optimise_offline(target="line", objective="itse", iterations=8, candidates=3
     C = E
     if method == "gn":
         T = B.nsteps * B.dt
-        C = Cascade(B, objective, eps, T, T, iterations=int(gn_iterations), constrained=constrained,
+        C = Cascade(B, objective, eps, T, T, iterations=int(gn_iterations), first_iterations=int(gn_iterations),
+                    constrained=constrained,
                     compile=compile, max_horizon=T)
         C.z = np.log(E.current)[:, None].copy()          # start at the search's best set
         C.update(x0, I0, 0.0)
