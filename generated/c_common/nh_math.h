@@ -216,4 +216,34 @@ NH_OUTLINE float nh_tanhf(float x)
 NH_OUTLINE float nh_sinhf(float x) { float e = nh_expf(x); return 0.5F * (e - 1.0F / e); }
 NH_OUTLINE float nh_coshf(float x) { float e = nh_expf(x); return 0.5F * (e + 1.0F / e); }
 
+/* ---- host-only option NH_MATH_LIBM (off by default) ----------------------------------
+ * With -DNH_MATH_LIBM, code compiled after this header calls the system libm instead of
+ * the functions above: sinf, cosf, tanf, asinf, acosf, atanf, atan2f, expf, logf, powf,
+ * sqrtf, tanhf, sinhf, coshf (and spow through powf).  Faster on a host with an FPU, but
+ * NOT bit-exact with the float32 mirror and not for the NXT; link with -lm. */
+#ifdef NH_MATH_LIBM
+#include <math.h>
+NH_INLINE float nh_libm_spowf(float z, float p)
+{
+    return (z > 0.0F) ? powf(z, p) : ((z < 0.0F) ? -powf(-z, p) : z);
+}
+#define nh_sincosf(x, sn, cs) ((void)(*(sn) = sinf(x)), (void)(*(cs) = cosf(x)))
+#define nh_sinf(x) sinf(x)
+#define nh_cosf(x) cosf(x)
+#define nh_tanf(x) tanf(x)
+#define nh_asinf(x) asinf(x)
+#define nh_acosf(x) acosf(x)
+#define nh_atanf(x) atanf(x)
+#define nh_atan2f(y, x) atan2f(y, x)
+#define nh_expf(x) expf(x)
+#define nh_logf(x) logf(x)
+#define nh_powf(x, y) powf(x, y)
+#define nh_sqrtf(x) sqrtf(x)
+#define nh_tanhf(x) tanhf(x)
+#define nh_sinhf(x) sinhf(x)
+#define nh_coshf(x) coshf(x)
+#define nh_spowf(z, p) nh_libm_spowf(z, p)
+#endif /* NH_MATH_LIBM */
+/* ---- end of NH_MATH_LIBM ------------------------------------------------------------- */
+
 #endif /* NH_MATH_H */

@@ -97,7 +97,19 @@ def _c_function(f: FlatFunction, bundle: Bundle, cfg: CConfig, fields: dict, nam
             checks.append(f"nh_isfinitef({on}[{k}])")
             fallback.append(f"{on}[{k}] = {pr._lit(o.fallback[k])};")
     in_checks = [f"nh_isfinitef({f.names[s]})" for s in f.spec.input_symbols]
+    # the host row loop of <bundle>_batch.c: one pointer and one row step per input,
+    # dense output rows (see templates/c/batch.c.jinja)
+    bsig, bcall = [], []
+    for a in f.inputs:
+        t = names["params_t"] if a.is_parameters else "float"
+        bsig += [f"const {t} *{a.name}", f"ptrdiff_t {a.name}_step"]
+        bcall.append(f"{a.name} + nh_i * {a.name}_step")
+    for o in f.outputs:
+        bsig.append(f"float *{out_name(f, o)}")
+        bcall.append(f"{out_name(f, o)} + nh_i * {len(o.exprs)}")
     return dict(
+        batch_signature=",\n    ".join(bsig),
+        batch_call=",\n            ".join(bcall),
         cname=names["functions"][f.name],
         signature=",\n    ".join(params),
         locals=locals_, body=body, outs=outs,
@@ -149,6 +161,8 @@ def render(bundle: Bundle, flats: list[FlatFunction], cfg: CConfig, manifest: di
     files = {
         base + ".h": env.get_template("c/bundle.h.jinja").render(**common),
         base + ".c": env.get_template("c/bundle.c.jinja").render(**common),
+        base + "_batch.c": env.get_template("c/batch.c.jinja").render(
+            **{**common, "header": header_lines(bundle, flats, "Host batch C (a row loop over the C functions)")}),
     }
     if cfg.mirror:
         common["header"] = header_lines(bundle, flats, "float32 numpy mirror of the C code,")
