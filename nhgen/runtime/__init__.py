@@ -8,7 +8,9 @@ Nothing here imports SymPy or the derivation: what the simulator, the NXT
 deploy and the link use is exactly the generated code.
 
 Backends: ``numpy`` (scalar, plain math), ``batch`` (numpy arrays), ``casadi``
-(``casadi.Function``), ``mirror`` (float32 mirror of the C, bit-exact).
+(``casadi.Function``), ``mirror`` (float32 mirror of the C, bit-exact), ``cbatch`` (the
+generated host C row loop, built once and cached: :func:`load_cbatch`, bit-exact with the
+mirror).
 
 Example::
 
@@ -202,6 +204,9 @@ class RuntimeBundle:
 
 
 def load_bundle(model: str, bundle: str, backend: str = "numpy", root: Path | str | None = None) -> RuntimeBundle:
+    if backend == "cbatch":
+        mod = load_cbatch(model, bundle, root)
+        return RuntimeBundle(model, bundle, backend, mod, mod.manifest)
     mod, manifest = load_module(model, bundle, backend, root)
     return RuntimeBundle(model, bundle, backend, mod, manifest)
 
@@ -221,10 +226,20 @@ def load_mirror(model: str, bundle: str, root: Path | str | None = None):
     return load_module(model, bundle, "mirror", root)[0]
 
 
+def load_cbatch(model: str, bundle: str, root: Path | str | None = None, libm: bool = False,
+                threads: int | None = None):
+    """The bundle's generated host C row loop as a shared library (:mod:`nhgen.runtime.cbatch`):
+    batched calling convention, float32 outputs bit-identical to the mirror; ``libm=True``
+    uses the system libm (faster, not bit-exact)."""
+    from .cbatch import load_cbatch as _load
+
+    return _load(model, bundle, root, libm=libm, threads=threads)
+
+
 def list_bundles(root: Path | str | None = None) -> list[tuple[str, str]]:
     """(model, bundle) of every manifest in the generated folder."""
     base = _generated_root(root)
     return sorted((p.parent.name, p.name[:-len(".manifest.json")]) for p in base.glob("*/*.manifest.json"))
 
 
-__all__ = ["load_bundle", "load_module", "load_numpy", "load_casadi", "load_mirror", "read_manifest", "list_bundles", "RuntimeBundle", "Function", "BACKENDS"]
+__all__ = ["load_bundle", "load_module", "load_numpy", "load_casadi", "load_mirror", "load_cbatch", "read_manifest", "list_bundles", "RuntimeBundle", "Function", "BACKENDS"]

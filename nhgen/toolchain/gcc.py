@@ -91,6 +91,26 @@ def shared_library(sources, include_dirs, out: Path) -> Path:
     return Path(out)
 
 
+#: the host batch library (``<bundle>_batch.c``): the warning flags, optimised for the host CPU.
+#: ``-ffp-contract=off`` (in WARN_FLAGS) keeps it bit-exact with the float32 mirror.
+HOST_BATCH_FLAGS = ["-O2", "-fPIC", "-shared"]
+
+
+def host_compiler_id() -> str:
+    """Path and version line of the host compiler (part of a compiled library's cache key)."""
+    cc = host_cc()
+    res = run([cc, "--version"], what=f"{cc} --version")
+    return f"{cc}: {res.stdout.splitlines()[0] if res.stdout else '?'}"
+
+
+def host_batch_library(source: Path, include_dirs, out: Path, defines=()) -> Path:
+    """Build one generated ``<bundle>_batch.c`` as a host shared library (``-D`` ``defines``)."""
+    run([host_cc(), *WARN_FLAGS, *HOST_BATCH_FLAGS, *[f"-D{d}" for d in defines],
+         *[f"-I{d}" for d in include_dirs], str(source), "-o", str(out), "-lm"],
+        what=f"host C build of {Path(source).name}")
+    return Path(out)
+
+
 def link(objs, exe: Path, target: str) -> Path:
     """Link a host program, or an ARM program with newlib semihosting (``--specs=rdimon.specs``)."""
     if target == "host":
