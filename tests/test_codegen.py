@@ -47,7 +47,8 @@ def test_render_is_deterministic(rendered):
 def test_layout_and_headers(rendered):
     assert set(rendered) == {
         "demo/numpy/toy.py", "demo/numpy/toy_batch.py", "demo/casadi/toy.py",
-        "demo/c/toy.h", "demo/c/toy.c", "demo/c/toy_f32.py", "c_common/nh_math.h", "demo/toy.manifest.json",
+        "demo/c/toy.h", "demo/c/toy.c", "demo/c/toy_batch.c", "demo/c/toy_f32.py", "c_common/nh_math.h",
+        "demo/toy.manifest.json",
     }
     for rel, text in rendered.items():
         if rel.endswith(".manifest.json"):
