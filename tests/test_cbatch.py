@@ -238,3 +238,22 @@ def test_bad_arguments_name_the_argument():
         lib.tracking_law(args[0], [["a", "b"]], *args[2:])
     with pytest.raises(ArgumentError, match="takes 4 arguments"):
         lib.tracking_law(*args[:3])
+
+
+def test_bench_stops_with_one_line_when_a_peer_package_is_missing():
+    """bench/bench_codegen.py: exit 2 and one line naming the package, no traceback."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    code = ("import sys, peers, bench_codegen; peers.PACKAGES['symforce'] = 'symforce_missing_for_test'; "
+            "sys.exit(bench_codegen.main(['--no-arm']))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root,
+                       env={**os.environ, "PYTHONPATH": f"{root}{os.pathsep}{root / 'bench'}"})
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().splitlines() == [
+        "bench_codegen: error: peer package(s) not installed: symforce_missing_for_test "
+        "(pip install 'nhgen[bench]', or run with --no-peers)"]
+    assert p.stdout == ""
