@@ -113,14 +113,19 @@ def test_thread_split_and_broadcast_give_the_same_bits():
     one = load_cbatch("usv", "tracking_smc", threads=1)
     two = load_cbatch("usv", "tracking_smc", threads=2)
     fn = one.manifest["functions"][0]
-    n = 2 * cbatch.CHUNK + 4 * cbatch.MIN_ROWS_PER_THREAD + 17   # several chunks, uneven split
+    n = 4 * cbatch.MIN_ROWS_PER_THREAD + 17                      # an uneven split
     args = _points(one.manifest, fn, n, np.random.default_rng(3))
     params = one.param_vector()
-    r1 = one.tracking_law(*args[:3], params)                     # (k,) parameters: step 0
-    r2 = two.tracking_law(*args[:3], np.tile(params, (n, 1)))    # (N, k): step 1
-    r3 = two.tracking_law(*[a.astype(np.float32) for a in args[:3]], params[None, :])
-    for r in (r2, r3):
+    r1 = one.tracking_law(*args[:3], params)                     # float64, (k,) parameters: step 0
+    r2 = two.tracking_law(*args[:3], np.tile(params, (n, 1)))    # (N, k): row step 1 struct
+    r3 = two.tracking_law(*[a.astype(np.float32) for a in args[:3]], params[None, :].astype(np.float32))
+    r4 = two.tracking_law(*[np.asfortranarray(a) for a in args[:3]], params)   # column-major views
+    wide = np.hstack(args[:3])                                    # column slices of one array
+    r5 = two.tracking_law(wide[:, :6], wide[:, 6:8], wide[:, 8:], params)
+    for r in (r2, r3, r4, r5):
         assert np.array_equal(_bits(r1[:-1]), _bits(r[:-1])) and np.array_equal(r1[-1], r[-1])
+    rev = two.tracking_law(*[a[::-1] for a in args[:3]], params)  # negative row strides
+    assert np.array_equal(_bits(rev[:-1]), _bits([o[::-1] for o in r1[:-1]]))
     # a single point: all arguments (k,) -> outputs (m,), a scalar status
     single = two.tracking_law(*[a[5] for a in args[:3]], params)
     assert single[0].shape == (2,) and int(single[-1]) == int(r1[-1][5])

@@ -5,8 +5,11 @@ builds ``generated/<model>/c/<bundle>_batch.c`` once for the host as a shared li
 (cached per user, keyed by the manifest, the files' hashes, ``nh_math.h``, the compiler and
 its flags) and returns a :class:`CBatch` whose functions follow the batched calling
 convention: arguments ``(N, k)`` or ``(k,)`` (broadcast), outputs float32 ``(N, m)``,
-status int64 ``(N,)``.  One call hands the whole array to C through ``ctypes`` (which
-releases the GIL), split into contiguous row ranges over ``threads`` threads.
+status int64 ``(N,)``.  One call hands the whole arrays to C through ``ctypes`` (which
+releases the GIL), split into contiguous row ranges over ``threads`` threads.  float32
+arguments go to ``<fn>_batch`` as they are; any other numbers as float64 views with their
+strides to ``<fn>_batch_f64``, which rounds each element to float as it reads it (no copy,
+the same bits as numpy's ``astype(float32)``).
 
 The default library runs nhgen's own float math, so its outputs are bit-identical to the
 float32 mirror and to the scalar C, status included.  ``libm=True`` builds with
@@ -41,8 +44,6 @@ from ..toolchain import ToolMissing, gcc
 CACHE_FORMAT = 1
 #: below this many rows per thread the call stays on the calling thread
 MIN_ROWS_PER_THREAD = 4096
-#: rows converted to float32 and evaluated at a time (the converted block stays in cache)
-CHUNK = 8192
 COMMON = "c_common/nh_math.h"
 
 
@@ -115,7 +116,7 @@ class CBatch:
         self.param_names = tuple(manifest["parameters"]["names"])
         self.param_nominal = tuple(float(v) for v in manifest["parameters"]["nominal"])
         self._specs = {f["name"]: f for f in manifest["functions"]}
-        self._fns = {}
+        self._fns, self._fns64 = {}, {}
         self._pool = None
         self._lock = threading.Lock()
         for f in manifest["functions"]:
@@ -124,6 +125,11 @@ class CBatch:
             cfn.argtypes = ([ctypes.c_ssize_t] * 2 + [ctypes.c_void_p, ctypes.c_ssize_t] * len(f["inputs"])
                             + [ctypes.c_void_p] * (len(f["outputs"]) + 1))
             self._fns[f["name"]] = cfn
+            cfn64 = getattr(self._lib, f"nh_{_c_ident(model)}_{_c_ident(f['name'])}_batch_f64")
+            cfn64.restype = ctypes.c_ssize_t
+            cfn64.argtypes = ([ctypes.c_ssize_t] * 2 + [ctypes.c_void_p, ctypes.c_ssize_t, ctypes.c_ssize_t]
+                              * len(f["inputs"]) + [ctypes.c_void_p] * (len(f["outputs"]) + 1))
+            self._fns64[f["name"]] = cfn64
 
     @property
     def functions(self) -> tuple[str, ...]:
@@ -177,30 +183,31 @@ class CBatch:
                                       + ", ".join(f"{k} {v}" for k, v in rows.items()))
         n = next(iter(rows.values()), 1)
         lead = any(arr.ndim == 2 for arr in arrays)
-        # a broadcast argument is one float32 row with step 0; the others are converted to
-        # float32 chunk by chunk on the thread that evaluates the chunk
         moving = [arr.ndim == 2 and arr.shape[0] > 1 for arr in arrays]
-        arrays = [arr if mv else np.ascontiguousarray(arr.reshape(-1)[:arr.shape[-1]], dtype=np.float32)
-                  for arr, mv in zip(arrays, moving)]
-        # row steps in floats (in structs for a parameter argument)
-        steps = [(1 if a["is_parameters"] else arr.shape[-1]) if mv else 0
-                 for a, arr, mv in zip(spec["inputs"], arrays, moving)]
         widths = [len(o["names"]) for o in spec["outputs"]]
         outs = [np.empty((n, w), dtype=np.float32) for w in widths]
         status = np.empty(n, dtype=np.intc)
-        cfn = self._fns[name]
+        ptrs = []
+        if all(arr.dtype == np.float32 for arr in arrays):
+            # float rows as the C takes them: row steps in floats (in structs for a parameter
+            # argument), 0 for a broadcast row; a copy only where rows are not contiguous
+            cfn = self._fns[name]
+            arrays = [np.ascontiguousarray(arr) if mv else np.ascontiguousarray(arr.reshape(-1)[:arr.shape[-1]])
+                      for arr, mv in zip(arrays, moving)]
+            for a, arr, mv in zip(spec["inputs"], arrays, moving):
+                ptrs += [arr.ctypes.data, (1 if a["is_parameters"] else arr.shape[-1]) if mv else 0]
+        else:
+            # anything else as double with its own strides (numpy views are not copied): the
+            # C rounds each element to float as it reads it, as numpy's astype(float32) would
+            cfn = self._fns64[name]
+            arrays = [np.asarray(arr, dtype=np.float64) for arr in arrays]
+            arrays = [arr if all(st % 8 == 0 for st in arr.strides) else np.ascontiguousarray(arr) for arr in arrays]
+            for arr, mv in zip(arrays, moving):
+                ptrs += [arr.ctypes.data, arr.strides[0] // 8 if mv else 0, arr.strides[-1] // 8]
+        ptrs += [o.ctypes.data for o in outs] + [status.ctypes.data]
 
         def run(lo: int, hi: int) -> None:
-            for c0 in range(lo, hi, CHUNK):
-                c1 = min(hi, c0 + CHUNK)
-                keep, ptrs = [], []
-                for arr, mv, st in zip(arrays, moving, steps):
-                    blk = np.ascontiguousarray(arr[c0:c1], dtype=np.float32) if mv else arr
-                    keep.append(blk)
-                    ptrs += [blk.ctypes.data, st]
-                ptrs += [o.ctypes.data + 4 * w * c0 for o, w in zip(outs, widths)]
-                ptrs.append(status.ctypes.data + status.itemsize * c0)
-                cfn(0, c1 - c0, *ptrs)
+            cfn(lo, hi, *ptrs)
 
         parts = min(self.threads, max(1, n // MIN_ROWS_PER_THREAD))
         if parts == 1:

@@ -18,7 +18,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -66,6 +67,66 @@ ptrdiff_t nh_diffdrive_ekf_predict_batch(
     return nh_bad;
 }
 
+/* ekf_predict over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_ekf_predict_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *cov,
+    ptrdiff_t cov_rs,
+    ptrdiff_t cov_cs,
+    const double *increments,
+    ptrdiff_t increments_rs,
+    ptrdiff_t increments_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *state_next,
+    float *cov_next,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[3];
+    float nh_x_cov[6];
+    float nh_x_increments[2];
+    nh_diffdrive_ekf_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_cov[0] = (float)cov[nh_i * cov_rs + 0 * cov_cs];
+        nh_x_cov[1] = (float)cov[nh_i * cov_rs + 1 * cov_cs];
+        nh_x_cov[2] = (float)cov[nh_i * cov_rs + 2 * cov_cs];
+        nh_x_cov[3] = (float)cov[nh_i * cov_rs + 3 * cov_cs];
+        nh_x_cov[4] = (float)cov[nh_i * cov_rs + 4 * cov_cs];
+        nh_x_cov[5] = (float)cov[nh_i * cov_rs + 5 * cov_cs];
+        nh_x_increments[0] = (float)increments[nh_i * increments_rs + 0 * increments_cs];
+        nh_x_increments[1] = (float)increments[nh_i * increments_rs + 1 * increments_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.enc_slip = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.enc_sigma = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.cam_sigma_x = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.cam_sigma_y = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.cam_sigma_theta = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_s = nh_diffdrive_ekf_predict(
+            nh_x_state,
+            nh_x_cov,
+            nh_x_increments,
+            &nh_x_params,
+            state_next + nh_i * 3,
+            cov_next + nh_i * 6);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* ekf_camera_update over rows [nh_begin, nh_end): EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu */
 ptrdiff_t nh_diffdrive_ekf_camera_update_batch(
     ptrdiff_t nh_begin,
@@ -101,6 +162,71 @@ ptrdiff_t nh_diffdrive_ekf_camera_update_batch(
     return nh_bad;
 }
 
+/* ekf_camera_update over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_ekf_camera_update_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *cov,
+    ptrdiff_t cov_rs,
+    ptrdiff_t cov_cs,
+    const double *camera,
+    ptrdiff_t camera_rs,
+    ptrdiff_t camera_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *state_post,
+    float *cov_post,
+    float *innovation,
+    float *nis,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[3];
+    float nh_x_cov[6];
+    float nh_x_camera[3];
+    nh_diffdrive_ekf_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_cov[0] = (float)cov[nh_i * cov_rs + 0 * cov_cs];
+        nh_x_cov[1] = (float)cov[nh_i * cov_rs + 1 * cov_cs];
+        nh_x_cov[2] = (float)cov[nh_i * cov_rs + 2 * cov_cs];
+        nh_x_cov[3] = (float)cov[nh_i * cov_rs + 3 * cov_cs];
+        nh_x_cov[4] = (float)cov[nh_i * cov_rs + 4 * cov_cs];
+        nh_x_cov[5] = (float)cov[nh_i * cov_rs + 5 * cov_cs];
+        nh_x_camera[0] = (float)camera[nh_i * camera_rs + 0 * camera_cs];
+        nh_x_camera[1] = (float)camera[nh_i * camera_rs + 1 * camera_cs];
+        nh_x_camera[2] = (float)camera[nh_i * camera_rs + 2 * camera_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.enc_slip = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.enc_sigma = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.cam_sigma_x = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.cam_sigma_y = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.cam_sigma_theta = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_s = nh_diffdrive_ekf_camera_update(
+            nh_x_state,
+            nh_x_cov,
+            nh_x_camera,
+            &nh_x_params,
+            state_post + nh_i * 3,
+            cov_post + nh_i * 6,
+            innovation + nh_i * 3,
+            nis + nh_i * 1);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* ekf_jacobians over rows [nh_begin, nh_end): Jacobians of the process model (encoder odometry (2.4) with the midpoint head... */
 ptrdiff_t nh_diffdrive_ekf_jacobians_batch(
     ptrdiff_t nh_begin,
@@ -121,6 +247,55 @@ ptrdiff_t nh_diffdrive_ekf_jacobians_batch(
             state + nh_i * state_step,
             increments + nh_i * increments_step,
             params + nh_i * params_step,
+            F + nh_i * 9,
+            G + nh_i * 6);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* ekf_jacobians over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_ekf_jacobians_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *increments,
+    ptrdiff_t increments_rs,
+    ptrdiff_t increments_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *F,
+    float *G,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[3];
+    float nh_x_increments[2];
+    nh_diffdrive_ekf_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_increments[0] = (float)increments[nh_i * increments_rs + 0 * increments_cs];
+        nh_x_increments[1] = (float)increments[nh_i * increments_rs + 1 * increments_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.enc_slip = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.enc_sigma = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.cam_sigma_x = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.cam_sigma_y = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.cam_sigma_theta = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_s = nh_diffdrive_ekf_jacobians(
+            nh_x_state,
+            nh_x_increments,
+            &nh_x_params,
             F + nh_i * 9,
             G + nh_i * 6);
         nh_status[nh_i] = nh_s;

@@ -15,7 +15,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -55,6 +56,42 @@ ptrdiff_t nh_diffdrive_tracking_error_batch(
     return nh_bad;
 }
 
+/* tracking_error over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_tracking_error_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *pose,
+    ptrdiff_t pose_rs,
+    ptrdiff_t pose_cs,
+    const double *reference,
+    ptrdiff_t reference_rs,
+    ptrdiff_t reference_cs,
+    float *error,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_pose[3];
+    float nh_x_reference[3];
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_pose[0] = (float)pose[nh_i * pose_rs + 0 * pose_cs];
+        nh_x_pose[1] = (float)pose[nh_i * pose_rs + 1 * pose_cs];
+        nh_x_pose[2] = (float)pose[nh_i * pose_rs + 2 * pose_cs];
+        nh_x_reference[0] = (float)reference[nh_i * reference_rs + 0 * reference_cs];
+        nh_x_reference[1] = (float)reference[nh_i * reference_rs + 1 * reference_cs];
+        nh_x_reference[2] = (float)reference[nh_i * reference_rs + 2 * reference_cs];
+        nh_s = nh_diffdrive_tracking_error(
+            nh_x_pose,
+            nh_x_reference,
+            error + nh_i * 3);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* kanayama_law over rows [nh_begin, nh_end): Kanayama tracking law (2.6) on the error (2.5) */
 ptrdiff_t nh_diffdrive_kanayama_law_batch(
     ptrdiff_t nh_begin,
@@ -81,6 +118,54 @@ ptrdiff_t nh_diffdrive_kanayama_law_batch(
     return nh_bad;
 }
 
+/* kanayama_law over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_kanayama_law_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *pose,
+    ptrdiff_t pose_rs,
+    ptrdiff_t pose_cs,
+    const double *reference,
+    ptrdiff_t reference_rs,
+    ptrdiff_t reference_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *command,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_pose[3];
+    float nh_x_reference[5];
+    nh_diffdrive_kanayama_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_pose[0] = (float)pose[nh_i * pose_rs + 0 * pose_cs];
+        nh_x_pose[1] = (float)pose[nh_i * pose_rs + 1 * pose_cs];
+        nh_x_pose[2] = (float)pose[nh_i * pose_rs + 2 * pose_cs];
+        nh_x_reference[0] = (float)reference[nh_i * reference_rs + 0 * reference_cs];
+        nh_x_reference[1] = (float)reference[nh_i * reference_rs + 1 * reference_cs];
+        nh_x_reference[2] = (float)reference[nh_i * reference_rs + 2 * reference_cs];
+        nh_x_reference[3] = (float)reference[nh_i * reference_rs + 3 * reference_cs];
+        nh_x_reference[4] = (float)reference[nh_i * reference_rs + 4 * reference_cs];
+        nh_x_params.kx = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.ky = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.ktheta = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_s = nh_diffdrive_kanayama_law(
+            nh_x_pose,
+            nh_x_reference,
+            &nh_x_params,
+            command + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* kanayama_wheels over rows [nh_begin, nh_end): Kanayama law (2.6) composed with the wheel-speed inversion (2.7) */
 ptrdiff_t nh_diffdrive_kanayama_wheels_batch(
     ptrdiff_t nh_begin,
@@ -100,6 +185,54 @@ ptrdiff_t nh_diffdrive_kanayama_wheels_batch(
             pose + nh_i * pose_step,
             reference + nh_i * reference_step,
             params + nh_i * params_step,
+            wheels + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* kanayama_wheels over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_kanayama_wheels_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *pose,
+    ptrdiff_t pose_rs,
+    ptrdiff_t pose_cs,
+    const double *reference,
+    ptrdiff_t reference_rs,
+    ptrdiff_t reference_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *wheels,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_pose[3];
+    float nh_x_reference[5];
+    nh_diffdrive_kanayama_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_pose[0] = (float)pose[nh_i * pose_rs + 0 * pose_cs];
+        nh_x_pose[1] = (float)pose[nh_i * pose_rs + 1 * pose_cs];
+        nh_x_pose[2] = (float)pose[nh_i * pose_rs + 2 * pose_cs];
+        nh_x_reference[0] = (float)reference[nh_i * reference_rs + 0 * reference_cs];
+        nh_x_reference[1] = (float)reference[nh_i * reference_rs + 1 * reference_cs];
+        nh_x_reference[2] = (float)reference[nh_i * reference_rs + 2 * reference_cs];
+        nh_x_reference[3] = (float)reference[nh_i * reference_rs + 3 * reference_cs];
+        nh_x_reference[4] = (float)reference[nh_i * reference_rs + 4 * reference_cs];
+        nh_x_params.kx = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.ky = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.ktheta = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_s = nh_diffdrive_kanayama_wheels(
+            nh_x_pose,
+            nh_x_reference,
+            &nh_x_params,
             wheels + nh_i * 2);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

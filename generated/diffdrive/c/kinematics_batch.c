@@ -15,7 +15,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -58,6 +59,48 @@ ptrdiff_t nh_diffdrive_rhs_batch(
     return nh_bad;
 }
 
+/* rhs over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_rhs_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *pose,
+    ptrdiff_t pose_rs,
+    ptrdiff_t pose_cs,
+    const double *wheels,
+    ptrdiff_t wheels_rs,
+    ptrdiff_t wheels_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *pose_dot,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_pose[3];
+    float nh_x_wheels[2];
+    nh_diffdrive_kinematics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_pose[0] = (float)pose[nh_i * pose_rs + 0 * pose_cs];
+        nh_x_pose[1] = (float)pose[nh_i * pose_rs + 1 * pose_cs];
+        nh_x_pose[2] = (float)pose[nh_i * pose_rs + 2 * pose_cs];
+        nh_x_wheels[0] = (float)wheels[nh_i * wheels_rs + 0 * wheels_cs];
+        nh_x_wheels[1] = (float)wheels[nh_i * wheels_rs + 1 * wheels_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_s = nh_diffdrive_rhs(
+            nh_x_pose,
+            nh_x_wheels,
+            &nh_x_params,
+            pose_dot + nh_i * 3);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* body_velocity over rows [nh_begin, nh_end): body velocities from wheel rates (2.3) */
 ptrdiff_t nh_diffdrive_body_velocity_batch(
     ptrdiff_t nh_begin,
@@ -81,6 +124,40 @@ ptrdiff_t nh_diffdrive_body_velocity_batch(
     return nh_bad;
 }
 
+/* body_velocity over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_body_velocity_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *wheels,
+    ptrdiff_t wheels_rs,
+    ptrdiff_t wheels_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *body,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_wheels[2];
+    nh_diffdrive_kinematics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_wheels[0] = (float)wheels[nh_i * wheels_rs + 0 * wheels_cs];
+        nh_x_wheels[1] = (float)wheels[nh_i * wheels_rs + 1 * wheels_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_s = nh_diffdrive_body_velocity(
+            nh_x_wheels,
+            &nh_x_params,
+            body + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* wheel_rates over rows [nh_begin, nh_end): wheel rates from body velocities (2.7) */
 ptrdiff_t nh_diffdrive_wheel_rates_batch(
     ptrdiff_t nh_begin,
@@ -97,6 +174,40 @@ ptrdiff_t nh_diffdrive_wheel_rates_batch(
         const int nh_s = nh_diffdrive_wheel_rates(
             body + nh_i * body_step,
             params + nh_i * params_step,
+            wheels + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* wheel_rates over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_wheel_rates_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *body,
+    ptrdiff_t body_rs,
+    ptrdiff_t body_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *wheels,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_body[2];
+    nh_diffdrive_kinematics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_body[0] = (float)body[nh_i * body_rs + 0 * body_cs];
+        nh_x_body[1] = (float)body[nh_i * body_rs + 1 * body_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_s = nh_diffdrive_wheel_rates(
+            nh_x_body,
+            &nh_x_params,
             wheels + nh_i * 2);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

@@ -11,7 +11,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -47,6 +48,48 @@ ptrdiff_t nh_diffdrive_odometry_update_batch(
             pose + nh_i * pose_step,
             increments + nh_i * increments_step,
             params + nh_i * params_step,
+            pose_next + nh_i * 3);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* odometry_update over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_diffdrive_odometry_update_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *pose,
+    ptrdiff_t pose_rs,
+    ptrdiff_t pose_cs,
+    const double *increments,
+    ptrdiff_t increments_rs,
+    ptrdiff_t increments_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *pose_next,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_pose[3];
+    float nh_x_increments[2];
+    nh_diffdrive_odometry_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_pose[0] = (float)pose[nh_i * pose_rs + 0 * pose_cs];
+        nh_x_pose[1] = (float)pose[nh_i * pose_rs + 1 * pose_cs];
+        nh_x_pose[2] = (float)pose[nh_i * pose_rs + 2 * pose_cs];
+        nh_x_increments[0] = (float)increments[nh_i * increments_rs + 0 * increments_cs];
+        nh_x_increments[1] = (float)increments[nh_i * increments_rs + 1 * increments_cs];
+        nh_x_params.r = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.l = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_s = nh_diffdrive_odometry_update(
+            nh_x_pose,
+            nh_x_increments,
+            &nh_x_params,
             pose_next + nh_i * 3);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

@@ -18,7 +18,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -61,6 +62,48 @@ ptrdiff_t nh_kinematic_car_rhs_batch(
     return nh_bad;
 }
 
+/* rhs over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_kinematic_car_rhs_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *input,
+    ptrdiff_t input_rs,
+    ptrdiff_t input_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *xdot,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[4];
+    float nh_x_input[2];
+    nh_kinematic_car_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_input[0] = (float)input[nh_i * input_rs + 0 * input_cs];
+        nh_x_input[1] = (float)input[nh_i * input_rs + 1 * input_cs];
+        nh_x_params.wheelbase = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_s = nh_kinematic_car_rhs(
+            nh_x_state,
+            nh_x_input,
+            &nh_x_params,
+            xdot + nh_i * 4);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* drift over rows [nh_begin, nh_end): drift vector field f(x) of xdot = f(x) + G(x) u */
 ptrdiff_t nh_kinematic_car_drift_batch(
     ptrdiff_t nh_begin,
@@ -77,6 +120,41 @@ ptrdiff_t nh_kinematic_car_drift_batch(
         const int nh_s = nh_kinematic_car_drift(
             state + nh_i * state_step,
             params + nh_i * params_step,
+            f + nh_i * 4);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* drift over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_kinematic_car_drift_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *f,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[4];
+    nh_kinematic_car_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_params.wheelbase = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_s = nh_kinematic_car_drift(
+            nh_x_state,
+            &nh_x_params,
             f + nh_i * 4);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);
@@ -107,6 +185,41 @@ ptrdiff_t nh_kinematic_car_input_matrix_batch(
     return nh_bad;
 }
 
+/* input_matrix over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_kinematic_car_input_matrix_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *G,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[4];
+    nh_kinematic_car_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_params.wheelbase = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_s = nh_kinematic_car_input_matrix(
+            nh_x_state,
+            &nh_x_params,
+            G + nh_i * 8);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* jacobians over rows [nh_begin, nh_end): Jacobians A = d rhs/dx and B = d rhs/du (row-major) */
 ptrdiff_t nh_kinematic_car_jacobians_batch(
     ptrdiff_t nh_begin,
@@ -127,6 +240,50 @@ ptrdiff_t nh_kinematic_car_jacobians_batch(
             state + nh_i * state_step,
             input + nh_i * input_step,
             params + nh_i * params_step,
+            A + nh_i * 16,
+            B + nh_i * 8);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* jacobians over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_kinematic_car_jacobians_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *input,
+    ptrdiff_t input_rs,
+    ptrdiff_t input_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *A,
+    float *B,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[4];
+    float nh_x_input[2];
+    nh_kinematic_car_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_input[0] = (float)input[nh_i * input_rs + 0 * input_cs];
+        nh_x_input[1] = (float)input[nh_i * input_rs + 1 * input_cs];
+        nh_x_params.wheelbase = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_s = nh_kinematic_car_jacobians(
+            nh_x_state,
+            nh_x_input,
+            &nh_x_params,
             A + nh_i * 16,
             B + nh_i * 8);
         nh_status[nh_i] = nh_s;

@@ -19,7 +19,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -71,6 +72,70 @@ ptrdiff_t nh_reference_limit_cycle_rhs_batch(
     return nh_bad;
 }
 
+/* limit_cycle_rhs over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_limit_cycle_rhs_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *centre,
+    ptrdiff_t centre_rs,
+    ptrdiff_t centre_cs,
+    const double *orientation,
+    ptrdiff_t orientation_rs,
+    ptrdiff_t orientation_cs,
+    const double *gains,
+    ptrdiff_t gains_rs,
+    ptrdiff_t gains_cs,
+    const double *rate,
+    ptrdiff_t rate_rs,
+    ptrdiff_t rate_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *rate_out,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_centre[4];
+    float nh_x_orientation[2];
+    float nh_x_gains[2];
+    float nh_x_rate[1];
+    nh_reference_limit_cycle_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_centre[0] = (float)centre[nh_i * centre_rs + 0 * centre_cs];
+        nh_x_centre[1] = (float)centre[nh_i * centre_rs + 1 * centre_cs];
+        nh_x_centre[2] = (float)centre[nh_i * centre_rs + 2 * centre_cs];
+        nh_x_centre[3] = (float)centre[nh_i * centre_rs + 3 * centre_cs];
+        nh_x_orientation[0] = (float)orientation[nh_i * orientation_rs + 0 * orientation_cs];
+        nh_x_orientation[1] = (float)orientation[nh_i * orientation_rs + 1 * orientation_cs];
+        nh_x_gains[0] = (float)gains[nh_i * gains_rs + 0 * gains_cs];
+        nh_x_gains[1] = (float)gains[nh_i * gains_rs + 1 * gains_cs];
+        nh_x_rate[0] = (float)rate[nh_i * rate_rs + 0 * rate_cs];
+        nh_x_params.a = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.b = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.d = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_s = nh_reference_limit_cycle_rhs(
+            nh_x_state,
+            nh_x_centre,
+            nh_x_orientation,
+            nh_x_gains,
+            nh_x_rate,
+            &nh_x_params,
+            rate_out + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* limit_cycle_posture over rows [nh_begin, nh_end): elliptical limit cycle (2.16)-(2.22): 1st and 2nd derivatives along the ODE, ... */
 ptrdiff_t nh_reference_limit_cycle_posture_batch(
     ptrdiff_t nh_begin,
@@ -101,6 +166,80 @@ ptrdiff_t nh_reference_limit_cycle_posture_batch(
             gains + nh_i * gains_step,
             rate + nh_i * rate_step,
             params + nh_i * params_step,
+            d1 + nh_i * 2,
+            d2 + nh_i * 2,
+            posture + nh_i * 3);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* limit_cycle_posture over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_limit_cycle_posture_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *centre,
+    ptrdiff_t centre_rs,
+    ptrdiff_t centre_cs,
+    const double *orientation,
+    ptrdiff_t orientation_rs,
+    ptrdiff_t orientation_cs,
+    const double *gains,
+    ptrdiff_t gains_rs,
+    ptrdiff_t gains_cs,
+    const double *rate,
+    ptrdiff_t rate_rs,
+    ptrdiff_t rate_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *d1,
+    float *d2,
+    float *posture,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_centre[6];
+    float nh_x_orientation[3];
+    float nh_x_gains[4];
+    float nh_x_rate[2];
+    nh_reference_limit_cycle_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_centre[0] = (float)centre[nh_i * centre_rs + 0 * centre_cs];
+        nh_x_centre[1] = (float)centre[nh_i * centre_rs + 1 * centre_cs];
+        nh_x_centre[2] = (float)centre[nh_i * centre_rs + 2 * centre_cs];
+        nh_x_centre[3] = (float)centre[nh_i * centre_rs + 3 * centre_cs];
+        nh_x_centre[4] = (float)centre[nh_i * centre_rs + 4 * centre_cs];
+        nh_x_centre[5] = (float)centre[nh_i * centre_rs + 5 * centre_cs];
+        nh_x_orientation[0] = (float)orientation[nh_i * orientation_rs + 0 * orientation_cs];
+        nh_x_orientation[1] = (float)orientation[nh_i * orientation_rs + 1 * orientation_cs];
+        nh_x_orientation[2] = (float)orientation[nh_i * orientation_rs + 2 * orientation_cs];
+        nh_x_gains[0] = (float)gains[nh_i * gains_rs + 0 * gains_cs];
+        nh_x_gains[1] = (float)gains[nh_i * gains_rs + 1 * gains_cs];
+        nh_x_gains[2] = (float)gains[nh_i * gains_rs + 2 * gains_cs];
+        nh_x_gains[3] = (float)gains[nh_i * gains_rs + 3 * gains_cs];
+        nh_x_rate[0] = (float)rate[nh_i * rate_rs + 0 * rate_cs];
+        nh_x_rate[1] = (float)rate[nh_i * rate_rs + 1 * rate_cs];
+        nh_x_params.a = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.b = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.d = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_s = nh_reference_limit_cycle_posture(
+            nh_x_state,
+            nh_x_centre,
+            nh_x_orientation,
+            nh_x_gains,
+            nh_x_rate,
+            &nh_x_params,
             d1 + nh_i * 2,
             d2 + nh_i * 2,
             posture + nh_i * 3);
@@ -153,6 +292,90 @@ ptrdiff_t nh_reference_limit_cycle_reference_batch(
     return nh_bad;
 }
 
+/* limit_cycle_reference over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_limit_cycle_reference_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *centre,
+    ptrdiff_t centre_rs,
+    ptrdiff_t centre_cs,
+    const double *orientation,
+    ptrdiff_t orientation_rs,
+    ptrdiff_t orientation_cs,
+    const double *gains,
+    ptrdiff_t gains_rs,
+    ptrdiff_t gains_cs,
+    const double *rate,
+    ptrdiff_t rate_rs,
+    ptrdiff_t rate_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *d1,
+    float *d2,
+    float *d3,
+    float *posture,
+    float *posture_rates,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_centre[8];
+    float nh_x_orientation[4];
+    float nh_x_gains[6];
+    float nh_x_rate[3];
+    nh_reference_limit_cycle_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_centre[0] = (float)centre[nh_i * centre_rs + 0 * centre_cs];
+        nh_x_centre[1] = (float)centre[nh_i * centre_rs + 1 * centre_cs];
+        nh_x_centre[2] = (float)centre[nh_i * centre_rs + 2 * centre_cs];
+        nh_x_centre[3] = (float)centre[nh_i * centre_rs + 3 * centre_cs];
+        nh_x_centre[4] = (float)centre[nh_i * centre_rs + 4 * centre_cs];
+        nh_x_centre[5] = (float)centre[nh_i * centre_rs + 5 * centre_cs];
+        nh_x_centre[6] = (float)centre[nh_i * centre_rs + 6 * centre_cs];
+        nh_x_centre[7] = (float)centre[nh_i * centre_rs + 7 * centre_cs];
+        nh_x_orientation[0] = (float)orientation[nh_i * orientation_rs + 0 * orientation_cs];
+        nh_x_orientation[1] = (float)orientation[nh_i * orientation_rs + 1 * orientation_cs];
+        nh_x_orientation[2] = (float)orientation[nh_i * orientation_rs + 2 * orientation_cs];
+        nh_x_orientation[3] = (float)orientation[nh_i * orientation_rs + 3 * orientation_cs];
+        nh_x_gains[0] = (float)gains[nh_i * gains_rs + 0 * gains_cs];
+        nh_x_gains[1] = (float)gains[nh_i * gains_rs + 1 * gains_cs];
+        nh_x_gains[2] = (float)gains[nh_i * gains_rs + 2 * gains_cs];
+        nh_x_gains[3] = (float)gains[nh_i * gains_rs + 3 * gains_cs];
+        nh_x_gains[4] = (float)gains[nh_i * gains_rs + 4 * gains_cs];
+        nh_x_gains[5] = (float)gains[nh_i * gains_rs + 5 * gains_cs];
+        nh_x_rate[0] = (float)rate[nh_i * rate_rs + 0 * rate_cs];
+        nh_x_rate[1] = (float)rate[nh_i * rate_rs + 1 * rate_cs];
+        nh_x_rate[2] = (float)rate[nh_i * rate_rs + 2 * rate_cs];
+        nh_x_params.a = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.b = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.d = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_s = nh_reference_limit_cycle_reference(
+            nh_x_state,
+            nh_x_centre,
+            nh_x_orientation,
+            nh_x_gains,
+            nh_x_rate,
+            &nh_x_params,
+            d1 + nh_i * 2,
+            d2 + nh_i * 2,
+            d3 + nh_i * 2,
+            posture + nh_i * 3,
+            posture_rates + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* limit_cycle_level over rows [nh_begin, nh_end): ellipse level l (2.18) (l > 0 outside) and phase on the ellipse */
 ptrdiff_t nh_reference_limit_cycle_level_batch(
     ptrdiff_t nh_begin,
@@ -175,6 +398,54 @@ ptrdiff_t nh_reference_limit_cycle_level_batch(
             centre + nh_i * centre_step,
             orientation + nh_i * orientation_step,
             params + nh_i * params_step,
+            level + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* limit_cycle_level over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_limit_cycle_level_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *centre,
+    ptrdiff_t centre_rs,
+    ptrdiff_t centre_cs,
+    const double *orientation,
+    ptrdiff_t orientation_rs,
+    ptrdiff_t orientation_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *level,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_centre[2];
+    float nh_x_orientation[1];
+    nh_reference_limit_cycle_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_centre[0] = (float)centre[nh_i * centre_rs + 0 * centre_cs];
+        nh_x_centre[1] = (float)centre[nh_i * centre_rs + 1 * centre_cs];
+        nh_x_orientation[0] = (float)orientation[nh_i * orientation_rs + 0 * orientation_cs];
+        nh_x_params.a = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.b = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.d = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_s = nh_reference_limit_cycle_level(
+            nh_x_state,
+            nh_x_centre,
+            nh_x_orientation,
+            &nh_x_params,
             level + nh_i * 2);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

@@ -11,7 +11,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -44,6 +45,41 @@ ptrdiff_t nh_reference_gain_ramp_batch(
         const int nh_s = nh_reference_gain_ramp(
             time + nh_i * time_step,
             params + nh_i * params_step,
+            gain + nh_i * 3);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* gain_ramp over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_gain_ramp_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *time,
+    ptrdiff_t time_rs,
+    ptrdiff_t time_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *gain,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_time[1];
+    nh_reference_ramp_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_time[0] = (float)time[nh_i * time_rs + 0 * time_cs];
+        nh_x_params.t0 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.period = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.final = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.floor = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_s = nh_reference_gain_ramp(
+            nh_x_time,
+            &nh_x_params,
             gain + nh_i * 3);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

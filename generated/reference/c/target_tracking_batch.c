@@ -18,7 +18,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -61,6 +62,49 @@ ptrdiff_t nh_reference_target_tracking_rhs_batch(
     return nh_bad;
 }
 
+/* target_tracking_rhs over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_target_tracking_rhs_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *target,
+    ptrdiff_t target_rs,
+    ptrdiff_t target_cs,
+    const double *gains,
+    ptrdiff_t gains_rs,
+    ptrdiff_t gains_cs,
+    float *rate,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_target[4];
+    float nh_x_gains[2];
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_target[0] = (float)target[nh_i * target_rs + 0 * target_cs];
+        nh_x_target[1] = (float)target[nh_i * target_rs + 1 * target_cs];
+        nh_x_target[2] = (float)target[nh_i * target_rs + 2 * target_cs];
+        nh_x_target[3] = (float)target[nh_i * target_rs + 3 * target_cs];
+        nh_x_gains[0] = (float)gains[nh_i * gains_rs + 0 * gains_cs];
+        nh_x_gains[1] = (float)gains[nh_i * gains_rs + 1 * gains_cs];
+        nh_s = nh_reference_target_tracking_rhs(
+            nh_x_state,
+            nh_x_target,
+            nh_x_gains,
+            rate + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* target_tracking_posture over rows [nh_begin, nh_end): target tracking (2.12), (2.13); moving target as error dynamics: 1st and 2nd ... */
 ptrdiff_t nh_reference_target_tracking_posture_batch(
     ptrdiff_t nh_begin,
@@ -82,6 +126,57 @@ ptrdiff_t nh_reference_target_tracking_posture_batch(
             state + nh_i * state_step,
             target + nh_i * target_step,
             gains + nh_i * gains_step,
+            d1 + nh_i * 2,
+            d2 + nh_i * 2,
+            posture + nh_i * 3);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* target_tracking_posture over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_target_tracking_posture_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *target,
+    ptrdiff_t target_rs,
+    ptrdiff_t target_cs,
+    const double *gains,
+    ptrdiff_t gains_rs,
+    ptrdiff_t gains_cs,
+    float *d1,
+    float *d2,
+    float *posture,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_target[6];
+    float nh_x_gains[4];
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_target[0] = (float)target[nh_i * target_rs + 0 * target_cs];
+        nh_x_target[1] = (float)target[nh_i * target_rs + 1 * target_cs];
+        nh_x_target[2] = (float)target[nh_i * target_rs + 2 * target_cs];
+        nh_x_target[3] = (float)target[nh_i * target_rs + 3 * target_cs];
+        nh_x_target[4] = (float)target[nh_i * target_rs + 4 * target_cs];
+        nh_x_target[5] = (float)target[nh_i * target_rs + 5 * target_cs];
+        nh_x_gains[0] = (float)gains[nh_i * gains_rs + 0 * gains_cs];
+        nh_x_gains[1] = (float)gains[nh_i * gains_rs + 1 * gains_cs];
+        nh_x_gains[2] = (float)gains[nh_i * gains_rs + 2 * gains_cs];
+        nh_x_gains[3] = (float)gains[nh_i * gains_rs + 3 * gains_cs];
+        nh_s = nh_reference_target_tracking_posture(
+            nh_x_state,
+            nh_x_target,
+            nh_x_gains,
             d1 + nh_i * 2,
             d2 + nh_i * 2,
             posture + nh_i * 3);
@@ -114,6 +209,65 @@ ptrdiff_t nh_reference_target_tracking_reference_batch(
             state + nh_i * state_step,
             target + nh_i * target_step,
             gains + nh_i * gains_step,
+            d1 + nh_i * 2,
+            d2 + nh_i * 2,
+            d3 + nh_i * 2,
+            posture + nh_i * 3,
+            posture_rates + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* target_tracking_reference over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_reference_target_tracking_reference_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *target,
+    ptrdiff_t target_rs,
+    ptrdiff_t target_cs,
+    const double *gains,
+    ptrdiff_t gains_rs,
+    ptrdiff_t gains_cs,
+    float *d1,
+    float *d2,
+    float *d3,
+    float *posture,
+    float *posture_rates,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[2];
+    float nh_x_target[8];
+    float nh_x_gains[6];
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_target[0] = (float)target[nh_i * target_rs + 0 * target_cs];
+        nh_x_target[1] = (float)target[nh_i * target_rs + 1 * target_cs];
+        nh_x_target[2] = (float)target[nh_i * target_rs + 2 * target_cs];
+        nh_x_target[3] = (float)target[nh_i * target_rs + 3 * target_cs];
+        nh_x_target[4] = (float)target[nh_i * target_rs + 4 * target_cs];
+        nh_x_target[5] = (float)target[nh_i * target_rs + 5 * target_cs];
+        nh_x_target[6] = (float)target[nh_i * target_rs + 6 * target_cs];
+        nh_x_target[7] = (float)target[nh_i * target_rs + 7 * target_cs];
+        nh_x_gains[0] = (float)gains[nh_i * gains_rs + 0 * gains_cs];
+        nh_x_gains[1] = (float)gains[nh_i * gains_rs + 1 * gains_cs];
+        nh_x_gains[2] = (float)gains[nh_i * gains_rs + 2 * gains_cs];
+        nh_x_gains[3] = (float)gains[nh_i * gains_rs + 3 * gains_cs];
+        nh_x_gains[4] = (float)gains[nh_i * gains_rs + 4 * gains_cs];
+        nh_x_gains[5] = (float)gains[nh_i * gains_rs + 5 * gains_cs];
+        nh_s = nh_reference_target_tracking_reference(
+            nh_x_state,
+            nh_x_target,
+            nh_x_gains,
             d1 + nh_i * 2,
             d2 + nh_i * 2,
             d3 + nh_i * 2,

@@ -15,7 +15,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -58,6 +59,59 @@ ptrdiff_t nh_usv_rhs_batch(
     return nh_bad;
 }
 
+/* rhs over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_rhs_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *input,
+    ptrdiff_t input_rs,
+    ptrdiff_t input_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *xdot,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[6];
+    float nh_x_input[2];
+    nh_usv_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_state[4] = (float)state[nh_i * state_rs + 4 * state_cs];
+        nh_x_state[5] = (float)state[nh_i * state_rs + 5 * state_cs];
+        nh_x_input[0] = (float)input[nh_i * input_rs + 0 * input_cs];
+        nh_x_input[1] = (float)input[nh_i * input_rs + 1 * input_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.d2 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.a1 = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_x_params.a2 = (float)params[nh_i * params_rs + 7 * params_cs];
+        nh_x_params.a3 = (float)params[nh_i * params_rs + 8 * params_cs];
+        nh_x_params.B = (float)params[nh_i * params_rs + 9 * params_cs];
+        nh_s = nh_usv_rhs(
+            nh_x_state,
+            nh_x_input,
+            &nh_x_params,
+            xdot + nh_i * 6);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* propeller_forces over rows [nh_begin, nh_end): propeller forces from surge force and yaw moment (3.29) */
 ptrdiff_t nh_usv_propeller_forces_batch(
     ptrdiff_t nh_begin,
@@ -81,6 +135,48 @@ ptrdiff_t nh_usv_propeller_forces_batch(
     return nh_bad;
 }
 
+/* propeller_forces over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_propeller_forces_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *input,
+    ptrdiff_t input_rs,
+    ptrdiff_t input_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *forces,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_input[2];
+    nh_usv_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_input[0] = (float)input[nh_i * input_rs + 0 * input_cs];
+        nh_x_input[1] = (float)input[nh_i * input_rs + 1 * input_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.d2 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.a1 = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_x_params.a2 = (float)params[nh_i * params_rs + 7 * params_cs];
+        nh_x_params.a3 = (float)params[nh_i * params_rs + 8 * params_cs];
+        nh_x_params.B = (float)params[nh_i * params_rs + 9 * params_cs];
+        nh_s = nh_usv_propeller_forces(
+            nh_x_input,
+            &nh_x_params,
+            forces + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* body_inputs over rows [nh_begin, nh_end): surge force and yaw moment from the propeller forces (3.7) */
 ptrdiff_t nh_usv_body_inputs_batch(
     ptrdiff_t nh_begin,
@@ -97,6 +193,48 @@ ptrdiff_t nh_usv_body_inputs_batch(
         const int nh_s = nh_usv_body_inputs(
             forces + nh_i * forces_step,
             params + nh_i * params_step,
+            input + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* body_inputs over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_body_inputs_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *forces,
+    ptrdiff_t forces_rs,
+    ptrdiff_t forces_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *input,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_forces[2];
+    nh_usv_dynamics_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_forces[0] = (float)forces[nh_i * forces_rs + 0 * forces_cs];
+        nh_x_forces[1] = (float)forces[nh_i * forces_rs + 1 * forces_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.d2 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.a1 = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_x_params.a2 = (float)params[nh_i * params_rs + 7 * params_cs];
+        nh_x_params.a3 = (float)params[nh_i * params_rs + 8 * params_cs];
+        nh_x_params.B = (float)params[nh_i * params_rs + 9 * params_cs];
+        nh_s = nh_usv_body_inputs(
+            nh_x_forces,
+            &nh_x_params,
             input + nh_i * 2);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

@@ -15,7 +15,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -58,6 +59,56 @@ ptrdiff_t nh_usv_zdot_batch(
     return nh_bad;
 }
 
+/* zdot over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_zdot_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *z,
+    ptrdiff_t z_rs,
+    ptrdiff_t z_cs,
+    const double *v,
+    ptrdiff_t v_rs,
+    ptrdiff_t v_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *zdot,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_z[6];
+    float nh_x_v[2];
+    nh_usv_pfl_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_z[0] = (float)z[nh_i * z_rs + 0 * z_cs];
+        nh_x_z[1] = (float)z[nh_i * z_rs + 1 * z_cs];
+        nh_x_z[2] = (float)z[nh_i * z_rs + 2 * z_cs];
+        nh_x_z[3] = (float)z[nh_i * z_rs + 3 * z_cs];
+        nh_x_z[4] = (float)z[nh_i * z_rs + 4 * z_cs];
+        nh_x_z[5] = (float)z[nh_i * z_rs + 5 * z_cs];
+        nh_x_v[0] = (float)v[nh_i * v_rs + 0 * v_cs];
+        nh_x_v[1] = (float)v[nh_i * v_rs + 1 * v_cs];
+        nh_x_params.dr = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.mr = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_s = nh_usv_zdot(
+            nh_x_z,
+            nh_x_v,
+            &nh_x_params,
+            zdot + nh_i * 6);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* coordinates over rows [nh_begin, nh_end): PFL coordinates relative to the setpoint (3.11)-(3.16) */
 ptrdiff_t nh_usv_coordinates_batch(
     ptrdiff_t nh_begin,
@@ -74,6 +125,45 @@ ptrdiff_t nh_usv_coordinates_batch(
         const int nh_s = nh_usv_coordinates(
             state + nh_i * state_step,
             setpoint + nh_i * setpoint_step,
+            z + nh_i * 6);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* coordinates over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_coordinates_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *setpoint,
+    ptrdiff_t setpoint_rs,
+    ptrdiff_t setpoint_cs,
+    float *z,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[6];
+    float nh_x_setpoint[3];
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_state[4] = (float)state[nh_i * state_rs + 4 * state_cs];
+        nh_x_state[5] = (float)state[nh_i * state_rs + 5 * state_cs];
+        nh_x_setpoint[0] = (float)setpoint[nh_i * setpoint_rs + 0 * setpoint_cs];
+        nh_x_setpoint[1] = (float)setpoint[nh_i * setpoint_rs + 1 * setpoint_cs];
+        nh_x_setpoint[2] = (float)setpoint[nh_i * setpoint_rs + 2 * setpoint_cs];
+        nh_s = nh_usv_coordinates(
+            nh_x_state,
+            nh_x_setpoint,
             z + nh_i * 6);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);
@@ -100,6 +190,56 @@ ptrdiff_t nh_usv_input_transform_batch(
             state + nh_i * state_step,
             v + nh_i * v_step,
             params + nh_i * params_step,
+            input + nh_i * 2);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* input_transform over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_input_transform_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *v,
+    ptrdiff_t v_rs,
+    ptrdiff_t v_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *input,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[6];
+    float nh_x_v[2];
+    nh_usv_pfl_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_state[4] = (float)state[nh_i * state_rs + 4 * state_cs];
+        nh_x_state[5] = (float)state[nh_i * state_rs + 5 * state_cs];
+        nh_x_v[0] = (float)v[nh_i * v_rs + 0 * v_cs];
+        nh_x_v[1] = (float)v[nh_i * v_rs + 1 * v_cs];
+        nh_x_params.dr = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.mr = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_s = nh_usv_input_transform(
+            nh_x_state,
+            nh_x_v,
+            &nh_x_params,
             input + nh_i * 2);
         nh_status[nh_i] = nh_s;
         nh_bad += (nh_s != NH_STATUS_OK);

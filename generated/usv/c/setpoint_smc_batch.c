@@ -16,7 +16,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -63,6 +64,71 @@ ptrdiff_t nh_usv_setpoint_law_batch(
     return nh_bad;
 }
 
+/* setpoint_law over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_setpoint_law_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *setpoint,
+    ptrdiff_t setpoint_rs,
+    ptrdiff_t setpoint_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *input,
+    float *surfaces,
+    float *pivot,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[6];
+    float nh_x_setpoint[3];
+    nh_usv_setpoint_smc_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_state[4] = (float)state[nh_i * state_rs + 4 * state_cs];
+        nh_x_state[5] = (float)state[nh_i * state_rs + 5 * state_cs];
+        nh_x_setpoint[0] = (float)setpoint[nh_i * setpoint_rs + 0 * setpoint_cs];
+        nh_x_setpoint[1] = (float)setpoint[nh_i * setpoint_rs + 1 * setpoint_cs];
+        nh_x_setpoint[2] = (float)setpoint[nh_i * setpoint_rs + 2 * setpoint_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.d2 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.lam = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_x_params.beta1 = (float)params[nh_i * params_rs + 7 * params_cs];
+        nh_x_params.gamma1 = (float)params[nh_i * params_rs + 8 * params_cs];
+        nh_x_params.beta2 = (float)params[nh_i * params_rs + 9 * params_cs];
+        nh_x_params.beta3 = (float)params[nh_i * params_rs + 10 * params_cs];
+        nh_x_params.gamma2 = (float)params[nh_i * params_rs + 11 * params_cs];
+        nh_x_params.eps_z5 = (float)params[nh_i * params_rs + 12 * params_cs];
+        nh_x_params.f_lim = (float)params[nh_i * params_rs + 13 * params_cs];
+        nh_x_params.Ts = (float)params[nh_i * params_rs + 14 * params_cs];
+        nh_x_params.T_lim = (float)params[nh_i * params_rs + 15 * params_cs];
+        nh_x_params.beta_s2 = (float)params[nh_i * params_rs + 16 * params_cs];
+        nh_s = nh_usv_setpoint_law(
+            nh_x_state,
+            nh_x_setpoint,
+            &nh_x_params,
+            input + nh_i * 2,
+            surfaces + nh_i * 4,
+            pivot + nh_i * 1);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
 /* surge_law over rows [nh_begin, nh_end): USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot ... */
 ptrdiff_t nh_usv_surge_law_batch(
     ptrdiff_t nh_begin,
@@ -84,6 +150,71 @@ ptrdiff_t nh_usv_surge_law_batch(
             state + nh_i * state_step,
             setpoint + nh_i * setpoint_step,
             params + nh_i * params_step,
+            input + nh_i * 2,
+            surfaces + nh_i * 4,
+            pivot + nh_i * 1);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* surge_law over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_surge_law_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *setpoint,
+    ptrdiff_t setpoint_rs,
+    ptrdiff_t setpoint_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *input,
+    float *surfaces,
+    float *pivot,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[6];
+    float nh_x_setpoint[3];
+    nh_usv_setpoint_smc_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_state[4] = (float)state[nh_i * state_rs + 4 * state_cs];
+        nh_x_state[5] = (float)state[nh_i * state_rs + 5 * state_cs];
+        nh_x_setpoint[0] = (float)setpoint[nh_i * setpoint_rs + 0 * setpoint_cs];
+        nh_x_setpoint[1] = (float)setpoint[nh_i * setpoint_rs + 1 * setpoint_cs];
+        nh_x_setpoint[2] = (float)setpoint[nh_i * setpoint_rs + 2 * setpoint_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.d2 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.lam = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_x_params.beta1 = (float)params[nh_i * params_rs + 7 * params_cs];
+        nh_x_params.gamma1 = (float)params[nh_i * params_rs + 8 * params_cs];
+        nh_x_params.beta2 = (float)params[nh_i * params_rs + 9 * params_cs];
+        nh_x_params.beta3 = (float)params[nh_i * params_rs + 10 * params_cs];
+        nh_x_params.gamma2 = (float)params[nh_i * params_rs + 11 * params_cs];
+        nh_x_params.eps_z5 = (float)params[nh_i * params_rs + 12 * params_cs];
+        nh_x_params.f_lim = (float)params[nh_i * params_rs + 13 * params_cs];
+        nh_x_params.Ts = (float)params[nh_i * params_rs + 14 * params_cs];
+        nh_x_params.T_lim = (float)params[nh_i * params_rs + 15 * params_cs];
+        nh_x_params.beta_s2 = (float)params[nh_i * params_rs + 16 * params_cs];
+        nh_s = nh_usv_surge_law(
+            nh_x_state,
+            nh_x_setpoint,
+            &nh_x_params,
             input + nh_i * 2,
             surfaces + nh_i * 4,
             pivot + nh_i * 1);

@@ -13,7 +13,8 @@
  * the bundle's own C function (the same statements, so the same bits as one call per row
  * and as the float32 mirror).  Row i of an argument starts at `arg + i * arg_step`
  * (floats, or parameter structs); a step of 0 repeats one row for every row (broadcast).
- * Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
+ * `<fn>_batch_f64` takes double arguments with row and column strides instead and rounds
+ * them to float as it reads them.  Outputs are dense rows; nh_status[i] is the status of row i.  Returns the number of rows
  * whose status is not NH_STATUS_OK.  Disjoint row ranges may run in parallel threads (no
  * global state).
  *
@@ -55,6 +56,87 @@ ptrdiff_t nh_usv_tracking_law_batch(
             integrals + nh_i * integrals_step,
             target + nh_i * target_step,
             params + nh_i * params_step,
+            input + nh_i * 2,
+            surfaces + nh_i * 2,
+            integrands + nh_i * 2,
+            diagnostics + nh_i * 5);
+        nh_status[nh_i] = nh_s;
+        nh_bad += (nh_s != NH_STATUS_OK);
+    }
+    return nh_bad;
+}
+
+/* tracking_law over rows [nh_begin, nh_end) of double arguments: element (i, k) of an
+ * argument is `arg[i * arg_rs + k * arg_cs]` (strides in doubles; rs = 0 broadcasts), rounded
+ * to float, then the same function as above. */
+ptrdiff_t nh_usv_tracking_law_batch_f64(
+    ptrdiff_t nh_begin,
+    ptrdiff_t nh_end,
+    const double *state,
+    ptrdiff_t state_rs,
+    ptrdiff_t state_cs,
+    const double *integrals,
+    ptrdiff_t integrals_rs,
+    ptrdiff_t integrals_cs,
+    const double *target,
+    ptrdiff_t target_rs,
+    ptrdiff_t target_cs,
+    const double *params,
+    ptrdiff_t params_rs,
+    ptrdiff_t params_cs,
+    float *input,
+    float *surfaces,
+    float *integrands,
+    float *diagnostics,
+    int *nh_status)
+{
+    ptrdiff_t nh_i, nh_bad = 0;
+    float nh_x_state[6];
+    float nh_x_integrals[2];
+    float nh_x_target[8];
+    nh_usv_tracking_smc_params_t nh_x_params;
+    for (nh_i = nh_begin; nh_i < nh_end; nh_i++) {
+        int nh_s;
+        nh_x_state[0] = (float)state[nh_i * state_rs + 0 * state_cs];
+        nh_x_state[1] = (float)state[nh_i * state_rs + 1 * state_cs];
+        nh_x_state[2] = (float)state[nh_i * state_rs + 2 * state_cs];
+        nh_x_state[3] = (float)state[nh_i * state_rs + 3 * state_cs];
+        nh_x_state[4] = (float)state[nh_i * state_rs + 4 * state_cs];
+        nh_x_state[5] = (float)state[nh_i * state_rs + 5 * state_cs];
+        nh_x_integrals[0] = (float)integrals[nh_i * integrals_rs + 0 * integrals_cs];
+        nh_x_integrals[1] = (float)integrals[nh_i * integrals_rs + 1 * integrals_cs];
+        nh_x_target[0] = (float)target[nh_i * target_rs + 0 * target_cs];
+        nh_x_target[1] = (float)target[nh_i * target_rs + 1 * target_cs];
+        nh_x_target[2] = (float)target[nh_i * target_rs + 2 * target_cs];
+        nh_x_target[3] = (float)target[nh_i * target_rs + 3 * target_cs];
+        nh_x_target[4] = (float)target[nh_i * target_rs + 4 * target_cs];
+        nh_x_target[5] = (float)target[nh_i * target_rs + 5 * target_cs];
+        nh_x_target[6] = (float)target[nh_i * target_rs + 6 * target_cs];
+        nh_x_target[7] = (float)target[nh_i * target_rs + 7 * target_cs];
+        nh_x_params.m11 = (float)params[nh_i * params_rs + 0 * params_cs];
+        nh_x_params.m22 = (float)params[nh_i * params_rs + 1 * params_cs];
+        nh_x_params.m33 = (float)params[nh_i * params_rs + 2 * params_cs];
+        nh_x_params.d1 = (float)params[nh_i * params_rs + 3 * params_cs];
+        nh_x_params.d2 = (float)params[nh_i * params_rs + 4 * params_cs];
+        nh_x_params.d3 = (float)params[nh_i * params_rs + 5 * params_cs];
+        nh_x_params.a1 = (float)params[nh_i * params_rs + 6 * params_cs];
+        nh_x_params.a2 = (float)params[nh_i * params_rs + 7 * params_cs];
+        nh_x_params.a3 = (float)params[nh_i * params_rs + 8 * params_cs];
+        nh_x_params.lambda1 = (float)params[nh_i * params_rs + 9 * params_cs];
+        nh_x_params.lambda2 = (float)params[nh_i * params_rs + 10 * params_cs];
+        nh_x_params.Phi1 = (float)params[nh_i * params_rs + 11 * params_cs];
+        nh_x_params.Phi2 = (float)params[nh_i * params_rs + 12 * params_cs];
+        nh_x_params.eta1 = (float)params[nh_i * params_rs + 13 * params_cs];
+        nh_x_params.eta2 = (float)params[nh_i * params_rs + 14 * params_cs];
+        nh_x_params.kr = (float)params[nh_i * params_rs + 15 * params_cs];
+        nh_x_params.eps_b = (float)params[nh_i * params_rs + 16 * params_cs];
+        nh_x_params.f_lim = (float)params[nh_i * params_rs + 17 * params_cs];
+        nh_x_params.T_lim = (float)params[nh_i * params_rs + 18 * params_cs];
+        nh_s = nh_usv_tracking_law(
+            nh_x_state,
+            nh_x_integrals,
+            nh_x_target,
+            &nh_x_params,
             input + nh_i * 2,
             surfaces + nh_i * 2,
             integrands + nh_i * 2,

@@ -104,10 +104,30 @@ def _c_function(f: FlatFunction, bundle: Bundle, cfg: CConfig, fields: dict, nam
         t = names["params_t"] if a.is_parameters else "float"
         bsig += [f"const {t} *{a.name}", f"ptrdiff_t {a.name}_step"]
         bcall.append(f"{a.name} + nh_i * {a.name}_step")
+    # the same loop over double rows with any row and column strides (numpy views, no copy):
+    # each row is rounded to float (as numpy's astype) into locals, then the same function
+    dsig, ddecl, dload, dcall = [], [], [], []
+    for a in f.inputs:
+        dsig += [f"const double *{a.name}", f"ptrdiff_t {a.name}_rs", f"ptrdiff_t {a.name}_cs"]
+        loc = f"nh_x_{a.name}"
+        if a.is_parameters:
+            ddecl.append(f"{names['params_t']} {loc};")
+            dload += [f"{loc}.{fields[sym]} = (float){a.name}[nh_i * {a.name}_rs + {k} * {a.name}_cs];"
+                      for k, sym in enumerate(a.symbols)]
+            dcall.append(f"&{loc}")
+        else:
+            ddecl.append(f"float {loc}[{len(a.symbols)}];")
+            dload += [f"{loc}[{k}] = (float){a.name}[nh_i * {a.name}_rs + {k} * {a.name}_cs];"
+                      for k in range(len(a.symbols))]
+            dcall.append(loc)
     for o in f.outputs:
         bsig.append(f"float *{out_name(f, o)}")
         bcall.append(f"{out_name(f, o)} + nh_i * {len(o.exprs)}")
+        dsig.append(f"float *{out_name(f, o)}")
+        dcall.append(f"{out_name(f, o)} + nh_i * {len(o.exprs)}")
     return dict(
+        batch64_signature=",\n    ".join(dsig), batch64_locals=ddecl, batch64_loads=dload,
+        batch64_call=",\n            ".join(dcall),
         batch_signature=",\n    ".join(bsig),
         batch_call=",\n            ".join(bcall),
         cname=names["functions"][f.name],
