@@ -50,10 +50,11 @@ def _points(manifest: dict, fn: dict, n: int, rng) -> list[np.ndarray]:
 
 
 def _with_nonfinite(args: list[np.ndarray]) -> list[np.ndarray]:
-    """Extra rows: NaN, +inf and -inf in the first component of each argument."""
+    """Extra rows: NaN, +inf, -inf and 1e39 (inf once rounded to float32) in the first
+    component of each argument."""
     extra = []
     for j in range(len(args)):
-        for bad in (math.nan, math.inf, -math.inf):
+        for bad in (math.nan, math.inf, -math.inf, 1e39):
             row = [a[:1].copy() for a in args]
             row[j][0, 0] = bad
             extra.append(row)
@@ -73,11 +74,12 @@ def test_bit_identical_to_the_mirror_on_random_points(model, bundle):
     for fn in lib.manifest["functions"]:
         args = _with_nonfinite(_points(lib.manifest, fn, 3000, rng))
         *outs, status = lib.call(fn["name"], *args)
-        *m_outs, m_status = getattr(mir, fn["name"])(*args)
+        with np.errstate(over="ignore"):     # the mirror's cast of 1e39 to float32
+            *m_outs, m_status = getattr(mir, fn["name"])(*args)
         assert np.array_equal(_bits(outs), _bits(m_outs)), (model, bundle, fn["name"])
         assert np.array_equal(status, np.asarray(m_status)), (model, bundle, fn["name"])
         assert status.dtype == np.int64 and outs[0].dtype == np.float32
-        assert (status[-3 * len(args):] == 2).all()           # the NaN/inf rows: NONFINITE
+        assert (status[-4 * len(args):] == 2).all()           # the NaN/inf rows: NONFINITE
 
 
 @pytest.mark.parametrize("bundle", ["setpoint_smc", "tracking_smc"])

@@ -233,9 +233,9 @@ def load_cbatch(model: str, bundle: str, root: Path | str | None = None, libm: b
                 threads: int | None = None) -> CBatch:
     """The bundle's host batch library (built once per manifest and compiler, then cached).
 
-    ``threads`` defaults to the number of CPUs (at most 2 per call is what the bench uses on
-    the 2-core machine; more only pays with more cores).  Raises :class:`ToolMissing` (one
-    line) when no host C compiler is installed."""
+    ``threads`` defaults to the number of CPUs; a call uses at most one thread per
+    ``MIN_ROWS_PER_THREAD`` rows.  Raises :class:`ToolMissing` (one line) when no host C
+    compiler is installed."""
     from . import _generated_root, read_manifest
 
     base = _generated_root(root)
