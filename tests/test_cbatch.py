@@ -218,6 +218,11 @@ def test_cache_is_built_once_and_keyed_by_the_sources(tmp_path, monkeypatch):
     h.write_text(h.read_text() + "\n/* changed */\n")
     third = load_cbatch("usv", "pfl", root=root)
     assert third.path != first.path and len(list((tmp_path / "cache").rglob("*.so"))) == 2
+    # the cache stays bounded: CACHE_KEEP libraries per bundle and math choice
+    monkeypatch.setattr(cbatch, "CACHE_KEEP", 2)
+    h.write_text(h.read_text() + "\n/* changed again */\n")
+    fourth = load_cbatch("usv", "pfl", root=root)
+    assert sorted((tmp_path / "cache").rglob("*.so")) == sorted([third.path, fourth.path])
     # a hand-edited bundle source is refused, naming the file
     c = root / "usv" / "c" / "pfl_batch.c"
     c.write_text(c.read_text() + "\n")

@@ -42,6 +42,8 @@ from ..toolchain import ToolMissing, gcc
 
 #: bump when the build recipe changes (part of the cache key)
 CACHE_FORMAT = 1
+#: libraries kept per bundle and math choice in the cache (older builds are removed)
+CACHE_KEEP = 4
 #: below this many rows per thread the call stays on the calling thread
 MIN_ROWS_PER_THREAD = 4096
 COMMON = "c_common/nh_math.h"
@@ -87,7 +89,8 @@ def _build(base: Path, model: str, bundle: str, key: str, libm: bool) -> Path:
     """The cached shared library for ``key``; built (and written atomically) when missing."""
     from .. import fileio
 
-    lib = cache_dir() / f"{_c_ident(model)}_{_c_ident(bundle)}_{'libm_' if libm else ''}{key[:24]}.so"
+    prefix = f"{_c_ident(model)}.{_c_ident(bundle)}.{'libm' if libm else 'own'}."
+    lib = cache_dir() / f"{prefix}{key[:24]}.so"
     if lib.is_file():
         return lib
     lib.parent.mkdir(parents=True, exist_ok=True)
@@ -96,6 +99,12 @@ def _build(base: Path, model: str, bundle: str, key: str, libm: bool) -> Path:
         gcc.host_batch_library(base / model / "c" / f"{bundle}_batch.c", [base / model / "c", base / "c_common"],
                                out, defines=["NH_MATH_LIBM"] if libm else [])
         fileio.atomic_write_bytes(lib, out.read_bytes(), argument="cache")
+    # bounded: the newest CACHE_KEEP libraries of this bundle (and math choice) stay
+    mine = re.compile(re.escape(prefix) + r"[0-9a-f]{24}\.so")
+    old = sorted((p for p in lib.parent.iterdir() if p != lib and mine.fullmatch(p.name)),
+                 key=lambda p: p.stat().st_mtime_ns, reverse=True)
+    for p in old[CACHE_KEEP - 1:]:
+        p.unlink(missing_ok=True)
     return lib
 
 
