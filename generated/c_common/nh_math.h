@@ -35,6 +35,22 @@
 #define NH_OUTLINE static inline
 #endif
 
+/* ARM state for the arithmetic.  On an ARM core without Thumb-2 (the NXT's ARMv4T) the
+ * ARM instruction set is the faster one for this code: conditional execution, shifts folded
+ * into every data instruction, the 32x32->64 multiplies (UMULL/SMULL) that Thumb-1 lacks.
+ * The elementary functions below and every generated law are compiled in ARM state whatever
+ * -mthumb says (nxtOSEK builds everything -mthumb), so the instruction counts nhgen reports
+ * (nhgen verify, under Unicorn) describe the code a Thumb build links; Thumb callers reach it
+ * through the linker's interworking veneers (-mthumb-interwork).  The one-line helpers stay
+ * in the caller's state (they are inlined). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__arm__) && !defined(__thumb2__)
+#define NH_ARM_CODE_BEGIN _Pragma("GCC push_options") _Pragma("GCC target(\"arm\")")
+#define NH_ARM_CODE_END _Pragma("GCC pop_options")
+#else
+#define NH_ARM_CODE_BEGIN
+#define NH_ARM_CODE_END
+#endif
+
 NH_INLINE uint32_t nh_bits(float x) { uint32_t u; memcpy(&u, &x, sizeof u); return u; }
 NH_INLINE float nh_from_bits(uint32_t u) { float x; memcpy(&x, &u, sizeof x); return x; }
 NH_INLINE int nh_isfinitef(float x) { return (nh_bits(x) & 0x7f800000u) != 0x7f800000u; }
@@ -56,6 +72,8 @@ NH_INLINE float nh_satf(float z) { return (z > 1.0F) ? 1.0F : ((z < -1.0F) ? -1.
 NH_INLINE float nh_signf(float z) { return (z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z); }
 NH_INLINE float nh_minf(float a, float b) { return (a < b) ? a : b; }
 NH_INLINE float nh_maxf(float a, float b) { return (a > b) ? a : b; }
+
+NH_ARM_CODE_BEGIN
 
 /* Square root: bit-level first guess, three Newton steps. */
 NH_OUTLINE float nh_sqrtf(float x)
@@ -215,5 +233,7 @@ NH_OUTLINE float nh_tanhf(float x)
 
 NH_OUTLINE float nh_sinhf(float x) { float e = nh_expf(x); return 0.5F * (e - 1.0F / e); }
 NH_OUTLINE float nh_coshf(float x) { float e = nh_expf(x); return 0.5F * (e + 1.0F / e); }
+
+NH_ARM_CODE_END
 
 #endif /* NH_MATH_H */

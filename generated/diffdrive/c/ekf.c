@@ -15,6 +15,8 @@
  */
 #include "ekf.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q
  * Total ops: 105
  */
@@ -367,3 +369,5 @@ int nh_diffdrive_ekf_jacobians(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -12,6 +12,8 @@
  */
 #include "kanayama.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* robot-frame tracking error (2.5); etheta wrapped to (-pi, pi]
  * Total ops: 16
  */
@@ -132,3 +134,5 @@ int nh_diffdrive_kanayama_wheels(
     }
     return status;
 }
+
+NH_ARM_CODE_END

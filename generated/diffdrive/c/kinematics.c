@@ -12,6 +12,8 @@
  */
 #include "kinematics.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* differential-drive kinematics (2.2) with wheel rates (2.3)
  * Total ops: 11
  */
@@ -93,3 +95,5 @@ int nh_diffdrive_wheel_rates(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -8,6 +8,8 @@
  */
 #include "odometry.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* encoder odometry (2.4) with the midpoint heading; v_k, omega_k from (2.3)
  * Total ops: 18
  */
@@ -42,3 +44,5 @@ int nh_diffdrive_odometry_update(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -15,6 +15,8 @@
  */
 #include "dynamics.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* kinematic car with steering angle state: the model's equations of motion
  * Total ops: 7
  */
@@ -199,3 +201,5 @@ int nh_kinematic_car_jacobians(
     }
     return status;
 }
+
+NH_ARM_CODE_END

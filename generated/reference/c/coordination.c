@@ -13,6 +13,8 @@
  */
 #include "coordination.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)
  * Total ops: 74
  */
@@ -322,3 +324,5 @@ int nh_reference_coordinated_cycle_posture(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -16,6 +16,8 @@
  */
 #include "limit_cycle.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)
  * Total ops: 51
  */
@@ -813,3 +815,5 @@ int nh_reference_limit_cycle_level(
     }
     return status;
 }
+
+NH_ARM_CODE_END

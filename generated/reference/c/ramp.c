@@ -8,6 +8,8 @@
  */
 #include "ramp.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
  * Total ops: 53
  */
@@ -53,3 +55,5 @@ int nh_reference_gain_ramp(
     }
     return status;
 }
+
+NH_ARM_CODE_END

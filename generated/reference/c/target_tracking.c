@@ -15,6 +15,8 @@
  */
 #include "target_tracking.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* target tracking (2.12), (2.13); moving target as error dynamics: right-hand side (2.8)
  * Total ops: 6
  */
@@ -191,3 +193,5 @@ int nh_reference_target_tracking_reference(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -12,6 +12,8 @@
  */
 #include "dynamics.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* USV equations of motion (3.1)-(3.6), power-law drag (3.8)
  * Total ops: 30
  */
@@ -135,3 +137,5 @@ int nh_usv_body_inputs(
     }
     return status;
 }
+
+NH_ARM_CODE_END

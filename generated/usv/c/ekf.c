@@ -16,6 +16,8 @@
  */
 #include "ekf.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* EKF predict: forward Euler of the equations of motion (3.1)-(3.8), power-law drag; P+ = F P F^T + Q
  * Total ops: 317
  */
@@ -726,3 +728,5 @@ int nh_usv_ekf_jacobians(
     }
     return status;
 }
+
+NH_ARM_CODE_END

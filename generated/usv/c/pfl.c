@@ -12,6 +12,8 @@
  */
 #include "pfl.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* PFL state equations (3.17), derived from (3.1)-(3.6) with linear drag
  * Total ops: 9
  */
@@ -142,3 +144,5 @@ int nh_usv_input_transform(
     }
     return status;
 }
+
+NH_ARM_CODE_END

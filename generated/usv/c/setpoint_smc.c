@@ -13,6 +13,8 @@
  */
 #include "setpoint_smc.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  * Total ops: 110
  */
@@ -203,3 +205,5 @@ void nh_usv_setpoint_smc_hybrid_step(
         (*steps)++;
     }
 }
+
+NH_ARM_CODE_END

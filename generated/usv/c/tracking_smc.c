@@ -10,6 +10,8 @@
  */
 #include "tracking_smc.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)
  * Total ops: 334
  */
@@ -208,3 +210,5 @@ int nh_usv_tracking_law(
     }
     return status;
 }
+
+NH_ARM_CODE_END
