@@ -194,11 +194,78 @@ NH_OUTLINE float nh_logf(float x)
     return r;
 }
 
-/* x^y = exp(y log x); 0^y by cases; negative x only for integer y. */
+/* Integer pow for 2^-126 <= x < inf, 2^-126 <= |y| < 32: x^y = 2^(y log2 x) in fixed point
+ * (only integer + - * >> on 32- and 64-bit values, so the mirror repeats it exactly in int64).
+ * log2: x = 2^k z, z in [OFF, 2 OFF) split in 16 by its bits, t = z/c - 1 = z NH_POW_INVC[i] - 1
+ * exact in Q60, log2 z = NH_POW_LOGC[i] + t p(t) (Q31, p of degree 4);
+ * P = y log2 x in Q32 (rounded); 2^P = 2^n 2^(j/16) (1 + h q(h)) (Q30/Q31, q of degree
+ * 2), rounded once to 24 bits (max error in docs/codegen.md).  Returns 0 and
+ * leaves *r alone when 2^P would not be a normal float (n outside [-126, 126]): the caller then
+ * takes the exp/log path. */
+static const uint32_t NH_POW_INVC[16] = {
+    1502065065u, 1439151345u, 1381296015u, 1327912594u,
+    1278501893u, 1232636354u, 1189947649u, 1150116765u,
+    1112866020u, 1071648760u, 1018066322u, 961111563u,
+    910191745u, 864395934u, 822987745u, 785365448u,
+};
+static const int32_t NH_POW_LOGC[16] = {
+    -1040026677, -907464681, -780342686, -658231747,
+    -540751739, -427564209, -318366509, -212886908,
+    -110880526, 6045200, 164960239, 343321081,
+    511970279, 671911029, 823998695, 968968486,
+};
+static const uint32_t NH_POW_EXP2T[16] = {
+    2147483648u, 2242560872u, 2341847524u, 2445529972u,
+    2553802834u, 2666869345u, 2784941738u, 2908241642u,
+    3037000500u, 3171459999u, 3311872529u, 3458501653u,
+    3611622603u, 3771522796u, 3938502376u, 4112874773u,
+};
+
+NH_INLINE int32_t nh_mulhi(int32_t a, int32_t b, int s) { return (int32_t)(((int64_t)a * b) >> s); }
+
+NH_OUTLINE int nh_powf_fixed(uint32_t ux, uint32_t uy, float *r)
+{
+    const uint32_t tmp = ux - 0x3f330000u;
+    const uint32_t i = (tmp >> 19) & 15u;
+    const int32_t k = (int32_t)tmp >> 23;
+    const uint32_t iz = ux - (tmp & 0xff800000u);
+    const uint32_t zq = ((iz & 0x007fffffu) | 0x00800000u) << ((iz >> 23) - 120u);  /* z, Q30 */
+    const int32_t t = (int32_t)(((int64_t)((uint64_t)zq * NH_POW_INVC[i]) - ((int64_t)1 << 60)) >> 25);  /* Q35 */
+    const int32_t ey = (int32_t)((uy >> 23) & 0xffu) - 127;
+    const int32_t my = (int32_t)((uy & 0x007fffffu) | 0x00800000u);
+    int32_t acc, n, s;
+    int64_t a, p;
+    uint32_t g, m;
+    acc = 310059417;
+    acc = -387554013 + nh_mulhi(acc, t, 35);
+    acc = 516360615 + nh_mulhi(acc, t, 35);
+    acc = -774540940 + nh_mulhi(acc, t, 35);
+    acc = 1549082005 + nh_mulhi(acc, t, 35);
+    a = (int64_t)k * 2147483648 + (NH_POW_LOGC[i] + nh_mulhi(acc, t, 34));  /* log2 x, Q31 */
+    p = a * ((uy >> 31) ? -my : my);                                      /* Q(54 - ey) */
+    s = 22 - ey;                                                          /* to Q32 */
+    p = (s > 62) ? 0 : ((p + ((int64_t)1 << (s - 1))) >> s);
+    n = (int32_t)(p >> 32);
+    if (n < -126 || n > 126) return 0;
+    g = (uint32_t)p;
+    acc = 60574783;
+    acc = 257918269 + nh_mulhi(acc, (int32_t)(g & 0x0fffffffu), 32);
+    acc = 744261198 + nh_mulhi(acc, (int32_t)(g & 0x0fffffffu), 32);
+    acc = 1073741824 + nh_mulhi(acc, (int32_t)(g & 0x0fffffffu), 32);     /* 2^h, Q30 */
+    m = (uint32_t)(((uint64_t)NH_POW_EXP2T[g >> 28] * (uint32_t)acc) >> 31);
+    *r = nh_from_bits(((uint32_t)(n + 127) << 23) + ((m + 64u) >> 7) - 0x00800000u);
+    return 1;
+}
+
+/* x^y: the integer path above where it applies; otherwise exp(y log x), 0^y by cases,
+ * negative x only for integer y. */
 NH_OUTLINE float nh_powf(float x, float y)
 {
     float r;
     int32_t k;
+    const uint32_t ux = nh_bits(x), uy = nh_bits(y);
+    if (ux - 0x00800000u < 0x7f000000u && ((uy >> 23) & 0xffu) - 1u < 131u && nh_powf_fixed(ux, uy, &r))
+        return r;
     if (x > 0.0F) return nh_expf(y * nh_logf(x));
     if (x == 0.0F) return (y > 0.0F) ? 0.0F : ((y == 0.0F) ? 1.0F : nh_inff());
     if (x < 0.0F && nh_fabsf(y) < 16777216.0F) {

@@ -231,8 +231,54 @@ def nh_logf(x):
     return numpy.select([nan, neg, zero, inf], [x, _NAN, -_INF, x], r).astype(numpy.float32)
 
 
+_POW_INVC = numpy.array([1502065065, 1439151345, 1381296015, 1327912594, 1278501893, 1232636354, 1189947649, 1150116765, 1112866020, 1071648760, 1018066322, 961111563, 910191745, 864395934, 822987745, 785365448], dtype=numpy.int64)
+_POW_LOGC = numpy.array([-1040026677, -907464681, -780342686, -658231747, -540751739, -427564209, -318366509, -212886908, -110880526, 6045200, 164960239, 343321081, 511970279, 671911029, 823998695, 968968486], dtype=numpy.int64)
+_POW_EXP2T = numpy.array([2147483648, 2242560872, 2341847524, 2445529972, 2553802834, 2666869345, 2784941738, 2908241642, 3037000500, 3171459999, 3311872529, 3458501653, 3611622603, 3771522796, 3938502376, 4112874773], dtype=numpy.int64)
+_POW_LOGP = [1549082005, -774540940, 516360615, -387554013, 310059417]
+_POW_EXPP = [744261198, 257918269, 60574783]
+
+
+def nh_powf_fixed(x, y):
+    """(value, applies): the integer pow of nh_math.h, every integer operation repeated exactly
+    in int64 (uint32 wrap-around by masking, C's arithmetic >> as numpy's)."""
+    m32 = 0xFFFFFFFF
+    ux = _bits(x).astype(numpy.int64)
+    uy = _bits(y).astype(numpy.int64)
+    ok = (((ux - 0x00800000) & m32) < 0x7F000000) & (((((uy >> 23) & 0xFF) - 1) & m32) < 131)
+    ux = numpy.where(ok, ux, 0x3F800000)
+    uy = numpy.where(ok, uy, 0x3F800000)
+    tmp = (ux - 0x3f330000) & m32
+    i = (tmp >> 19) & 15
+    k = numpy.where(tmp >= 0x80000000, tmp - 0x100000000, tmp) >> 23
+    iz = (ux - (tmp & 0xFF800000)) & m32
+    zq = ((iz & 0x007FFFFF) | 0x00800000) << ((iz >> 23) - 120)
+    t = (zq * _POW_INVC[i] - (1 << 60)) >> 25
+    ey = ((uy >> 23) & 0xFF) - 127
+    my = (uy & 0x007FFFFF) | 0x00800000
+    acc = numpy.full(t.shape, _POW_LOGP[-1], dtype=numpy.int64)
+    for c in _POW_LOGP[-2::-1]:
+        acc = c + ((acc * t) >> 35)
+    a = k * 2147483648 + (_POW_LOGC[i] + ((acc * t) >> 34))
+    p = a * numpy.where(uy >> 31, -my, my)
+    s = 22 - ey
+    sh = numpy.minimum(s, 62)
+    p = numpy.where(s > 62, 0, (p + (numpy.int64(1) << (sh - 1))) >> sh)
+    n = p >> 32
+    ok &= (n >= -126) & (n <= 126)
+    g = p & m32
+    h = g & 0x0FFFFFFF
+    acc = numpy.full(h.shape, _POW_EXPP[-1], dtype=numpy.int64)
+    for c in _POW_EXPP[-2::-1]:
+        acc = c + ((acc * h) >> 32)
+    acc = 1073741824 + ((acc * h) >> 32)
+    m = (_POW_EXP2T[g >> 28] * acc) >> 31
+    bits = ((numpy.where(ok, n, 0) + 127) << 23) + ((m + 64) >> 7) - 0x00800000
+    return _from_bits((bits & m32).astype(numpy.uint32)), ok
+
+
 def nh_powf(x, y):
     x, y = numpy.broadcast_arrays(_arr(x), _arr(y))
+    r_fixed, fixed = nh_powf_fixed(x, y)
     pos = x > _ZERO
     r_pos = nh_expf(y * nh_logf(numpy.where(pos, x, _ONE)))
     zero_case = numpy.where(y > _ZERO, _ZERO, numpy.where(y == _ZERO, _ONE, _INF)).astype(numpy.float32)
@@ -242,7 +288,7 @@ def nh_powf(x, y):
     r_neg = nh_expf(y * nh_logf(numpy.where(integer, -x, _ONE)))
     odd = (k.astype(numpy.int64) & 1) == 1
     r_neg = numpy.where(odd, -r_neg, r_neg)
-    return numpy.select([pos, x == _ZERO, integer], [r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
+    return numpy.select([fixed, pos, x == _ZERO, integer], [r_fixed, r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
 
 
 def nh_spowf(z, p):

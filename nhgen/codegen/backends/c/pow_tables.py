@@ -1,0 +1,61 @@
+"""Constants of the integer ``pow`` of nh_math.h: x^y = 2^(y log2 x) in fixed point.
+
+Computed here (mpmath, 60 digits: deterministic) and printed into both nh_math.h and its
+float32 mirror, so the C and the mirror use the same integers.
+
+* log2: x = 2^k z with z in [OFF, 2 OFF), OFF = 0x3f330000 (0.699...); 16 subintervals of z
+  by the bit pattern; per interval ``INVC`` ~ 1/c (Q30, c its midpoint) and ``LOGC`` =
+  -log2(INVC / 2^30) (Q31).  t = z INVC - 1 is exact in 64 bits, |t| < 0.033;
+  log2(1 + t) = t p(t), p of degree ``LOG_DEGREE`` (Chebyshev fit, Q30 coefficients).
+* exp2: P = y log2 x in Q32 = n + j/16 + h, 0 <= h < 1/16; 2^(j/16) from ``EXP2T`` (Q31) and
+  2^h = 1 + h q(h), q of degree ``EXP_DEGREE`` (Chebyshev fit, Q30 coefficients).
+"""
+from __future__ import annotations
+
+import struct
+from functools import lru_cache
+
+import mpmath
+
+OFF = 0x3F330000
+LOG_DEGREE = 4
+EXP_DEGREE = 2
+
+
+def _f(bits: int):
+    return mpmath.mpf(struct.unpack("<f", struct.pack("<I", bits))[0])
+
+
+def _fit(f, a, b, degree):
+    """Chebyshev-node fit of f on [a, b] (mpmath.chebyfit), lowest order first."""
+    coeffs = mpmath.chebyfit(f, [a, b], degree + 1)
+    return list(reversed(coeffs))
+
+
+@lru_cache(maxsize=1)
+def tables() -> dict:
+    with mpmath.workdps(60):
+        invc, logc = [], []
+        tlo, thi = mpmath.mpf(0), mpmath.mpf(0)
+        for i in range(16):
+            lo = _f(OFF + (i << 19))
+            hi = _f(OFF + ((i + 1) << 19))
+            c = (lo + hi) / 2
+            ic = int(mpmath.nint(2**30 / c))
+            invc.append(ic)
+            logc.append(int(mpmath.nint(-mpmath.log(mpmath.mpf(ic) / 2**30, 2) * 2**31)))
+            tlo = min(tlo, lo * ic / 2**30 - 1)
+            thi = max(thi, hi * ic / 2**30 - 1)
+
+        def p(t):
+            return mpmath.log(1 + t, 2) / t if t != 0 else 1 / mpmath.log(2)
+
+        logp = [int(mpmath.nint(c * 2**30)) for c in _fit(p, tlo, thi, LOG_DEGREE)]
+        exp2t = [int(mpmath.nint(mpmath.power(2, mpmath.mpf(j) / 16) * 2**31)) for j in range(16)]
+
+        def q(h):
+            return (mpmath.power(2, h) - 1) / h if h != 0 else mpmath.log(2)
+
+        expp = [int(mpmath.nint(c * 2**30)) for c in _fit(q, mpmath.mpf(0), mpmath.mpf(1) / 16, EXP_DEGREE)]
+    return dict(off=OFF, invc=invc, logc=logc, logp=logp, exp2t=exp2t, expp=expp,
+                t_range=(float(tlo), float(thi)))
