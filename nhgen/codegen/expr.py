@@ -296,6 +296,50 @@ def share_spow(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
     return replacements, reduced
 
 
+def share_sincos(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """``sin(a)`` and ``cos(a)`` of the same argument (the heading in the rotations (3.1),
+    (3.50)) become two adjacent statements ``s = sin(a)``, ``c = cos(a)``, placed right after
+    the statements ``a`` depends on; the C backend and its mirror print such a pair as one
+    ``nh_sincosf`` call (one argument reduction and both polynomials, bit-identical to the two
+    calls).  An existing statement that is exactly ``sin(a)`` or ``cos(a)`` keeps its name."""
+    exprs = [e for _, e in replacements] + list(reduced)
+    sins, coss = [], []
+    for e in exprs:
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, sp.sin) and node.args[0] not in sins:
+                sins.append(node.args[0])
+            elif isinstance(node, sp.cos) and node.args[0] not in coss:
+                coss.append(node.args[0])
+    args = sorted((a for a in sins if a in coss), key=sp.default_sort_key)
+    if not args:
+        return replacements, reduced
+    replacements = list(replacements)
+    for a in args:
+        pair = (sp.sin(a), sp.cos(a))
+        syms = []
+        for f in pair:
+            own = [sym for sym, e in replacements if e == f]
+            syms.append(own[0] if own else next(tmp_gen))
+        replacements = [(sym, e) for sym, e in replacements if sym not in syms]
+        sub = {pair[0]: syms[0], pair[1]: syms[1]}
+        replacements = [(sym, e.xreplace(sub)) for sym, e in replacements]
+        reduced = [e.xreplace(sub) for e in reduced]
+        defined = [sym for sym, _ in replacements]
+        deps = [defined.index(x) for x in a.free_symbols if x in defined]
+        pos = max(deps) + 1 if deps else 0
+        replacements[pos:pos] = [(syms[0], pair[0]), (syms[1], pair[1])]
+    return replacements, reduced
+
+
+def sincos_pair(statements, k: int) -> bool:
+    """Whether statements k and k+1 are ``sin(a)``, ``cos(a)`` of one argument (one sincos)."""
+    if k + 1 >= len(statements):
+        return False
+    s, c = statements[k], statements[k + 1]
+    return (not s.is_guard and not c.is_guard and isinstance(s.expr, sp.sin) and isinstance(c.expr, sp.cos)
+            and s.expr.args[0] == c.expr.args[0])
+
+
 def flatten(spec: FunctionSpec) -> FlatFunction:
     """CSE and guard extraction for one function; the only place expressions are optimised."""
     names = input_names(spec)
@@ -312,6 +356,7 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     replacements, reduced = _cse_factored(exprs, tmp_gen)
     tmp_gen = sp.numbered_symbols("_tmp", start=len(replacements))
     replacements, reduced = share_spow(replacements, reduced, tmp_gen)
+    replacements, reduced = share_sincos(replacements, reduced, tmp_gen)
 
     statements: list[Statement] = []
     guard_syms: dict = {}

@@ -360,12 +360,11 @@ def ekf_predict(state, cov, increments, params):
         _tmp2 = _tmp1*(dphiL - dphiR)
         _tmp3 = -theta
         _tmp4 = -_h("0x1.0000000000000p-1")*_tmp2 - _tmp3
-        _tmp5 = nh_cosf(_tmp4)
+        _tmp10, _tmp5 = nh_sincosf(_tmp4)
         _tmp6 = dphiL + dphiR
         _tmp7 = _tmp6*r
         _tmp8 = (_h("0x1.0000000000000p-1"))*_tmp7
         _tmp9 = _tmp5*_tmp8
-        _tmp10 = nh_sinf(_tmp4)
         _tmp11 = _tmp10*_tmp8
         _tmp12 = P_theta_theta*_tmp7
         _tmp13 = (_h("0x1.0000000000000p-2"))*_tmp7
@@ -482,7 +481,8 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp34 = P_x_theta*_tmp33
         _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
         _tmp36 = theta - z_theta
-        _tmp37 = nh_atan2f(-nh_sinf(_tmp36), nh_cosf(_tmp36))
+        _tmp101, _tmp102 = nh_sincosf(_tmp36)
+        _tmp37 = nh_atan2f(-_tmp101, _tmp102)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
         _tmp40 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
@@ -603,11 +603,10 @@ def ekf_jacobians(state, increments, params):
         cam_sigma_theta = _a2[..., 6]
         _tmp0 = r/l
         _tmp1 = -_h("0x1.0000000000000p-1")*_tmp0*(dphiL - dphiR) + theta
-        _tmp2 = nh_sinf(_tmp1)
+        _tmp2, _tmp6 = nh_sincosf(_tmp1)
         _tmp3 = dphiL + dphiR
         _tmp4 = _tmp2*_tmp3
         _tmp5 = (_h("0x1.0000000000000p-1"))*r
-        _tmp6 = nh_cosf(_tmp1)
         _tmp7 = _tmp3*_tmp6
         _tmp8 = _h("0x1.0000000000000p+1")*_tmp6
         _tmp9 = _tmp0*_tmp4

@@ -29,14 +29,16 @@ int nh_diffdrive_tracking_error(
     const float x_r = reference[0];
     const float y_r = reference[1];
     const float theta_r = reference[2];
-    const float _tmp0 = nh_cosf(theta);
+    float _tmp2, _tmp0;
+    nh_sincosf(theta, &_tmp2, &_tmp0);
     const float _tmp1 = x - x_r;
-    const float _tmp2 = nh_sinf(theta);
     const float _tmp3 = y - y_r;
     const float _tmp4 = theta - theta_r;
+    float _tmp5, _tmp6;
+    nh_sincosf(_tmp4, &_tmp5, &_tmp6);
     error[0] = -_tmp0*_tmp1 - _tmp2*_tmp3;
     error[1] = -_tmp0*_tmp3 + _tmp1*_tmp2;
-    error[2] = nh_atan2f(-nh_sinf(_tmp4), nh_cosf(_tmp4));
+    error[2] = nh_atan2f(-_tmp5, _tmp6);
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(x_r) & nh_isfinitef(y_r)
             & nh_isfinitef(theta_r) & nh_isfinitef(error[0]) & nh_isfinitef(error[1]) &
             nh_isfinitef(error[2]))) {
@@ -71,13 +73,15 @@ int nh_diffdrive_kanayama_law(
     const float ktheta = params->ktheta;
     const float r = params->r;
     const float l = params->l;
+    float _tmp3, _tmp1;
+    nh_sincosf(theta, &_tmp3, &_tmp1);
     const float _tmp0 = theta - theta_r;
-    const float _tmp1 = nh_cosf(theta);
+    float _tmp5, _tmp6;
+    nh_sincosf(_tmp0, &_tmp5, &_tmp6);
     const float _tmp2 = x - x_r;
-    const float _tmp3 = nh_sinf(theta);
     const float _tmp4 = y - y_r;
-    command[0] = -kx*(_tmp1*_tmp2 + _tmp3*_tmp4) + v_r*nh_cosf(_tmp0);
-    command[1] = omega_r - v_r*(ktheta*nh_sinf(_tmp0) + ky*(_tmp1*_tmp4 - _tmp2*_tmp3));
+    command[0] = _tmp6*v_r - kx*(_tmp1*_tmp2 + _tmp3*_tmp4);
+    command[1] = omega_r - v_r*(_tmp5*ktheta + ky*(_tmp1*_tmp4 - _tmp2*_tmp3));
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(x_r) & nh_isfinitef(y_r)
             & nh_isfinitef(theta_r) & nh_isfinitef(v_r) & nh_isfinitef(omega_r) &
             nh_isfinitef(kx) & nh_isfinitef(ky) & nh_isfinitef(ktheta) & nh_isfinitef(r) &
@@ -112,15 +116,16 @@ int nh_diffdrive_kanayama_wheels(
     const float ktheta = params->ktheta;
     const float r = params->r;
     const float l = params->l;
+    float _tmp5, _tmp3;
+    nh_sincosf(theta, &_tmp5, &_tmp3);
     const float _tmp0 = (1.0F/r);
     const float _tmp1 = theta - theta_r;
-    const float _tmp2 = nh_cosf(_tmp1);
-    const float _tmp3 = nh_cosf(theta);
+    float _tmp10, _tmp2;
+    nh_sincosf(_tmp1, &_tmp10, &_tmp2);
     const float _tmp4 = x - x_r;
-    const float _tmp5 = nh_sinf(theta);
     const float _tmp6 = y - y_r;
     const float _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6);
-    const float _tmp8 = (0.5F)*l*(omega_r - v_r*(ktheta*nh_sinf(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)));
+    const float _tmp8 = (0.5F)*l*(omega_r - v_r*(_tmp10*ktheta + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)));
     const float _tmp9 = _tmp2*v_r;
     wheels[0] = _tmp0*(-_tmp7 + _tmp8 + _tmp9);
     wheels[1] = -_tmp0*(_tmp7 + _tmp8 - _tmp9);

@@ -338,15 +338,15 @@ def tracking_error(pose, reference):
         x_r = _a1[..., 0]
         y_r = _a1[..., 1]
         theta_r = _a1[..., 2]
-        _tmp0 = nh_cosf(theta)
+        _tmp2, _tmp0 = nh_sincosf(theta)
         _tmp1 = x - x_r
-        _tmp2 = nh_sinf(theta)
         _tmp3 = y - y_r
         _tmp4 = theta - theta_r
+        _tmp5, _tmp6 = nh_sincosf(_tmp4)
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = -_tmp0*_tmp1 - _tmp2*_tmp3
         _o0[..., 1] = -_tmp0*_tmp3 + _tmp1*_tmp2
-        _o0[..., 2] = nh_atan2f(-nh_sinf(_tmp4), nh_cosf(_tmp4))
+        _o0[..., 2] = nh_atan2f(-_tmp5, _tmp6)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)
@@ -378,14 +378,14 @@ def kanayama_law(pose, reference, params):
         ktheta = _a2[..., 2]
         r = _a2[..., 3]
         l = _a2[..., 4]
+        _tmp3, _tmp1 = nh_sincosf(theta)
         _tmp0 = theta - theta_r
-        _tmp1 = nh_cosf(theta)
+        _tmp5, _tmp6 = nh_sincosf(_tmp0)
         _tmp2 = x - x_r
-        _tmp3 = nh_sinf(theta)
         _tmp4 = y - y_r
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = -kx*(_tmp1*_tmp2 + _tmp3*_tmp4) + v_r*nh_cosf(_tmp0)
-        _o0[..., 1] = omega_r - v_r*(ktheta*nh_sinf(_tmp0) + ky*(_tmp1*_tmp4 - _tmp2*_tmp3))
+        _o0[..., 0] = _tmp6*v_r - kx*(_tmp1*_tmp2 + _tmp3*_tmp4)
+        _o0[..., 1] = omega_r - v_r*(_tmp5*ktheta + ky*(_tmp1*_tmp4 - _tmp2*_tmp3))
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)
@@ -418,15 +418,14 @@ def kanayama_wheels(pose, reference, params):
         ktheta = _a2[..., 2]
         r = _a2[..., 3]
         l = _a2[..., 4]
+        _tmp5, _tmp3 = nh_sincosf(theta)
         _tmp0 = (_h("0x1.0000000000000p+0")/r)
         _tmp1 = theta - theta_r
-        _tmp2 = nh_cosf(_tmp1)
-        _tmp3 = nh_cosf(theta)
+        _tmp10, _tmp2 = nh_sincosf(_tmp1)
         _tmp4 = x - x_r
-        _tmp5 = nh_sinf(theta)
         _tmp6 = y - y_r
         _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6)
-        _tmp8 = (_h("0x1.0000000000000p-1"))*l*(omega_r - v_r*(ktheta*nh_sinf(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
+        _tmp8 = (_h("0x1.0000000000000p-1"))*l*(omega_r - v_r*(_tmp10*ktheta + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
         _tmp9 = _tmp2*v_r
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o0[..., 0] = _tmp0*(-_tmp7 + _tmp8 + _tmp9)

@@ -31,9 +31,11 @@ int nh_diffdrive_rhs(
     const float wL = wheels[1];
     const float r = params->r;
     const float l = params->l;
+    float _tmp1, _tmp2;
+    nh_sincosf(theta, &_tmp1, &_tmp2);
     const float _tmp0 = (0.5F)*r*(wL + wR);
-    pose_dot[0] = _tmp0*nh_cosf(theta);
-    pose_dot[1] = _tmp0*nh_sinf(theta);
+    pose_dot[0] = _tmp0*_tmp2;
+    pose_dot[1] = _tmp0*_tmp1;
     pose_dot[2] = -r*(wL - wR)/l;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(wR) & nh_isfinitef(wL) &
             nh_isfinitef(r) & nh_isfinitef(l) & nh_isfinitef(pose_dot[0]) &

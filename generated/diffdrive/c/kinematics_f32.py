@@ -340,10 +340,11 @@ def rhs(pose, wheels, params):
         wL = _a1[..., 1]
         r = _a2[..., 0]
         l = _a2[..., 1]
+        _tmp1, _tmp2 = nh_sincosf(theta)
         _tmp0 = (_h("0x1.0000000000000p-1"))*r*(wL + wR)
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
-        _o0[..., 0] = _tmp0*nh_cosf(theta)
-        _o0[..., 1] = _tmp0*nh_sinf(theta)
+        _o0[..., 0] = _tmp0*_tmp2
+        _o0[..., 1] = _tmp0*_tmp1
         _o0[..., 2] = -r*(wL - wR)/l
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)

@@ -81,8 +81,10 @@ def build_rhs():
     r = _a2[0]
     l = _a2[1]
     _singular = 0
+    _tmp1 = ca.sin(theta)
+    _tmp2 = ca.cos(theta)
     _tmp0 = (0.5)*r*(wL + wR)
-    _o0 = ca.vertcat(_tmp0*ca.cos(theta), _tmp0*ca.sin(theta), -r*(wL - wR)/l)
+    _o0 = ca.vertcat(_tmp0*_tmp2, _tmp0*_tmp1, -r*(wL - wR)/l)
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

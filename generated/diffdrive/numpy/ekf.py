@@ -76,12 +76,12 @@ def ekf_predict(state, cov, increments, params):
         _tmp2 = _tmp1*(dphiL - dphiR)
         _tmp3 = -theta
         _tmp4 = -0.5*_tmp2 - _tmp3
+        _tmp10 = math.sin(_tmp4)
         _tmp5 = math.cos(_tmp4)
         _tmp6 = dphiL + dphiR
         _tmp7 = _tmp6*r
         _tmp8 = (0.5)*_tmp7
         _tmp9 = _tmp5*_tmp8
-        _tmp10 = math.sin(_tmp4)
         _tmp11 = _tmp10*_tmp8
         _tmp12 = P_theta_theta*_tmp7
         _tmp13 = (0.25)*_tmp7
@@ -182,7 +182,9 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp34 = P_x_theta*_tmp33
         _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
         _tmp36 = theta - z_theta
-        _tmp37 = math.atan2(-math.sin(_tmp36), math.cos(_tmp36))
+        _tmp101 = math.sin(_tmp36)
+        _tmp102 = math.cos(_tmp36)
+        _tmp37 = math.atan2(-_tmp101, _tmp102)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
         _tmp40 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
@@ -285,10 +287,10 @@ def ekf_jacobians(state, increments, params):
         _tmp0 = r/l
         _tmp1 = -0.5*_tmp0*(dphiL - dphiR) + theta
         _tmp2 = math.sin(_tmp1)
+        _tmp6 = math.cos(_tmp1)
         _tmp3 = dphiL + dphiR
         _tmp4 = _tmp2*_tmp3
         _tmp5 = (0.5)*r
-        _tmp6 = math.cos(_tmp1)
         _tmp7 = _tmp3*_tmp6
         _tmp8 = 2.0*_tmp6
         _tmp9 = _tmp0*_tmp4

@@ -121,12 +121,12 @@ def _ekf_predict_rows(_a0, _a1, _a2, _a3, ):
         _tmp2 = _tmp1*(dphiL - dphiR)
         _tmp3 = -theta
         _tmp4 = -0.5*_tmp2 - _tmp3
+        _tmp10 = numpy.sin(_tmp4)
         _tmp5 = numpy.cos(_tmp4)
         _tmp6 = dphiL + dphiR
         _tmp7 = _tmp6*r
         _tmp8 = (0.5)*_tmp7
         _tmp9 = _tmp5*_tmp8
-        _tmp10 = numpy.sin(_tmp4)
         _tmp11 = _tmp10*_tmp8
         _tmp12 = P_theta_theta*_tmp7
         _tmp13 = (0.25)*_tmp7
@@ -264,7 +264,9 @@ def _ekf_camera_update_rows(_a0, _a1, _a2, _a3, ):
         _tmp34 = P_x_theta*_tmp33
         _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
         _tmp36 = theta - z_theta
-        _tmp37 = numpy.arctan2(-numpy.sin(_tmp36), numpy.cos(_tmp36))
+        _tmp101 = numpy.sin(_tmp36)
+        _tmp102 = numpy.cos(_tmp36)
+        _tmp37 = numpy.arctan2(-_tmp101, _tmp102)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
         _tmp40 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
@@ -403,10 +405,10 @@ def _ekf_jacobians_rows(_a0, _a1, _a2, ):
         _tmp0 = r/l
         _tmp1 = -0.5*_tmp0*(dphiL - dphiR) + theta
         _tmp2 = numpy.sin(_tmp1)
+        _tmp6 = numpy.cos(_tmp1)
         _tmp3 = dphiL + dphiR
         _tmp4 = _tmp2*_tmp3
         _tmp5 = (0.5)*r
-        _tmp6 = numpy.cos(_tmp1)
         _tmp7 = _tmp3*_tmp6
         _tmp8 = 2.0*_tmp6
         _tmp9 = _tmp0*_tmp4

@@ -64,14 +64,16 @@ def tracking_error(pose, reference):
         return ((0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp2 = math.sin(theta)
         _tmp0 = math.cos(theta)
         _tmp1 = x - x_r
-        _tmp2 = math.sin(theta)
         _tmp3 = y - y_r
         _tmp4 = theta - theta_r
+        _tmp5 = math.sin(_tmp4)
+        _tmp6 = math.cos(_tmp4)
         _o0_0 = -_tmp0*_tmp1 - _tmp2*_tmp3
         _o0_1 = -_tmp0*_tmp3 + _tmp1*_tmp2
-        _o0_2 = math.atan2(-math.sin(_tmp4), math.cos(_tmp4))
+        _o0_2 = math.atan2(-_tmp5, _tmp6)
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o0_2 != 0.0:
@@ -95,13 +97,15 @@ def kanayama_law(pose, reference, params):
         return ((0.0, 0.0), 2)
     status = 0
     try:
-        _tmp0 = theta - theta_r
-        _tmp1 = math.cos(theta)
-        _tmp2 = x - x_r
         _tmp3 = math.sin(theta)
+        _tmp1 = math.cos(theta)
+        _tmp0 = theta - theta_r
+        _tmp5 = math.sin(_tmp0)
+        _tmp6 = math.cos(_tmp0)
+        _tmp2 = x - x_r
         _tmp4 = y - y_r
-        _o0_0 = -kx*(_tmp1*_tmp2 + _tmp3*_tmp4) + v_r*math.cos(_tmp0)
-        _o0_1 = omega_r - v_r*(ktheta*math.sin(_tmp0) + ky*(_tmp1*_tmp4 - _tmp2*_tmp3))
+        _o0_0 = _tmp6*v_r - kx*(_tmp1*_tmp2 + _tmp3*_tmp4)
+        _o0_1 = omega_r - v_r*(_tmp5*ktheta + ky*(_tmp1*_tmp4 - _tmp2*_tmp3))
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 != 0.0:
@@ -125,15 +129,16 @@ def kanayama_wheels(pose, reference, params):
         return ((0.0, 0.0), 2)
     status = 0
     try:
+        _tmp5 = math.sin(theta)
+        _tmp3 = math.cos(theta)
         _tmp0 = (1.0/r)
         _tmp1 = theta - theta_r
+        _tmp10 = math.sin(_tmp1)
         _tmp2 = math.cos(_tmp1)
-        _tmp3 = math.cos(theta)
         _tmp4 = x - x_r
-        _tmp5 = math.sin(theta)
         _tmp6 = y - y_r
         _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6)
-        _tmp8 = (0.5)*l*(omega_r - v_r*(ktheta*math.sin(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
+        _tmp8 = (0.5)*l*(omega_r - v_r*(_tmp10*ktheta + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
         _tmp9 = _tmp2*v_r
         _o0_0 = _tmp0*(-_tmp7 + _tmp8 + _tmp9)
         _o0_1 = -_tmp0*(_tmp7 + _tmp8 - _tmp9)

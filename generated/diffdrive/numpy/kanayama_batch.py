@@ -95,15 +95,17 @@ def _tracking_error_rows(_a0, _a1, ):
         x_r = _c1[0]
         y_r = _c1[1]
         theta_r = _c1[2]
+        _tmp2 = numpy.sin(theta)
         _tmp0 = numpy.cos(theta)
         _tmp1 = x - x_r
-        _tmp2 = numpy.sin(theta)
         _tmp3 = y - y_r
         _tmp4 = theta - theta_r
+        _tmp5 = numpy.sin(_tmp4)
+        _tmp6 = numpy.cos(_tmp4)
         _o0 = numpy.empty(lead + (3,))
         _o0[..., 0] = -_tmp0*_tmp1 - _tmp2*_tmp3
         _o0[..., 1] = -_tmp0*_tmp3 + _tmp1*_tmp2
-        _o0[..., 2] = numpy.arctan2(-numpy.sin(_tmp4), numpy.cos(_tmp4))
+        _o0[..., 2] = numpy.arctan2(-_tmp5, _tmp6)
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)
@@ -152,14 +154,16 @@ def _kanayama_law_rows(_a0, _a1, _a2, ):
         ktheta = _c2[2]
         r = _c2[3]
         l = _c2[4]
-        _tmp0 = theta - theta_r
-        _tmp1 = numpy.cos(theta)
-        _tmp2 = x - x_r
         _tmp3 = numpy.sin(theta)
+        _tmp1 = numpy.cos(theta)
+        _tmp0 = theta - theta_r
+        _tmp5 = numpy.sin(_tmp0)
+        _tmp6 = numpy.cos(_tmp0)
+        _tmp2 = x - x_r
         _tmp4 = y - y_r
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = -kx*(_tmp1*_tmp2 + _tmp3*_tmp4) + v_r*numpy.cos(_tmp0)
-        _o0[..., 1] = omega_r - v_r*(ktheta*numpy.sin(_tmp0) + ky*(_tmp1*_tmp4 - _tmp2*_tmp3))
+        _o0[..., 0] = _tmp6*v_r - kx*(_tmp1*_tmp2 + _tmp3*_tmp4)
+        _o0[..., 1] = omega_r - v_r*(_tmp5*ktheta + ky*(_tmp1*_tmp4 - _tmp2*_tmp3))
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)
@@ -209,15 +213,16 @@ def _kanayama_wheels_rows(_a0, _a1, _a2, ):
         ktheta = _c2[2]
         r = _c2[3]
         l = _c2[4]
+        _tmp5 = numpy.sin(theta)
+        _tmp3 = numpy.cos(theta)
         _tmp0 = (1.0/r)
         _tmp1 = theta - theta_r
+        _tmp10 = numpy.sin(_tmp1)
         _tmp2 = numpy.cos(_tmp1)
-        _tmp3 = numpy.cos(theta)
         _tmp4 = x - x_r
-        _tmp5 = numpy.sin(theta)
         _tmp6 = y - y_r
         _tmp7 = kx*(_tmp3*_tmp4 + _tmp5*_tmp6)
-        _tmp8 = (0.5)*l*(omega_r - v_r*(ktheta*numpy.sin(_tmp1) + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
+        _tmp8 = (0.5)*l*(omega_r - v_r*(_tmp10*ktheta + ky*(_tmp3*_tmp6 - _tmp4*_tmp5)))
         _tmp9 = _tmp2*v_r
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = _tmp0*(-_tmp7 + _tmp8 + _tmp9)

@@ -66,9 +66,11 @@ def rhs(pose, wheels, params):
         return ((0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp1 = math.sin(theta)
+        _tmp2 = math.cos(theta)
         _tmp0 = (0.5)*r*(wL + wR)
-        _o0_0 = _tmp0*math.cos(theta)
-        _o0_1 = _tmp0*math.sin(theta)
+        _o0_0 = _tmp0*_tmp2
+        _o0_1 = _tmp0*_tmp1
         _o0_2 = -r*(wL - wR)/l
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0), 2)

@@ -99,10 +99,12 @@ def _rhs_rows(_a0, _a1, _a2, ):
         _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
         r = _c2[0]
         l = _c2[1]
+        _tmp1 = numpy.sin(theta)
+        _tmp2 = numpy.cos(theta)
         _tmp0 = (0.5)*r*(wL + wR)
         _o0 = numpy.empty(lead + (3,))
-        _o0[..., 0] = _tmp0*numpy.cos(theta)
-        _o0[..., 1] = _tmp0*numpy.sin(theta)
+        _o0[..., 0] = _tmp0*_tmp2
+        _o0[..., 1] = _tmp0*_tmp1
         _o0[..., 2] = -r*(wL - wR)/l
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)

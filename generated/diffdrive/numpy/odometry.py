@@ -65,9 +65,11 @@ def odometry_update(pose, increments, params):
         _tmp0 = r*(dphiL - dphiR)/l
         _tmp1 = -theta
         _tmp2 = -0.5*_tmp0 - _tmp1
+        _tmp4 = math.sin(_tmp2)
+        _tmp5 = math.cos(_tmp2)
         _tmp3 = (0.5)*r*(dphiL + dphiR)
-        _o0_0 = _tmp3*math.cos(_tmp2) + x
-        _o0_1 = _tmp3*math.sin(_tmp2) + y
+        _o0_0 = _tmp3*_tmp5 + x
+        _o0_1 = _tmp3*_tmp4 + y
         _o0_2 = -_tmp0 - _tmp1
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0), 2)

@@ -34,8 +34,10 @@ int nh_kinematic_car_rhs(
     const float v = input[0];
     const float w = input[1];
     const float wheelbase = params->wheelbase;
-    xdot[0] = v*nh_cosf(theta);
-    xdot[1] = v*nh_sinf(theta);
+    float _tmp0, _tmp1;
+    nh_sincosf(theta, &_tmp0, &_tmp1);
+    xdot[0] = _tmp1*v;
+    xdot[1] = _tmp0*v;
     xdot[2] = v*nh_tanf(phi)/wheelbase;
     xdot[3] = w;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(phi) & nh_isfinitef(v) &
@@ -94,9 +96,11 @@ int nh_kinematic_car_input_matrix(
     const float theta = state[2];
     const float phi = state[3];
     const float wheelbase = params->wheelbase;
-    G[0] = nh_cosf(theta);
+    float _tmp0, _tmp1;
+    nh_sincosf(theta, &_tmp0, &_tmp1);
+    G[0] = _tmp1;
     G[1] = 0.0F;
-    G[2] = nh_sinf(theta);
+    G[2] = _tmp0;
     G[3] = 0.0F;
     G[4] = nh_tanf(phi)/wheelbase;
     G[5] = 0.0F;
@@ -137,8 +141,8 @@ int nh_kinematic_car_jacobians(
     const float v = input[0];
     const float w = input[1];
     const float wheelbase = params->wheelbase;
-    const float _tmp0 = nh_sinf(theta);
-    const float _tmp1 = nh_cosf(theta);
+    float _tmp0, _tmp1;
+    nh_sincosf(theta, &_tmp0, &_tmp1);
     const float _tmp2 = (1.0F/wheelbase);
     const float _tmp3 = nh_tanf(phi);
     A[0] = 0.0F;

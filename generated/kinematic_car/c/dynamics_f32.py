@@ -343,9 +343,10 @@ def rhs(state, input, params):
         v = _a1[..., 0]
         w = _a1[..., 1]
         wheelbase = _a2[..., 0]
+        _tmp0, _tmp1 = nh_sincosf(theta)
         _o0 = numpy.empty(lead + (4,), dtype=numpy.float32)
-        _o0[..., 0] = v*nh_cosf(theta)
-        _o0[..., 1] = v*nh_sinf(theta)
+        _o0[..., 0] = _tmp1*v
+        _o0[..., 1] = _tmp0*v
         _o0[..., 2] = v*nh_tanf(phi)/wheelbase
         _o0[..., 3] = w
         ok = numpy.ones(lead, dtype=bool)
@@ -398,10 +399,11 @@ def input_matrix(state, params):
         theta = _a0[..., 2]
         phi = _a0[..., 3]
         wheelbase = _a1[..., 0]
+        _tmp0, _tmp1 = nh_sincosf(theta)
         _o0 = numpy.empty(lead + (8,), dtype=numpy.float32)
-        _o0[..., 0] = nh_cosf(theta)
+        _o0[..., 0] = _tmp1
         _o0[..., 1] = _h("0x0.0p+0")
-        _o0[..., 2] = nh_sinf(theta)
+        _o0[..., 2] = _tmp0
         _o0[..., 3] = _h("0x0.0p+0")
         _o0[..., 4] = nh_tanf(phi)/wheelbase
         _o0[..., 5] = _h("0x0.0p+0")
@@ -432,8 +434,7 @@ def jacobians(state, input, params):
         v = _a1[..., 0]
         w = _a1[..., 1]
         wheelbase = _a2[..., 0]
-        _tmp0 = nh_sinf(theta)
-        _tmp1 = nh_cosf(theta)
+        _tmp0, _tmp1 = nh_sincosf(theta)
         _tmp2 = (_h("0x1.0000000000000p+0")/wheelbase)
         _tmp3 = nh_tanf(phi)
         _o0 = numpy.empty(lead + (16,), dtype=numpy.float32)

@@ -84,7 +84,9 @@ def build_rhs():
     w = _a1[1]
     wheelbase = _a2[0]
     _singular = 0
-    _o0 = ca.vertcat(v*ca.cos(theta), v*ca.sin(theta), v*ca.tan(phi)/wheelbase, w)
+    _tmp0 = ca.sin(theta)
+    _tmp1 = ca.cos(theta)
+    _o0 = ca.vertcat(_tmp1*v, _tmp0*v, v*ca.tan(phi)/wheelbase, w)
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)
@@ -152,7 +154,9 @@ def build_input_matrix():
     phi = _a0[3]
     wheelbase = _a1[0]
     _singular = 0
-    _o0 = ca.vertcat(ca.cos(theta), 0.0, ca.sin(theta), 0.0, ca.tan(phi)/wheelbase, 0.0, 0.0, 1.0)
+    _tmp0 = ca.sin(theta)
+    _tmp1 = ca.cos(theta)
+    _o0 = ca.vertcat(_tmp1, 0.0, _tmp0, 0.0, ca.tan(phi)/wheelbase, 0.0, 0.0, 1.0)
     _ok = _all([_a0, _a1, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

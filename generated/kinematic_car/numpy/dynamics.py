@@ -69,8 +69,10 @@ def rhs(state, input, params):
         return ((0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
-        _o0_0 = v*math.cos(theta)
-        _o0_1 = v*math.sin(theta)
+        _tmp0 = math.sin(theta)
+        _tmp1 = math.cos(theta)
+        _o0_0 = _tmp1*v
+        _o0_1 = _tmp0*v
         _o0_2 = v*math.tan(phi)/wheelbase
         _o0_3 = w
     except (ArithmeticError, ValueError):
@@ -119,9 +121,11 @@ def input_matrix(state, params):
         return ((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
-        _o0_0 = math.cos(theta)
+        _tmp0 = math.sin(theta)
+        _tmp1 = math.cos(theta)
+        _o0_0 = _tmp1
         _o0_1 = 0.0
-        _o0_2 = math.sin(theta)
+        _o0_2 = _tmp0
         _o0_3 = 0.0
         _o0_4 = math.tan(phi)/wheelbase
         _o0_5 = 0.0

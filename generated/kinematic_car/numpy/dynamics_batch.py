@@ -102,9 +102,11 @@ def _rhs_rows(_a0, _a1, _a2, ):
         w = _c1[1]
         _c2 = numpy.ascontiguousarray(numpy.moveaxis(_a2, -1, 0))
         wheelbase = _c2[0]
+        _tmp0 = numpy.sin(theta)
+        _tmp1 = numpy.cos(theta)
         _o0 = numpy.empty(lead + (4,))
-        _o0[..., 0] = v*numpy.cos(theta)
-        _o0[..., 1] = v*numpy.sin(theta)
+        _o0[..., 0] = _tmp1*v
+        _o0[..., 1] = _tmp0*v
         _o0[..., 2] = v*numpy.tan(phi)/wheelbase
         _o0[..., 3] = w
         ok = numpy.ones(lead, dtype=bool)
@@ -187,10 +189,12 @@ def _input_matrix_rows(_a0, _a1, ):
         phi = _c0[3]
         _c1 = numpy.ascontiguousarray(numpy.moveaxis(_a1, -1, 0))
         wheelbase = _c1[0]
+        _tmp0 = numpy.sin(theta)
+        _tmp1 = numpy.cos(theta)
         _o0 = numpy.empty(lead + (8,))
-        _o0[..., 0] = numpy.cos(theta)
+        _o0[..., 0] = _tmp1
         _o0[..., 1] = 0.0
-        _o0[..., 2] = numpy.sin(theta)
+        _o0[..., 2] = _tmp0
         _o0[..., 3] = 0.0
         _o0[..., 4] = numpy.tan(phi)/wheelbase
         _o0[..., 5] = 0.0

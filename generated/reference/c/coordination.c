@@ -45,10 +45,12 @@ int nh_reference_coordinated_cycle_rhs(
     const float b = params->b;
     const float d = params->d;
     const float kappa = params->kappa;
+    float _tmp24, _tmp25;
+    nh_sincosf(theta_s, &_tmp24, &_tmp25);
+    float _tmp3, _tmp1;
+    nh_sincosf(phi, &_tmp3, &_tmp1);
     const float _tmp0 = y_r - yo;
-    const float _tmp1 = nh_cosf(phi);
     const float _tmp2 = x_r - xo;
-    const float _tmp3 = nh_sinf(phi);
     const float _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2;
     const float _tmp5 = (_tmp4*_tmp4)/(a*a);
     const float _tmp6 = (1.0F/(b*b));
@@ -59,7 +61,7 @@ int nh_reference_coordinated_cycle_rhs(
     const float _tmp11 = (1.0F/b);
     const float _tmp12 = _tmp11*_tmp8;
     const float _tmp13 = _tmp10*_tmp4;
-    const float _tmp14 = _tmp12*nh_cosf(theta_s) - _tmp13*nh_sinf(theta_s);
+    const float _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24;
     const float _g0 = nh_guardf(nh_sqrtf(_tmp9), 1.0e-06F, &status);
     const float _tmp15 = d*kappa/_g0;
     const float _tmp16 = Omega*d;
@@ -122,10 +124,12 @@ int nh_reference_coordinated_cycle_posture(
     const float b = params->b;
     const float d = params->d;
     const float kappa = params->kappa;
-    const float _tmp0 = nh_cosf(phi);
+    float _tmp20, _tmp22;
+    nh_sincosf(theta_s, &_tmp20, &_tmp22);
+    float _tmp3, _tmp0;
+    nh_sincosf(phi, &_tmp3, &_tmp0);
     const float _tmp1 = (1.0F/(a*a));
     const float _tmp2 = x_r - xo;
-    const float _tmp3 = nh_sinf(phi);
     const float _tmp4 = y_r - yo;
     const float _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4;
     const float _tmp6 = (_tmp5*_tmp5);
@@ -142,9 +146,7 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp17 = _tmp16*a;
     const float _tmp18 = _tmp17;
     const float _tmp19 = _tmp10*_tmp18;
-    const float _tmp20 = nh_sinf(theta_s);
     const float _tmp21 = (1.0F/a);
-    const float _tmp22 = nh_cosf(theta_s);
     const float _tmp23 = _tmp16*_tmp22;
     const float _tmp24 = _tmp23;
     const float _tmp25 = _tmp10*_tmp24;

@@ -354,10 +354,10 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         b = _a6[..., 1]
         d = _a6[..., 2]
         kappa = _a6[..., 3]
+        _tmp24, _tmp25 = nh_sincosf(theta_s)
+        _tmp3, _tmp1 = nh_sincosf(phi)
         _tmp0 = y_r - yo
-        _tmp1 = nh_cosf(phi)
         _tmp2 = x_r - xo
-        _tmp3 = nh_sinf(phi)
         _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = (_tmp4*_tmp4)/(a*a)
         _tmp6 = (_h("0x1.0000000000000p+0")/(b*b))
@@ -368,7 +368,7 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         _tmp11 = (_h("0x1.0000000000000p+0")/b)
         _tmp12 = _tmp11*_tmp8
         _tmp13 = _tmp10*_tmp4
-        _tmp14 = _tmp12*nh_cosf(theta_s) - _tmp13*nh_sinf(theta_s)
+        _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
         _g0, _m = nh_guardf(nh_sqrtf(_tmp9), _h("0x1.0c6f7a0000000p-20"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _tmp15 = d*kappa/_g0
@@ -432,10 +432,10 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         b = _a6[..., 1]
         d = _a6[..., 2]
         kappa = _a6[..., 3]
-        _tmp0 = nh_cosf(phi)
+        _tmp20, _tmp22 = nh_sincosf(theta_s)
+        _tmp3, _tmp0 = nh_sincosf(phi)
         _tmp1 = (_h("0x1.0000000000000p+0")/(a*a))
         _tmp2 = x_r - xo
-        _tmp3 = nh_sinf(phi)
         _tmp4 = y_r - yo
         _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4
         _tmp6 = (_tmp5*_tmp5)
@@ -452,9 +452,7 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
         _tmp19 = _tmp10*_tmp18
-        _tmp20 = nh_sinf(theta_s)
         _tmp21 = (_h("0x1.0000000000000p+0")/a)
-        _tmp22 = nh_cosf(theta_s)
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
         _tmp25 = _tmp10*_tmp24

@@ -45,9 +45,9 @@ int nh_reference_limit_cycle_rhs(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
+    float _tmp1, _tmp2;
+    nh_sincosf(phi, &_tmp1, &_tmp2);
     const float _tmp0 = y_r - yo;
-    const float _tmp1 = nh_sinf(phi);
-    const float _tmp2 = nh_cosf(phi);
     const float _tmp3 = x_r - xo;
     const float _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3;
     const float _tmp5 = Omega*d;
@@ -108,8 +108,8 @@ int nh_reference_limit_cycle_posture(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
-    const float _tmp0 = nh_cosf(phi);
-    const float _tmp1 = nh_sinf(phi);
+    float _tmp1, _tmp0;
+    nh_sincosf(phi, &_tmp1, &_tmp0);
     const float _tmp2 = x_r - xo;
     const float _tmp3 = y_r - yo;
     const float _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2;
@@ -265,8 +265,8 @@ int nh_reference_limit_cycle_reference(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
-    const float _tmp0 = nh_cosf(phi);
-    const float _tmp1 = nh_sinf(phi);
+    float _tmp1, _tmp0;
+    nh_sincosf(phi, &_tmp1, &_tmp0);
     const float _tmp2 = x_r - xo;
     const float _tmp3 = y_r - yo;
     const float _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2;
@@ -798,9 +798,9 @@ int nh_reference_limit_cycle_level(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
-    const float _tmp0 = nh_cosf(phi);
+    float _tmp2, _tmp0;
+    nh_sincosf(phi, &_tmp2, &_tmp0);
     const float _tmp1 = x_r - xo;
-    const float _tmp2 = nh_sinf(phi);
     const float _tmp3 = y_r - yo;
     const float _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3;
     const float _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2;

@@ -354,9 +354,8 @@ def limit_cycle_rhs(state, centre, orientation, gains, rate, params):
         a = _a5[..., 0]
         b = _a5[..., 1]
         d = _a5[..., 2]
+        _tmp1, _tmp2 = nh_sincosf(phi)
         _tmp0 = y_r - yo
-        _tmp1 = nh_sinf(phi)
-        _tmp2 = nh_cosf(phi)
         _tmp3 = x_r - xo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = Omega*d
@@ -416,8 +415,7 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
         a = _a5[..., 0]
         b = _a5[..., 1]
         d = _a5[..., 2]
-        _tmp0 = nh_cosf(phi)
-        _tmp1 = nh_sinf(phi)
+        _tmp1, _tmp0 = nh_sincosf(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -569,8 +567,7 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
         a = _a5[..., 0]
         b = _a5[..., 1]
         d = _a5[..., 2]
-        _tmp0 = nh_cosf(phi)
-        _tmp1 = nh_sinf(phi)
+        _tmp1, _tmp0 = nh_sincosf(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -1103,9 +1100,8 @@ def limit_cycle_level(state, centre, orientation, params):
         a = _a3[..., 0]
         b = _a3[..., 1]
         d = _a3[..., 2]
-        _tmp0 = nh_cosf(phi)
+        _tmp2, _tmp0 = nh_sincosf(phi)
         _tmp1 = x_r - xo
-        _tmp2 = nh_sinf(phi)
         _tmp3 = y_r - yo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2

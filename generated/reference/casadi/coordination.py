@@ -99,10 +99,12 @@ def build_coordinated_cycle_rhs():
     d = _a6[2]
     kappa = _a6[3]
     _singular = 0
-    _tmp0 = y_r - yo
-    _tmp1 = ca.cos(phi)
-    _tmp2 = x_r - xo
+    _tmp24 = ca.sin(theta_s)
+    _tmp25 = ca.cos(theta_s)
     _tmp3 = ca.sin(phi)
+    _tmp1 = ca.cos(phi)
+    _tmp0 = y_r - yo
+    _tmp2 = x_r - xo
     _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
     _tmp5 = (_tmp4*_tmp4)/(a*a)
     _tmp6 = (1.0/(b*b))
@@ -113,7 +115,7 @@ def build_coordinated_cycle_rhs():
     _tmp11 = (1.0/b)
     _tmp12 = _tmp11*_tmp8
     _tmp13 = _tmp10*_tmp4
-    _tmp14 = _tmp12*ca.cos(theta_s) - _tmp13*ca.sin(theta_s)
+    _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
     _g0 = ca.sqrt(_tmp9)
     _c = ca.fabs(_g0) >= 1e-06  # guard: |d| >= eps
     _g0 = ca.if_else(_c, _g0, ca.if_else(_g0 >= 0.0, 1e-06, -1e-06))
@@ -190,10 +192,12 @@ def build_coordinated_cycle_posture():
     d = _a6[2]
     kappa = _a6[3]
     _singular = 0
+    _tmp20 = ca.sin(theta_s)
+    _tmp22 = ca.cos(theta_s)
+    _tmp3 = ca.sin(phi)
     _tmp0 = ca.cos(phi)
     _tmp1 = (1.0/(a*a))
     _tmp2 = x_r - xo
-    _tmp3 = ca.sin(phi)
     _tmp4 = y_r - yo
     _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4
     _tmp6 = (_tmp5*_tmp5)
@@ -210,9 +214,7 @@ def build_coordinated_cycle_posture():
     _tmp17 = _tmp16*a
     _tmp18 = _tmp17
     _tmp19 = _tmp10*_tmp18
-    _tmp20 = ca.sin(theta_s)
     _tmp21 = (1.0/a)
-    _tmp22 = ca.cos(theta_s)
     _tmp23 = _tmp16*_tmp22
     _tmp24 = _tmp23
     _tmp25 = _tmp10*_tmp24

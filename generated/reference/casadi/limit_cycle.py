@@ -98,9 +98,9 @@ def build_limit_cycle_rhs():
     b = _a5[1]
     d = _a5[2]
     _singular = 0
-    _tmp0 = y_r - yo
     _tmp1 = ca.sin(phi)
     _tmp2 = ca.cos(phi)
+    _tmp0 = y_r - yo
     _tmp3 = x_r - xo
     _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
     _tmp5 = Omega*d
@@ -171,8 +171,8 @@ def build_limit_cycle_posture():
     b = _a5[1]
     d = _a5[2]
     _singular = 0
-    _tmp0 = ca.cos(phi)
     _tmp1 = ca.sin(phi)
+    _tmp0 = ca.cos(phi)
     _tmp2 = x_r - xo
     _tmp3 = y_r - yo
     _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -332,8 +332,8 @@ def build_limit_cycle_reference():
     b = _a5[1]
     d = _a5[2]
     _singular = 0
-    _tmp0 = ca.cos(phi)
     _tmp1 = ca.sin(phi)
+    _tmp0 = ca.cos(phi)
     _tmp2 = x_r - xo
     _tmp3 = y_r - yo
     _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -866,9 +866,9 @@ def build_limit_cycle_level():
     b = _a3[1]
     d = _a3[2]
     _singular = 0
+    _tmp2 = ca.sin(phi)
     _tmp0 = ca.cos(phi)
     _tmp1 = x_r - xo
-    _tmp2 = ca.sin(phi)
     _tmp3 = y_r - yo
     _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
     _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2

@@ -76,10 +76,12 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         return ((0.0, 0.0), 2)
     status = 0
     try:
-        _tmp0 = y_r - yo
-        _tmp1 = math.cos(phi)
-        _tmp2 = x_r - xo
+        _tmp24 = math.sin(theta_s)
+        _tmp25 = math.cos(theta_s)
         _tmp3 = math.sin(phi)
+        _tmp1 = math.cos(phi)
+        _tmp0 = y_r - yo
+        _tmp2 = x_r - xo
         _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = (_tmp4*_tmp4)/(a*a)
         _tmp6 = (1.0/(b*b))
@@ -90,7 +92,7 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         _tmp11 = (1.0/b)
         _tmp12 = _tmp11*_tmp8
         _tmp13 = _tmp10*_tmp4
-        _tmp14 = _tmp12*math.cos(theta_s) - _tmp13*math.sin(theta_s)
+        _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
         _g0 = math.sqrt(_tmp9)
         if not (abs(_g0) >= 1e-06):  # guard: |d| < eps
             _g0 = 1e-06 if _g0 >= 0.0 else -1e-06
@@ -139,10 +141,12 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp20 = math.sin(theta_s)
+        _tmp22 = math.cos(theta_s)
+        _tmp3 = math.sin(phi)
         _tmp0 = math.cos(phi)
         _tmp1 = (1.0/(a*a))
         _tmp2 = x_r - xo
-        _tmp3 = math.sin(phi)
         _tmp4 = y_r - yo
         _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4
         _tmp6 = (_tmp5*_tmp5)
@@ -159,9 +163,7 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
         _tmp19 = _tmp10*_tmp18
-        _tmp20 = math.sin(theta_s)
         _tmp21 = (1.0/a)
-        _tmp22 = math.cos(theta_s)
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
         _tmp25 = _tmp10*_tmp24

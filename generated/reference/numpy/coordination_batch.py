@@ -121,10 +121,12 @@ def _coordinated_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         b = _c6[1]
         d = _c6[2]
         kappa = _c6[3]
-        _tmp0 = y_r - yo
-        _tmp1 = numpy.cos(phi)
-        _tmp2 = x_r - xo
+        _tmp24 = numpy.sin(theta_s)
+        _tmp25 = numpy.cos(theta_s)
         _tmp3 = numpy.sin(phi)
+        _tmp1 = numpy.cos(phi)
+        _tmp0 = y_r - yo
+        _tmp2 = x_r - xo
         _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = (_tmp4*_tmp4)/(a*a)
         _tmp6 = (1.0/(b*b))
@@ -135,7 +137,7 @@ def _coordinated_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         _tmp11 = (1.0/b)
         _tmp12 = _tmp11*_tmp8
         _tmp13 = _tmp10*_tmp4
-        _tmp14 = _tmp12*numpy.cos(theta_s) - _tmp13*numpy.sin(theta_s)
+        _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
         _g0 = numpy.sqrt(_tmp9)
         _m = ~(numpy.abs(_g0) >= 1e-06)  # guard: |d| < eps
         _g0 = numpy.where(_m, numpy.where(_g0 >= 0.0, 1e-06, -1e-06), _g0)
@@ -226,10 +228,12 @@ def _coordinated_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         b = _c6[1]
         d = _c6[2]
         kappa = _c6[3]
+        _tmp20 = numpy.sin(theta_s)
+        _tmp22 = numpy.cos(theta_s)
+        _tmp3 = numpy.sin(phi)
         _tmp0 = numpy.cos(phi)
         _tmp1 = (1.0/(a*a))
         _tmp2 = x_r - xo
-        _tmp3 = numpy.sin(phi)
         _tmp4 = y_r - yo
         _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4
         _tmp6 = (_tmp5*_tmp5)
@@ -246,9 +250,7 @@ def _coordinated_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
         _tmp19 = _tmp10*_tmp18
-        _tmp20 = numpy.sin(theta_s)
         _tmp21 = (1.0/a)
-        _tmp22 = numpy.cos(theta_s)
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
         _tmp25 = _tmp10*_tmp24

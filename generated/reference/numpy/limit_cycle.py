@@ -76,9 +76,9 @@ def limit_cycle_rhs(state, centre, orientation, gains, rate, params):
         return ((0.0, 0.0), 2)
     status = 0
     try:
-        _tmp0 = y_r - yo
         _tmp1 = math.sin(phi)
         _tmp2 = math.cos(phi)
+        _tmp0 = y_r - yo
         _tmp3 = x_r - xo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = Omega*d
@@ -122,8 +122,8 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), 2)
     status = 0
     try:
-        _tmp0 = math.cos(phi)
         _tmp1 = math.sin(phi)
+        _tmp0 = math.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -250,8 +250,8 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0), 2)
     status = 0
     try:
-        _tmp0 = math.cos(phi)
         _tmp1 = math.sin(phi)
+        _tmp0 = math.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -771,9 +771,9 @@ def limit_cycle_level(state, centre, orientation, params):
         return ((0.0, 0.0), 2)
     status = 0
     try:
+        _tmp2 = math.sin(phi)
         _tmp0 = math.cos(phi)
         _tmp1 = x_r - xo
-        _tmp2 = math.sin(phi)
         _tmp3 = y_r - yo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2

@@ -119,9 +119,9 @@ def _limit_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         a = _c5[0]
         b = _c5[1]
         d = _c5[2]
-        _tmp0 = y_r - yo
         _tmp1 = numpy.sin(phi)
         _tmp2 = numpy.cos(phi)
+        _tmp0 = y_r - yo
         _tmp3 = x_r - xo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = Omega*d
@@ -204,8 +204,8 @@ def _limit_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         a = _c5[0]
         b = _c5[1]
         d = _c5[2]
-        _tmp0 = numpy.cos(phi)
         _tmp1 = numpy.sin(phi)
+        _tmp0 = numpy.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -382,8 +382,8 @@ def _limit_cycle_reference_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         a = _c5[0]
         b = _c5[1]
         d = _c5[2]
-        _tmp0 = numpy.cos(phi)
         _tmp1 = numpy.sin(phi)
+        _tmp0 = numpy.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
@@ -941,9 +941,9 @@ def _limit_cycle_level_rows(_a0, _a1, _a2, _a3, ):
         a = _c3[0]
         b = _c3[1]
         d = _c3[2]
+        _tmp2 = numpy.sin(phi)
         _tmp0 = numpy.cos(phi)
         _tmp1 = x_r - xo
-        _tmp2 = numpy.sin(phi)
         _tmp3 = y_r - yo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2

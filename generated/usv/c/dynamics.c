@@ -42,8 +42,8 @@ int nh_usv_rhs(
     const float a2 = params->a2;
     const float a3 = params->a3;
     const float B = params->B;
-    const float _tmp0 = nh_cosf(psi);
-    const float _tmp1 = nh_sinf(psi);
+    float _tmp1, _tmp0;
+    nh_sincosf(psi, &_tmp1, &_tmp0);
     xdot[0] = _tmp0*vx - _tmp1*vy;
     xdot[1] = _tmp0*vy + _tmp1*vx;
     xdot[2] = omega;

@@ -351,8 +351,7 @@ def rhs(state, input, params):
         a2 = _a2[..., 7]
         a3 = _a2[..., 8]
         B = _a2[..., 9]
-        _tmp0 = nh_cosf(psi)
-        _tmp1 = nh_sinf(psi)
+        _tmp1, _tmp0 = nh_sincosf(psi)
         _o0 = numpy.empty(lead + (6,), dtype=numpy.float32)
         _o0[..., 0] = _tmp0*vx - _tmp1*vy
         _o0[..., 1] = _tmp0*vy + _tmp1*vx

@@ -78,11 +78,11 @@ int nh_usv_ekf_predict(
     const float cam_sigma_x = params->cam_sigma_x;
     const float cam_sigma_y = params->cam_sigma_y;
     const float cam_sigma_psi = params->cam_sigma_psi;
+    float _tmp1, _tmp0;
+    nh_sincosf(psi, &_tmp1, &_tmp0);
     const float _tmp59 = nh_powf(nh_fabsf(vy), a2 - 1.0F);
     const float _tmp58 = nh_powf(nh_fabsf(vx), a1 - 1.0F);
     const float _tmp57 = nh_powf(nh_fabsf(omega), a3 - 1.0F);
-    const float _tmp0 = nh_cosf(psi);
-    const float _tmp1 = nh_sinf(psi);
     const float _tmp2 = dt*(_tmp0*vx - _tmp1*vy);
     const float _tmp3 = dt*(_tmp0*vy + _tmp1*vx);
     const float _tmp4 = dt*omega;
@@ -323,7 +323,9 @@ int nh_usv_ekf_camera_update(
     const float _tmp34 = P_x_psi*_tmp33;
     const float _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34;
     const float _tmp36 = psi - z_psi;
-    const float _tmp37 = nh_atan2f(-nh_sinf(_tmp36), nh_cosf(_tmp36));
+    float _tmp178, _tmp179;
+    nh_sincosf(_tmp36, &_tmp178, &_tmp179);
+    const float _tmp37 = nh_atan2f(-_tmp178, _tmp179);
     const float _tmp38 = _tmp24*_tmp37;
     const float _tmp39 = P_x_y*_tmp15;
     const float _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39;
@@ -596,8 +598,8 @@ int nh_usv_ekf_jacobians(
     const float cam_sigma_x = params->cam_sigma_x;
     const float cam_sigma_y = params->cam_sigma_y;
     const float cam_sigma_psi = params->cam_sigma_psi;
-    const float _tmp0 = nh_sinf(psi);
-    const float _tmp1 = nh_cosf(psi);
+    float _tmp0, _tmp1;
+    nh_sincosf(psi, &_tmp0, &_tmp1);
     const float _tmp2 = _tmp1*dt;
     const float _tmp3 = _tmp0*dt;
     const float _tmp4 = dt/m11;

@@ -386,11 +386,10 @@ def ekf_predict(state, cov, input, params):
         cam_sigma_x = _a3[..., 16]
         cam_sigma_y = _a3[..., 17]
         cam_sigma_psi = _a3[..., 18]
+        _tmp1, _tmp0 = nh_sincosf(psi)
         _tmp59 = nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
         _tmp58 = nh_powf(nh_fabsf(vx), a1 + _h("-0x1.0000000000000p+0"))
         _tmp57 = nh_powf(nh_fabsf(omega), a3 + _h("-0x1.0000000000000p+0"))
-        _tmp0 = nh_cosf(psi)
-        _tmp1 = nh_sinf(psi)
         _tmp2 = dt*(_tmp0*vx - _tmp1*vy)
         _tmp3 = dt*(_tmp0*vy + _tmp1*vx)
         _tmp4 = dt*omega
@@ -586,7 +585,8 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp34 = P_x_psi*_tmp33
         _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
         _tmp36 = psi - z_psi
-        _tmp37 = nh_atan2f(-nh_sinf(_tmp36), nh_cosf(_tmp36))
+        _tmp178, _tmp179 = nh_sincosf(_tmp36)
+        _tmp37 = nh_atan2f(-_tmp178, _tmp179)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
         _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39
@@ -815,8 +815,7 @@ def ekf_jacobians(state, input, params):
         cam_sigma_x = _a2[..., 16]
         cam_sigma_y = _a2[..., 17]
         cam_sigma_psi = _a2[..., 18]
-        _tmp0 = nh_sinf(psi)
-        _tmp1 = nh_cosf(psi)
+        _tmp0, _tmp1 = nh_sincosf(psi)
         _tmp2 = _tmp1*dt
         _tmp3 = _tmp0*dt
         _tmp4 = dt/m11

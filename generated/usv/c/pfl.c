@@ -80,9 +80,9 @@ int nh_usv_coordinates(
     const float xs = setpoint[0];
     const float ys = setpoint[1];
     const float psis = setpoint[2];
-    const float _tmp0 = nh_cosf(psi);
+    float _tmp2, _tmp0;
+    nh_sincosf(psi, &_tmp2, &_tmp0);
     const float _tmp1 = x - xs;
-    const float _tmp2 = nh_sinf(psi);
     const float _tmp3 = y - ys;
     z[0] = psi - psis;
     z[1] = _tmp0*_tmp1 + _tmp2*_tmp3;

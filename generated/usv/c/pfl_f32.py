@@ -382,9 +382,8 @@ def coordinates(state, setpoint):
         xs = _a1[..., 0]
         ys = _a1[..., 1]
         psis = _a1[..., 2]
-        _tmp0 = nh_cosf(psi)
+        _tmp2, _tmp0 = nh_sincosf(psi)
         _tmp1 = x - xs
-        _tmp2 = nh_sinf(psi)
         _tmp3 = y - ys
         _o0 = numpy.empty(lead + (6,), dtype=numpy.float32)
         _o0[..., 0] = psi - psis

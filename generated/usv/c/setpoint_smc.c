@@ -53,9 +53,9 @@ int nh_usv_setpoint_law(
     const float Ts = params->Ts;
     const float T_lim = params->T_lim;
     const float beta_s2 = params->beta_s2;
-    const float _tmp0 = nh_sinf(psi);
+    float _tmp0, _tmp2;
+    nh_sincosf(psi, &_tmp0, &_tmp2);
     const float _tmp1 = x - xs;
-    const float _tmp2 = nh_cosf(psi);
     const float _tmp3 = y - ys;
     const float _tmp4 = _tmp2*_tmp3;
     const float _tmp5 = _tmp0*_tmp1 - _tmp4;
@@ -148,11 +148,11 @@ int nh_usv_surge_law(
     const float Ts = params->Ts;
     const float T_lim = params->T_lim;
     const float beta_s2 = params->beta_s2;
+    float _tmp2, _tmp4;
+    nh_sincosf(psi, &_tmp2, &_tmp4);
     const float _tmp0 = m22*vy;
     const float _tmp1 = (1.0F/m11);
-    const float _tmp2 = nh_sinf(psi);
     const float _tmp3 = x - xs;
-    const float _tmp4 = nh_cosf(psi);
     const float _tmp5 = y - ys;
     const float _tmp6 = _tmp4*_tmp5;
     const float _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4);

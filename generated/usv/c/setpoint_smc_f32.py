@@ -360,9 +360,8 @@ def setpoint_law(state, setpoint, params):
         Ts = _a2[..., 14]
         T_lim = _a2[..., 15]
         beta_s2 = _a2[..., 16]
-        _tmp0 = nh_sinf(psi)
+        _tmp0, _tmp2 = nh_sincosf(psi)
         _tmp1 = x - xs
-        _tmp2 = nh_cosf(psi)
         _tmp3 = y - ys
         _tmp4 = _tmp2*_tmp3
         _tmp5 = _tmp0*_tmp1 - _tmp4
@@ -449,11 +448,10 @@ def surge_law(state, setpoint, params):
         Ts = _a2[..., 14]
         T_lim = _a2[..., 15]
         beta_s2 = _a2[..., 16]
+        _tmp2, _tmp4 = nh_sincosf(psi)
         _tmp0 = m22*vy
         _tmp1 = (_h("0x1.0000000000000p+0")/m11)
-        _tmp2 = nh_sinf(psi)
         _tmp3 = x - xs
-        _tmp4 = nh_cosf(psi)
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
         _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)

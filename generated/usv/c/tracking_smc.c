@@ -61,6 +61,8 @@ int nh_usv_tracking_law(
     const float eps_b = params->eps_b;
     const float f_lim = params->f_lim;
     const float T_lim = params->T_lim;
+    float _tmp11, _tmp7;
+    nh_sincosf(psi, &_tmp11, &_tmp7);
     const float _tmp106 = nh_powf(nh_fabsf(vy), a2 - 1.0F);
     const float _tmp0 = (1.0F/f_lim);
     const float _tmp1 = (1.0F/m11);
@@ -69,11 +71,9 @@ int nh_usv_tracking_law(
     const float _tmp4 = _tmp2*d1 - _tmp3*m22;
     const float _tmp5 = _tmp1*_tmp4;
     const float _tmp6 = _tmp5;
-    const float _tmp7 = nh_cosf(psi);
     const float _tmp8 = kr*(x - xt) - xt_d1;
     const float _tmp9 = -_tmp8;
     const float _tmp10 = _tmp7*_tmp9;
-    const float _tmp11 = nh_sinf(psi);
     const float _tmp12 = kr*(y - yt) - yt_d1;
     const float _tmp13 = -_tmp12;
     const float _tmp14 = _tmp11*_tmp13;

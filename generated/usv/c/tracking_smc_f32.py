@@ -367,6 +367,7 @@ def tracking_law(state, integrals, target, params):
         eps_b = _a3[..., 16]
         f_lim = _a3[..., 17]
         T_lim = _a3[..., 18]
+        _tmp11, _tmp7 = nh_sincosf(psi)
         _tmp106 = nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
         _tmp0 = (_h("0x1.0000000000000p+0")/f_lim)
         _tmp1 = (_h("0x1.0000000000000p+0")/m11)
@@ -375,11 +376,9 @@ def tracking_law(state, integrals, target, params):
         _tmp4 = _tmp2*d1 - _tmp3*m22
         _tmp5 = _tmp1*_tmp4
         _tmp6 = _tmp5
-        _tmp7 = nh_cosf(psi)
         _tmp8 = kr*(x - xt) - xt_d1
         _tmp9 = -_tmp8
         _tmp10 = _tmp7*_tmp9
-        _tmp11 = nh_sinf(psi)
         _tmp12 = kr*(y - yt) - yt_d1
         _tmp13 = -_tmp12
         _tmp14 = _tmp11*_tmp13

@@ -92,8 +92,8 @@ def build_rhs():
     a3 = _a2[8]
     B = _a2[9]
     _singular = 0
-    _tmp0 = ca.cos(psi)
     _tmp1 = ca.sin(psi)
+    _tmp0 = ca.cos(psi)
     _o0 = ca.vertcat(_tmp0*vx - _tmp1*vy, _tmp0*vy + _tmp1*vx, omega, (-d1*_spow(vx, a1) + f + m22*omega*vy)/m11, -(d2*_spow(vy, a2) + m11*omega*vx)/m22, (T - d3*_spow(omega, a3) + vx*vy*(m11 - m22))/m33)
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))

@@ -129,11 +129,11 @@ def build_ekf_predict():
     cam_sigma_y = _a3[17]
     cam_sigma_psi = _a3[18]
     _singular = 0
+    _tmp1 = ca.sin(psi)
+    _tmp0 = ca.cos(psi)
     _tmp59 = ca.power(ca.fabs(vy), a2 - 1.0)
     _tmp58 = ca.power(ca.fabs(vx), a1 - 1.0)
     _tmp57 = ca.power(ca.fabs(omega), a3 - 1.0)
-    _tmp0 = ca.cos(psi)
-    _tmp1 = ca.sin(psi)
     _tmp2 = dt*(_tmp0*vx - _tmp1*vy)
     _tmp3 = dt*(_tmp0*vy + _tmp1*vx)
     _tmp4 = dt*omega
@@ -317,7 +317,9 @@ def build_ekf_camera_update():
     _tmp34 = P_x_psi*_tmp33
     _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
     _tmp36 = psi - z_psi
-    _tmp37 = ca.atan2(-ca.sin(_tmp36), ca.cos(_tmp36))
+    _tmp178 = ca.sin(_tmp36)
+    _tmp179 = ca.cos(_tmp36)
+    _tmp37 = ca.atan2(-_tmp178, _tmp179)
     _tmp38 = _tmp24*_tmp37
     _tmp39 = P_x_y*_tmp15
     _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39

@@ -127,9 +127,9 @@ def build_coordinates():
     ys = _a1[1]
     psis = _a1[2]
     _singular = 0
+    _tmp2 = ca.sin(psi)
     _tmp0 = ca.cos(psi)
     _tmp1 = x - xs
-    _tmp2 = ca.sin(psi)
     _tmp3 = y - ys
     _o0 = ca.vertcat(psi - psis, _tmp0*_tmp1 + _tmp2*_tmp3, _tmp0*_tmp3 - _tmp1*_tmp2, vy, omega, vx)
     _ok = _all([_a0, _a1, _o0, ])

@@ -104,8 +104,8 @@ def build_setpoint_law():
     beta_s2 = _a2[16]
     _singular = 0
     _tmp0 = ca.sin(psi)
-    _tmp1 = x - xs
     _tmp2 = ca.cos(psi)
+    _tmp1 = x - xs
     _tmp3 = y - ys
     _tmp4 = _tmp2*_tmp3
     _tmp5 = _tmp0*_tmp1 - _tmp4
@@ -198,11 +198,11 @@ def build_surge_law():
     T_lim = _a2[15]
     beta_s2 = _a2[16]
     _singular = 0
+    _tmp2 = ca.sin(psi)
+    _tmp4 = ca.cos(psi)
     _tmp0 = m22*vy
     _tmp1 = (1.0/m11)
-    _tmp2 = ca.sin(psi)
     _tmp3 = x - xs
-    _tmp4 = ca.cos(psi)
     _tmp5 = y - ys
     _tmp6 = _tmp4*_tmp5
     _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)

@@ -112,6 +112,8 @@ def build_tracking_law():
     f_lim = _a3[17]
     T_lim = _a3[18]
     _singular = 0
+    _tmp11 = ca.sin(psi)
+    _tmp7 = ca.cos(psi)
     _tmp106 = ca.power(ca.fabs(vy), a2 - 1.0)
     _tmp0 = (1.0/f_lim)
     _tmp1 = (1.0/m11)
@@ -120,11 +122,9 @@ def build_tracking_law():
     _tmp4 = _tmp2*d1 - _tmp3*m22
     _tmp5 = _tmp1*_tmp4
     _tmp6 = _tmp5
-    _tmp7 = ca.cos(psi)
     _tmp8 = kr*(x - xt) - xt_d1
     _tmp9 = -_tmp8
     _tmp10 = _tmp7*_tmp9
-    _tmp11 = ca.sin(psi)
     _tmp12 = kr*(y - yt) - yt_d1
     _tmp13 = -_tmp12
     _tmp14 = _tmp11*_tmp13

@@ -66,8 +66,8 @@ def rhs(state, input, params):
         return ((0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
-        _tmp0 = math.cos(psi)
         _tmp1 = math.sin(psi)
+        _tmp0 = math.cos(psi)
         _o0_0 = _tmp0*vx - _tmp1*vy
         _o0_1 = _tmp0*vy + _tmp1*vx
         _o0_2 = omega

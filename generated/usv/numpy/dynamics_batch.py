@@ -110,8 +110,8 @@ def _rhs_rows(_a0, _a1, _a2, ):
         a2 = _c2[7]
         a3 = _c2[8]
         B = _c2[9]
-        _tmp0 = numpy.cos(psi)
         _tmp1 = numpy.sin(psi)
+        _tmp0 = numpy.cos(psi)
         _o0 = numpy.empty(lead + (6,))
         _o0[..., 0] = _tmp0*vx - _tmp1*vy
         _o0[..., 1] = _tmp0*vy + _tmp1*vx

@@ -72,11 +72,11 @@ def ekf_predict(state, cov, input, params):
         return ((0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp1 = math.sin(psi)
+        _tmp0 = math.cos(psi)
         _tmp59 = math.pow(abs(vy), a2 - 1.0)
         _tmp58 = math.pow(abs(vx), a1 - 1.0)
         _tmp57 = math.pow(abs(omega), a3 - 1.0)
-        _tmp0 = math.cos(psi)
-        _tmp1 = math.sin(psi)
         _tmp2 = dt*(_tmp0*vx - _tmp1*vy)
         _tmp3 = dt*(_tmp0*vy + _tmp1*vx)
         _tmp4 = dt*omega
@@ -226,7 +226,9 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp34 = P_x_psi*_tmp33
         _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
         _tmp36 = psi - z_psi
-        _tmp37 = math.atan2(-math.sin(_tmp36), math.cos(_tmp36))
+        _tmp178 = math.sin(_tmp36)
+        _tmp179 = math.cos(_tmp36)
+        _tmp37 = math.atan2(-_tmp178, _tmp179)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
         _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39

@@ -147,11 +147,11 @@ def _ekf_predict_rows(_a0, _a1, _a2, _a3, ):
         cam_sigma_x = _c3[16]
         cam_sigma_y = _c3[17]
         cam_sigma_psi = _c3[18]
+        _tmp1 = numpy.sin(psi)
+        _tmp0 = numpy.cos(psi)
         _tmp59 = numpy.power(numpy.abs(vy), a2 - 1.0)
         _tmp58 = numpy.power(numpy.abs(vx), a1 - 1.0)
         _tmp57 = numpy.power(numpy.abs(omega), a3 - 1.0)
-        _tmp0 = numpy.cos(psi)
-        _tmp1 = numpy.sin(psi)
         _tmp2 = dt*(_tmp0*vx - _tmp1*vy)
         _tmp3 = dt*(_tmp0*vy + _tmp1*vx)
         _tmp4 = dt*omega
@@ -368,7 +368,9 @@ def _ekf_camera_update_rows(_a0, _a1, _a2, _a3, ):
         _tmp34 = P_x_psi*_tmp33
         _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
         _tmp36 = psi - z_psi
-        _tmp37 = numpy.arctan2(-numpy.sin(_tmp36), numpy.cos(_tmp36))
+        _tmp178 = numpy.sin(_tmp36)
+        _tmp179 = numpy.cos(_tmp36)
+        _tmp37 = numpy.arctan2(-_tmp178, _tmp179)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
         _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39

@@ -93,9 +93,9 @@ def coordinates(state, setpoint):
         return ((0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp2 = math.sin(psi)
         _tmp0 = math.cos(psi)
         _tmp1 = x - xs
-        _tmp2 = math.sin(psi)
         _tmp3 = y - ys
         _o0_0 = psi - psis
         _o0_1 = _tmp0*_tmp1 + _tmp2*_tmp3

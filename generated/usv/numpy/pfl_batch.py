@@ -156,9 +156,9 @@ def _coordinates_rows(_a0, _a1, ):
         xs = _c1[0]
         ys = _c1[1]
         psis = _c1[2]
+        _tmp2 = numpy.sin(psi)
         _tmp0 = numpy.cos(psi)
         _tmp1 = x - xs
-        _tmp2 = numpy.sin(psi)
         _tmp3 = y - ys
         _o0 = numpy.empty(lead + (6,))
         _o0[..., 0] = psi - psis

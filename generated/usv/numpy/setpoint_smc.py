@@ -69,8 +69,8 @@ def setpoint_law(state, setpoint, params):
     status = 0
     try:
         _tmp0 = math.sin(psi)
-        _tmp1 = x - xs
         _tmp2 = math.cos(psi)
+        _tmp1 = x - xs
         _tmp3 = y - ys
         _tmp4 = _tmp2*_tmp3
         _tmp5 = _tmp0*_tmp1 - _tmp4
@@ -130,11 +130,11 @@ def surge_law(state, setpoint, params):
         return ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0,), 2)
     status = 0
     try:
+        _tmp2 = math.sin(psi)
+        _tmp4 = math.cos(psi)
         _tmp0 = m22*vy
         _tmp1 = (1.0/m11)
-        _tmp2 = math.sin(psi)
         _tmp3 = x - xs
-        _tmp4 = math.cos(psi)
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
         _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)

@@ -120,8 +120,8 @@ def _setpoint_law_rows(_a0, _a1, _a2, ):
         T_lim = _c2[15]
         beta_s2 = _c2[16]
         _tmp0 = numpy.sin(psi)
-        _tmp1 = x - xs
         _tmp2 = numpy.cos(psi)
+        _tmp1 = x - xs
         _tmp3 = y - ys
         _tmp4 = _tmp2*_tmp3
         _tmp5 = _tmp0*_tmp1 - _tmp4
@@ -227,11 +227,11 @@ def _surge_law_rows(_a0, _a1, _a2, ):
         Ts = _c2[14]
         T_lim = _c2[15]
         beta_s2 = _c2[16]
+        _tmp2 = numpy.sin(psi)
+        _tmp4 = numpy.cos(psi)
         _tmp0 = m22*vy
         _tmp1 = (1.0/m11)
-        _tmp2 = numpy.sin(psi)
         _tmp3 = x - xs
-        _tmp4 = numpy.cos(psi)
         _tmp5 = y - ys
         _tmp6 = _tmp4*_tmp5
         _tmp7 = d2*(_tmp2*_tmp5 + _tmp3*_tmp4)

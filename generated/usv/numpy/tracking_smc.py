@@ -68,6 +68,8 @@ def tracking_law(state, integrals, target, params):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp11 = math.sin(psi)
+        _tmp7 = math.cos(psi)
         _tmp106 = math.pow(abs(vy), a2 - 1.0)
         _tmp0 = (1.0/f_lim)
         _tmp1 = (1.0/m11)
@@ -76,11 +78,9 @@ def tracking_law(state, integrals, target, params):
         _tmp4 = _tmp2*d1 - _tmp3*m22
         _tmp5 = _tmp1*_tmp4
         _tmp6 = _tmp5
-        _tmp7 = math.cos(psi)
         _tmp8 = kr*(x - xt) - xt_d1
         _tmp9 = -_tmp8
         _tmp10 = _tmp7*_tmp9
-        _tmp11 = math.sin(psi)
         _tmp12 = kr*(y - yt) - yt_d1
         _tmp13 = -_tmp12
         _tmp14 = _tmp11*_tmp13

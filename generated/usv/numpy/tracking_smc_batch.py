@@ -128,6 +128,8 @@ def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
         eps_b = _c3[16]
         f_lim = _c3[17]
         T_lim = _c3[18]
+        _tmp11 = numpy.sin(psi)
+        _tmp7 = numpy.cos(psi)
         _tmp106 = numpy.power(numpy.abs(vy), a2 - 1.0)
         _tmp0 = (1.0/f_lim)
         _tmp1 = (1.0/m11)
@@ -136,11 +138,9 @@ def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
         _tmp4 = _tmp2*d1 - _tmp3*m22
         _tmp5 = _tmp1*_tmp4
         _tmp6 = _tmp5
-        _tmp7 = numpy.cos(psi)
         _tmp8 = kr*(x - xt) - xt_d1
         _tmp9 = -_tmp8
         _tmp10 = _tmp7*_tmp9
-        _tmp11 = numpy.sin(psi)
         _tmp12 = kr*(y - yt) - yt_d1
         _tmp13 = -_tmp12
         _tmp14 = _tmp11*_tmp13
