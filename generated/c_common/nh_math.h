@@ -68,8 +68,21 @@ NH_INLINE float nh_guardf(float d, float eps, int *status)
     return (d >= 0.0F) ? eps : -eps;
 }
 
-NH_INLINE float nh_satf(float z) { return (z > 1.0F) ? 1.0F : ((z < -1.0F) ? -1.0F : z); }
-NH_INLINE float nh_signf(float z) { return (z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z); }
+/* sat and sign by integer tests on the bits (a comparison with a constant is a library call
+ * without an FPU); the same values as (z > 1) ? 1 : ((z < -1) ? -1 : z), resp.
+ * (z > 0) ? 1 : ((z < 0) ? -1 : z), NaN and +-0 included: NaN is returned as it is. */
+NH_INLINE float nh_satf(float z)
+{
+    const uint32_t u = nh_bits(z), a = u & 0x7fffffffu;
+    if (a <= 0x3f800000u || a > 0x7f800000u) return z;
+    return (u >> 31) ? -1.0F : 1.0F;
+}
+NH_INLINE float nh_signf(float z)
+{
+    const uint32_t u = nh_bits(z), a = u & 0x7fffffffu;
+    if (a == 0u || a > 0x7f800000u) return z;
+    return (u >> 31) ? -1.0F : 1.0F;
+}
 NH_INLINE float nh_minf(float a, float b) { return (a < b) ? a : b; }
 NH_INLINE float nh_maxf(float a, float b) { return (a > b) ? a : b; }
 
@@ -281,7 +294,12 @@ NH_OUTLINE float nh_powf(float x, float y)
 /* Signed power sgn(z)|z|^p (finite-time reaching laws (3.21), (3.26)). */
 NH_OUTLINE float nh_spowf(float z, float p)
 {
-    return (z > 0.0F) ? nh_powf(z, p) : ((z < 0.0F) ? -nh_powf(-z, p) : z);
+    /* (z > 0) ? z^p : ((z < 0) ? -(-z)^p : z), the sign tested on the bits */
+    const uint32_t u = nh_bits(z), a = u & 0x7fffffffu;
+    float r;
+    if (a == 0u || a > 0x7f800000u) return z;
+    r = nh_powf(nh_from_bits(a), p);
+    return (u >> 31) ? -r : r;
 }
 
 NH_OUTLINE float nh_tanhf(float x)

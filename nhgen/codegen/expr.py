@@ -143,7 +143,35 @@ def _prepare(expr: sp.Expr) -> sp.Expr:
             reps[a] = sp.Integer(int(a))
     if reps:
         expr = expr.xreplace(reps)
-    return expr
+    return expr.replace(lambda e: isinstance(e, sp.Add), _pythagoras)
+
+
+def _pythagoras(add: sp.Expr) -> sp.Expr:
+    """``c sin(a)^2 + c cos(a)^2 = c`` inside a sum (a rotation's columns have unit norm,
+    e.g. the heading rotation (3.1) differentiated in (3.50)); a targeted rule, not
+    ``trigsimp``.  Every pair with the same argument and the same cofactor is replaced."""
+    terms = list(sp.Add.make_args(add))
+    squares = []
+    for k, t in enumerate(terms):
+        for f in sp.Mul.make_args(t):
+            if isinstance(f, sp.Pow) and f.exp == 2 and isinstance(f.base, (sp.sin, sp.cos)):
+                squares.append((k, f))
+    used: set = set()
+    out = []
+    for k, f in squares:
+        if k in used or not isinstance(f.base, sp.sin):
+            continue
+        a = f.base.args[0]
+        cof = terms[k] / f
+        for k2, f2 in squares:
+            if k2 not in used and k2 != k and isinstance(f2.base, sp.cos) and f2.base.args[0] == a \
+                    and terms[k2] / f2 == cof:
+                used.update((k, k2))
+                out.append(cof)
+                break
+    if not used:
+        return add
+    return sp.Add(*([t for k, t in enumerate(terms) if k not in used] + out))
 
 
 def _repeats_base(exp) -> bool:
@@ -296,6 +324,48 @@ def share_spow(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
     return replacements, reduced
 
 
+def share_reciprocals(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """One division per denominator: where a base ``b`` is divided by more than once
+    (``b^-n``, n a positive integer, e.g. the mass ``m22`` in (3.50)-(3.56) as 1/m22, 1/m22^2
+    and 1/m22^3), ``r = 1/b`` is computed once and every ``b^-n`` becomes ``r^n``
+    (multiplications: a soft-float division costs about four multiplications on the NXT).
+    A statement that is exactly ``1/b`` keeps its name.  Same values up to rounding, and the
+    same where ``b = 0`` (infinite either way); a guarded denominator stays guarded."""
+    exprs = [e for _, e in replacements] + list(reduced)
+    uses: dict = {}
+    order: list = []
+    for e in exprs:
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, sp.Pow) and node.exp.is_Integer and node.exp < 0 and not node.base.is_Number:
+                if node.base not in uses:
+                    uses[node.base] = 0
+                    order.append(node.base)
+                uses[node.base] += 1
+    bases = sorted((b for b in order if uses[b] >= 2), key=sp.default_sort_key)
+    if not bases:
+        return replacements, reduced
+    replacements = list(replacements)
+    for b in bases:
+        inv = sp.Pow(b, -1)
+        own = [sym for sym, e in replacements if e == inv]
+        r = own[0] if own else next(tmp_gen)
+
+        def rep(node, r=r, b=b):
+            return sp.Pow(r, -node.exp)
+
+        def is_inv_pow(node, b=b):
+            return isinstance(node, sp.Pow) and node.base == b and node.exp.is_Integer and node.exp < 0
+
+        replacements = [(sym, e if sym == r else e.replace(is_inv_pow, rep)) for sym, e in replacements]
+        reduced = [e.replace(is_inv_pow, rep) for e in reduced]
+        if not own:
+            defined = [sym for sym, _ in replacements]
+            deps = [defined.index(x) for x in b.free_symbols if x in defined]
+            pos = max(deps) + 1 if deps else 0
+            replacements.insert(pos, (r, inv))
+    return replacements, reduced
+
+
 def share_sincos(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
     """``sin(a)`` and ``cos(a)`` of the same argument (the heading in the rotations (3.1),
     (3.50)) become two adjacent statements ``s = sin(a)``, ``c = cos(a)``, placed right after
@@ -357,6 +427,7 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     tmp_gen = sp.numbered_symbols("_tmp", start=len(replacements))
     replacements, reduced = share_spow(replacements, reduced, tmp_gen)
     replacements, reduced = share_sincos(replacements, reduced, tmp_gen)
+    replacements, reduced = share_reciprocals(replacements, reduced, tmp_gen)
 
     statements: list[Statement] = []
     guard_syms: dict = {}

@@ -81,7 +81,7 @@ int nh_diffdrive_ekf_predict(
     const float _tmp31 = _tmp28 + _tmp29;
     const float _tmp32 = (0.25F)*_tmp0*_tmp22;
     const float _tmp33 = _tmp21*_tmp32;
-    const float _tmp34 = _tmp22/(l*l);
+    const float _tmp34 = (_tmp0*_tmp0)*_tmp22;
     state_next[0] = _tmp9 + x;
     state_next[1] = _tmp11 + y;
     state_next[2] = -_tmp2 - _tmp3;
@@ -115,7 +115,7 @@ int nh_diffdrive_ekf_predict(
 }
 
 /* EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu
- * Total ops: 342
+ * Total ops: 341
  */
 int nh_diffdrive_ekf_camera_update(
     const float state[3],
@@ -202,7 +202,7 @@ int nh_diffdrive_ekf_camera_update(
     const float _tmp49 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48;
     const float _tmp50 = P_theta_theta*_tmp33;
     const float _tmp51 = _tmp4 + _tmp41 - _tmp50;
-    const float _tmp52 = (1.0F/(_tmp23*_tmp23));
+    const float _tmp52 = (_tmp24*_tmp24);
     const float _tmp53 = _tmp5*_tmp52;
     const float _tmp54 = _tmp22*_tmp52;
     const float _tmp55 = _tmp1*_tmp52;

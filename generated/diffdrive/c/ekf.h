@@ -45,7 +45,7 @@ static const nh_diffdrive_ekf_params_t nh_diffdrive_ekf_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json). */
-#define NH_DIFFDRIVE_EKF_MANIFEST_SHA256 "9ff44b2d1c0e4d2f805bf733c74f6778ee4946940e08d86f62d0ac33a4c41d80"
+#define NH_DIFFDRIVE_EKF_MANIFEST_SHA256 "dcf45ce8493e053d6beabcd273ef9f8af52d315da7f73d07b9bb5ab233d2b24f"
 
 /* EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q
  *   in  state: x, y, theta

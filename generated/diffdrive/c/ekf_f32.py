@@ -28,7 +28,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json).
-MANIFEST_SHA256 = "9ff44b2d1c0e4d2f805bf733c74f6778ee4946940e08d86f62d0ac33a4c41d80"
+MANIFEST_SHA256 = "dcf45ce8493e053d6beabcd273ef9f8af52d315da7f73d07b9bb5ab233d2b24f"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -388,7 +388,7 @@ def ekf_predict(state, cov, increments, params):
         _tmp31 = _tmp28 + _tmp29
         _tmp32 = (_h("0x1.0000000000000p-2"))*_tmp0*_tmp22
         _tmp33 = _tmp21*_tmp32
-        _tmp34 = _tmp22/(l*l)
+        _tmp34 = (_tmp0*_tmp0)*_tmp22
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = _tmp9 + x
         _o0[..., 1] = _tmp11 + y
@@ -497,7 +497,7 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp49 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48
         _tmp50 = P_theta_theta*_tmp33
         _tmp51 = _tmp4 + _tmp41 - _tmp50
-        _tmp52 = (_h("0x1.0000000000000p+0")/(_tmp23*_tmp23))
+        _tmp52 = (_tmp24*_tmp24)
         _tmp53 = _tmp5*_tmp52
         _tmp54 = _tmp22*_tmp52
         _tmp55 = _tmp1*_tmp52

@@ -16,7 +16,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)
- * Total ops: 74
+ * Total ops: 73
  */
 int nh_reference_coordinated_cycle_rhs(
     const float state[2],
@@ -52,8 +52,8 @@ int nh_reference_coordinated_cycle_rhs(
     const float _tmp0 = y_r - yo;
     const float _tmp2 = x_r - xo;
     const float _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2;
-    const float _tmp5 = (_tmp4*_tmp4)/(a*a);
-    const float _tmp6 = (1.0F/(b*b));
+    const float _tmp5 = (_tmp10*_tmp10)*(_tmp4*_tmp4);
+    const float _tmp6 = (_tmp11*_tmp11);
     const float _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3;
     const float _tmp8 = -_tmp7;
     const float _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8);
@@ -87,7 +87,7 @@ int nh_reference_coordinated_cycle_rhs(
 }
 
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)
- * Total ops: 453
+ * Total ops: 451
  */
 int nh_reference_coordinated_cycle_posture(
     const float state[2],
@@ -128,13 +128,13 @@ int nh_reference_coordinated_cycle_posture(
     nh_sincosf(theta_s, &_tmp20, &_tmp22);
     float _tmp3, _tmp0;
     nh_sincosf(phi, &_tmp3, &_tmp0);
-    const float _tmp1 = (1.0F/(a*a));
+    const float _tmp1 = (_tmp21*_tmp21);
     const float _tmp2 = x_r - xo;
     const float _tmp4 = y_r - yo;
     const float _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4;
     const float _tmp6 = (_tmp5*_tmp5);
     const float _tmp7 = _tmp1*_tmp6;
-    const float _tmp8 = (1.0F/(b*b));
+    const float _tmp8 = (_tmp16*_tmp16);
     const float _tmp9 = -_tmp0*_tmp4 + _tmp2*_tmp3;
     const float _tmp10 = -_tmp9;
     const float _tmp11 = (_tmp10*_tmp10);

@@ -26,7 +26,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("coordinated_cycle_rhs", "coordinated_cycle_posture", )
 
 #: SHA-256 of the core of this bundle's manifest (reference/coordination.manifest.json).
-MANIFEST_SHA256 = "b2d0ce46ae11ed4d332427cd385d3c08f73d318b908fe5ef4a798555898887e9"
+MANIFEST_SHA256 = "72b36f989999ab1f42f19db6afa2b3ee59efeff2d77a9596553f13f63404ad74"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -359,8 +359,8 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         _tmp0 = y_r - yo
         _tmp2 = x_r - xo
         _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
-        _tmp5 = (_tmp4*_tmp4)/(a*a)
-        _tmp6 = (_h("0x1.0000000000000p+0")/(b*b))
+        _tmp5 = (_tmp10*_tmp10)*(_tmp4*_tmp4)
+        _tmp6 = (_tmp11*_tmp11)
         _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
         _tmp8 = -_tmp7
         _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
@@ -434,13 +434,13 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         kappa = _a6[..., 3]
         _tmp20, _tmp22 = nh_sincosf(theta_s)
         _tmp3, _tmp0 = nh_sincosf(phi)
-        _tmp1 = (_h("0x1.0000000000000p+0")/(a*a))
+        _tmp1 = (_tmp21*_tmp21)
         _tmp2 = x_r - xo
         _tmp4 = y_r - yo
         _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4
         _tmp6 = (_tmp5*_tmp5)
         _tmp7 = _tmp1*_tmp6
-        _tmp8 = (_h("0x1.0000000000000p+0")/(b*b))
+        _tmp8 = (_tmp16*_tmp16)
         _tmp9 = -_tmp0*_tmp4 + _tmp2*_tmp3
         _tmp10 = -_tmp9
         _tmp11 = (_tmp10*_tmp10)

@@ -19,7 +19,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)
- * Total ops: 51
+ * Total ops: 52
  */
 int nh_reference_limit_cycle_rhs(
     const float state[2],
@@ -45,6 +45,8 @@ int nh_reference_limit_cycle_rhs(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
+    const float _tmp15 = (1.0F/b);
+    const float _tmp14 = (1.0F/a);
     float _tmp1, _tmp2;
     nh_sincosf(phi, &_tmp1, &_tmp2);
     const float _tmp0 = y_r - yo;
@@ -52,12 +54,12 @@ int nh_reference_limit_cycle_rhs(
     const float _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3;
     const float _tmp5 = Omega*d;
     const float _tmp6 = -_tmp0*_tmp2 + _tmp1*_tmp3;
-    const float _tmp7 = (1.0F/(b*b));
-    const float _tmp8 = (_tmp4*_tmp4)/(a*a) - 1.0F;
+    const float _tmp7 = (_tmp15*_tmp15);
+    const float _tmp8 = (_tmp14*_tmp14)*(_tmp4*_tmp4) - 1.0F;
     const float _tmp9 = (_tmp6*_tmp6)*_tmp7 + _tmp8;
-    const float _tmp10 = _tmp4*_tmp5*b/a + _tmp6*_tmp9*k2;
+    const float _tmp10 = _tmp14*_tmp4*_tmp5*b + _tmp6*_tmp9*k2;
     const float _tmp11 = -_tmp6;
-    const float _tmp12 = _tmp5*a/b;
+    const float _tmp12 = _tmp15*_tmp5*a;
     const float _tmp13 = _tmp4*k1;
     rate_out[0] = -_tmp0*phi_d1 - _tmp1*_tmp10 - _tmp2*(_tmp11*_tmp12 + _tmp13*((_tmp11*_tmp11)*_tmp7 + _tmp8)) + xo_d1;
     rate_out[1] = _tmp1*(_tmp12*_tmp6 - _tmp13*_tmp9) + _tmp10*_tmp2 + _tmp3*phi_d1 + yo_d1;
@@ -74,7 +76,7 @@ int nh_reference_limit_cycle_rhs(
 }
 
 /* elliptical limit cycle (2.16)-(2.22): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)
- * Total ops: 250
+ * Total ops: 248
  */
 int nh_reference_limit_cycle_posture(
     const float state[2],
@@ -120,9 +122,9 @@ int nh_reference_limit_cycle_posture(
     const float _tmp9 = _tmp5*_tmp8;
     const float _tmp10 = Omega*d;
     const float _tmp11 = _tmp10;
-    const float _tmp12 = (1.0F/(b*b));
+    const float _tmp12 = (_tmp6*_tmp6);
     const float _tmp13 = (_tmp5*_tmp5);
-    const float _tmp14 = (1.0F/(a*a));
+    const float _tmp14 = (_tmp23*_tmp23);
     const float _tmp15 = _tmp0*_tmp2 + _tmp1*_tmp3;
     const float _tmp16 = (_tmp15*_tmp15);
     const float _tmp17 = _tmp14*_tmp16 - 1.0F;
@@ -223,7 +225,7 @@ int nh_reference_limit_cycle_posture(
 }
 
 /* elliptical limit cycle (2.16)-(2.22): derivatives to 3rd order along the ODE (Lie derivatives), (2.10), (2.11)
- * Total ops: 1493
+ * Total ops: 1491
  */
 int nh_reference_limit_cycle_reference(
     const float state[2],
@@ -277,9 +279,9 @@ int nh_reference_limit_cycle_reference(
     const float _tmp9 = Omega*d;
     const float _tmp10 = _tmp9;
     const float _tmp11 = _tmp10*_tmp8;
-    const float _tmp12 = (1.0F/(b*b));
+    const float _tmp12 = (_tmp6*_tmp6);
     const float _tmp13 = (_tmp5*_tmp5);
-    const float _tmp14 = (1.0F/(a*a));
+    const float _tmp14 = (_tmp25*_tmp25);
     const float _tmp15 = _tmp0*_tmp2 + _tmp1*_tmp3;
     const float _tmp16 = (_tmp15*_tmp15);
     const float _tmp17 = _tmp14*_tmp16;
@@ -780,7 +782,7 @@ int nh_reference_limit_cycle_reference(
 }
 
 /* ellipse level l (2.18) (l > 0 outside) and phase on the ellipse
- * Total ops: 22
+ * Total ops: 24
  */
 int nh_reference_limit_cycle_level(
     const float state[2],
@@ -798,14 +800,16 @@ int nh_reference_limit_cycle_level(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
+    const float _tmp7 = (1.0F/b);
+    const float _tmp6 = (1.0F/a);
     float _tmp2, _tmp0;
     nh_sincosf(phi, &_tmp2, &_tmp0);
     const float _tmp1 = x_r - xo;
     const float _tmp3 = y_r - yo;
     const float _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3;
     const float _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2;
-    level[0] = (_tmp4*_tmp4)/(a*a) + (_tmp5*_tmp5)/(b*b) - 1.0F;
-    level[1] = nh_atan2f(-_tmp5/b, _tmp4/a);
+    level[0] = (_tmp4*_tmp4)*(_tmp6*_tmp6) + (_tmp5*_tmp5)*(_tmp7*_tmp7) - 1.0F;
+    level[1] = nh_atan2f(-_tmp5*_tmp7, _tmp4*_tmp6);
     if (!(nh_isfinitef(x_r) & nh_isfinitef(y_r) & nh_isfinitef(xo) & nh_isfinitef(yo) & nh_isfinitef(phi)
             & nh_isfinitef(a) & nh_isfinitef(b) & nh_isfinitef(d) & nh_isfinitef(level[0]) &
             nh_isfinitef(level[1]))) {

@@ -29,7 +29,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("limit_cycle_rhs", "limit_cycle_posture", "limit_cycle_reference", "limit_cycle_level", )
 
 #: SHA-256 of the core of this bundle's manifest (reference/limit_cycle.manifest.json).
-MANIFEST_SHA256 = "a4a12285f6d624b1c17bb876bef903b0483ef012c68bd9efd78264dd2e53ce79"
+MANIFEST_SHA256 = "91f9f2d78f777236c8c3825b7efb702383832fc61136e122947098653f768d24"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -354,18 +354,20 @@ def limit_cycle_rhs(state, centre, orientation, gains, rate, params):
         a = _a5[..., 0]
         b = _a5[..., 1]
         d = _a5[..., 2]
+        _tmp15 = (_h("0x1.0000000000000p+0")/b)
+        _tmp14 = (_h("0x1.0000000000000p+0")/a)
         _tmp1, _tmp2 = nh_sincosf(phi)
         _tmp0 = y_r - yo
         _tmp3 = x_r - xo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = Omega*d
         _tmp6 = -_tmp0*_tmp2 + _tmp1*_tmp3
-        _tmp7 = (_h("0x1.0000000000000p+0")/(b*b))
-        _tmp8 = (_tmp4*_tmp4)/(a*a) + _h("-0x1.0000000000000p+0")
+        _tmp7 = (_tmp15*_tmp15)
+        _tmp8 = (_tmp14*_tmp14)*(_tmp4*_tmp4) + _h("-0x1.0000000000000p+0")
         _tmp9 = (_tmp6*_tmp6)*_tmp7 + _tmp8
-        _tmp10 = _tmp4*_tmp5*b/a + _tmp6*_tmp9*k2
+        _tmp10 = _tmp14*_tmp4*_tmp5*b + _tmp6*_tmp9*k2
         _tmp11 = -_tmp6
-        _tmp12 = _tmp5*a/b
+        _tmp12 = _tmp15*_tmp5*a
         _tmp13 = _tmp4*k1
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o0[..., 0] = -_tmp0*phi_d1 - _tmp1*_tmp10 - _tmp2*(_tmp11*_tmp12 + _tmp13*((_tmp11*_tmp11)*_tmp7 + _tmp8)) + xo_d1
@@ -426,9 +428,9 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
         _tmp9 = _tmp5*_tmp8
         _tmp10 = Omega*d
         _tmp11 = _tmp10
-        _tmp12 = (_h("0x1.0000000000000p+0")/(b*b))
+        _tmp12 = (_tmp6*_tmp6)
         _tmp13 = (_tmp5*_tmp5)
-        _tmp14 = (_h("0x1.0000000000000p+0")/(a*a))
+        _tmp14 = (_tmp23*_tmp23)
         _tmp15 = _tmp0*_tmp2 + _tmp1*_tmp3
         _tmp16 = (_tmp15*_tmp15)
         _tmp17 = _tmp14*_tmp16 + _h("-0x1.0000000000000p+0")
@@ -578,9 +580,9 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
         _tmp9 = Omega*d
         _tmp10 = _tmp9
         _tmp11 = _tmp10*_tmp8
-        _tmp12 = (_h("0x1.0000000000000p+0")/(b*b))
+        _tmp12 = (_tmp6*_tmp6)
         _tmp13 = (_tmp5*_tmp5)
-        _tmp14 = (_h("0x1.0000000000000p+0")/(a*a))
+        _tmp14 = (_tmp25*_tmp25)
         _tmp15 = _tmp0*_tmp2 + _tmp1*_tmp3
         _tmp16 = (_tmp15*_tmp15)
         _tmp17 = _tmp14*_tmp16
@@ -1100,14 +1102,16 @@ def limit_cycle_level(state, centre, orientation, params):
         a = _a3[..., 0]
         b = _a3[..., 1]
         d = _a3[..., 2]
+        _tmp7 = (_h("0x1.0000000000000p+0")/b)
+        _tmp6 = (_h("0x1.0000000000000p+0")/a)
         _tmp2, _tmp0 = nh_sincosf(phi)
         _tmp1 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = (_tmp4*_tmp4)/(a*a) + (_tmp5*_tmp5)/(b*b) + _h("-0x1.0000000000000p+0")
-        _o0[..., 1] = nh_atan2f(-_tmp5/b, _tmp4/a)
+        _o0[..., 0] = (_tmp4*_tmp4)*(_tmp6*_tmp6) + (_tmp5*_tmp5)*(_tmp7*_tmp7) + _h("-0x1.0000000000000p+0")
+        _o0[..., 1] = nh_atan2f(-_tmp5*_tmp7, _tmp4*_tmp6)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

@@ -11,7 +11,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
- * Total ops: 53
+ * Total ops: 51
  */
 int nh_reference_gain_ramp(
     const float time[1],
@@ -25,12 +25,12 @@ int nh_reference_gain_ramp(
     const float final = params->final;
     const float floor = params->floor;
     const float _tmp0 = nh_minf(period, nh_maxf(0.0F, t - t0));
-    const float _tmp1 = 6.0F*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period*period);
-    const float _tmp2 = 15.0F*(_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period);
-    const float _tmp3 = (1.0F/(period*period*period));
+    const float _tmp1 = 6.0F*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7);
+    const float _tmp2 = 15.0F*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7);
+    const float _tmp3 = (_tmp7*_tmp7*_tmp7);
     const float _tmp4 = 10.0F*(_tmp0*_tmp0*_tmp0)*_tmp3;
     const float _tmp5 = (_tmp0*_tmp0);
-    const float _tmp6 = (1.0F/(period*period));
+    const float _tmp6 = (_tmp7*_tmp7);
     const float _tmp7 = (1.0F/period);
     const float _tmp8 = _tmp0*_tmp7;
     const float _tmp9 = _tmp8;

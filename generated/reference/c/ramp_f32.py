@@ -21,7 +21,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("gain_ramp", )
 
 #: SHA-256 of the core of this bundle's manifest (reference/ramp.manifest.json).
-MANIFEST_SHA256 = "df4ab2ce53d6bcc08d0cff6917d237939cb9dc942c4531a3bcb751648bbab844"
+MANIFEST_SHA256 = "4f5f94422d2ba9e6a6077a874b1712a276dc9a417248647e78a7a077951364f4"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -334,12 +334,12 @@ def gain_ramp(time, params):
         final = _a1[..., 2]
         floor = _a1[..., 3]
         _tmp0 = nh_minf(period, nh_maxf(_h("0x0.0p+0"), t - t0))
-        _tmp1 = _h("0x1.8000000000000p+2")*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period*period)
-        _tmp2 = _h("0x1.e000000000000p+3")*(_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period)
-        _tmp3 = (_h("0x1.0000000000000p+0")/(period*period*period))
+        _tmp1 = _h("0x1.8000000000000p+2")*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
+        _tmp2 = _h("0x1.e000000000000p+3")*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
+        _tmp3 = (_tmp7*_tmp7*_tmp7)
         _tmp4 = _h("0x1.4000000000000p+3")*(_tmp0*_tmp0*_tmp0)*_tmp3
         _tmp5 = (_tmp0*_tmp0)
-        _tmp6 = (_h("0x1.0000000000000p+0")/(period*period))
+        _tmp6 = (_tmp7*_tmp7)
         _tmp7 = (_h("0x1.0000000000000p+0")/period)
         _tmp8 = _tmp0*_tmp7
         _tmp9 = _tmp8

@@ -31,8 +31,8 @@ FUNCTIONS = ("limit_cycle_rhs", "limit_cycle_posture", "limit_cycle_reference", 
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: reference/limit_cycle.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "a4a12285f6d624b1c17bb876bef903b0483ef012c68bd9efd78264dd2e53ce79"
-MANIFEST_JSON = '{"bundle":"limit_cycle","data":{},"doc":"elliptical limit cycle trajectory (2.16)-(2.24)","format":"nhgen-bundle/1","functions":[{"doc":"elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)","guards":[],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 1","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1"]},{"doc":"phi and time derivatives to order 1","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1"]},{"doc":"k1, k2 and time derivatives to order 0","is_parameters":false,"name":"gains","symbols":["k1","k2"]},{"doc":"Omega and time derivatives to order 0","is_parameters":false,"name":"rate","symbols":["Omega"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_rhs","ops":51,"outputs":[{"doc":"","lower":null,"name":"rate","names":["xr_dot","yr_dot"],"safe":[0.0,0.0],"upper":null}]},{"doc":"elliptical limit cycle (2.16)-(2.22): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)","guards":[{"denominator":"(phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2","eps":"1.0e-8"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 2","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1","xo_d2","yo_d2"]},{"doc":"phi and time derivatives to order 2","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1","phi_d2"]},{"doc":"k1, k2 and time derivatives to order 1","is_parameters":false,"name":"gains","symbols":["k1","k2","k1_d1","k2_d1"]},{"doc":"Omega and time derivatives to order 1","is_parameters":false,"name":"rate","symbols":["Omega","Omega_d1"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_posture","ops":250,"outputs":[{"doc":"","lower":null,"name":"d1","names":["xr_d1","yr_d1"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d2","names":["xr_d2","yr_d2"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture","names":["theta_r","v_r","omega_r"],"safe":[0.0,0.0,0.0],"upper":null}]},{"doc":"elliptical limit cycle (2.16)-(2.22): derivatives to 3rd order along the ODE (Lie derivatives), (2.10), (2.11)","guards":[{"denominator":"(phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2","eps":"1.0e-8"},{"denominator":"sqrt((phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2)","eps":"0.0001"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 3","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1","xo_d2","yo_d2","xo_d3","yo_d3"]},{"doc":"phi and time derivatives to order 3","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1","phi_d2","phi_d3"]},{"doc":"k1, k2 and time derivatives to order 2","is_parameters":false,"name":"gains","symbols":["k1","k2","k1_d1","k2_d1","k1_d2","k2_d2"]},{"doc":"Omega and time derivatives to order 2","is_parameters":false,"name":"rate","symbols":["Omega","Omega_d1","Omega_d2"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_reference","ops":1493,"outputs":[{"doc":"","lower":null,"name":"d1","names":["xr_d1","yr_d1"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d2","names":["xr_d2","yr_d2"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d3","names":["xr_d3","yr_d3"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture","names":["theta_r","v_r","omega_r"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture_rates","names":["v_r_d1","omega_r_d1"],"safe":[0.0,0.0],"upper":null}]},{"doc":"ellipse level l (2.18) (l > 0 outside) and phase on the ellipse","guards":[],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 0","is_parameters":false,"name":"centre","symbols":["xo","yo"]},{"doc":"phi and time derivatives to order 0","is_parameters":false,"name":"orientation","symbols":["phi"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_level","ops":22,"outputs":[{"doc":"","lower":null,"name":"level","names":["l","theta"],"safe":[0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["a","b","d"],"nominal":[0.5,0.3,1.0]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"Omega":{"range":[0.05,1.0]},"Omega_d1":{"range":[-0.3,0.3]},"Omega_d2":{"range":[-0.3,0.3]},"a":{"nominal":0.5,"range":[0.2,1.0]},"b":{"nominal":0.3,"range":[0.2,1.0]},"d":{"nominal":1.0,"range":[-1.0,1.0]},"k1":{"range":[0.05,1.5]},"k1_d1":{"range":[-0.3,0.3]},"k1_d2":{"range":[-0.3,0.3]},"k2":{"range":[0.05,1.5]},"k2_d1":{"range":[-0.3,0.3]},"k2_d2":{"range":[-0.3,0.3]},"phi":{"range":[-3.1,3.1]},"phi_d1":{"range":[-0.3,0.3]},"phi_d2":{"range":[-0.3,0.3]},"phi_d3":{"range":[-0.3,0.3]},"x_r":{"range":[-2.0,2.0]},"xo":{"range":[-1.0,1.0]},"xo_d1":{"range":[-0.3,0.3]},"xo_d2":{"range":[-0.3,0.3]},"xo_d3":{"range":[-0.3,0.3]},"y_r":{"range":[-2.0,2.0]},"yo":{"range":[-1.0,1.0]},"yo_d1":{"range":[-0.3,0.3]},"yo_d2":{"range":[-0.3,0.3]},"yo_d3":{"range":[-0.3,0.3]}}}'
+MANIFEST_SHA256 = "91f9f2d78f777236c8c3825b7efb702383832fc61136e122947098653f768d24"
+MANIFEST_JSON = '{"bundle":"limit_cycle","data":{},"doc":"elliptical limit cycle trajectory (2.16)-(2.24)","format":"nhgen-bundle/1","functions":[{"doc":"elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)","guards":[],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 1","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1"]},{"doc":"phi and time derivatives to order 1","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1"]},{"doc":"k1, k2 and time derivatives to order 0","is_parameters":false,"name":"gains","symbols":["k1","k2"]},{"doc":"Omega and time derivatives to order 0","is_parameters":false,"name":"rate","symbols":["Omega"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_rhs","ops":52,"outputs":[{"doc":"","lower":null,"name":"rate","names":["xr_dot","yr_dot"],"safe":[0.0,0.0],"upper":null}]},{"doc":"elliptical limit cycle (2.16)-(2.22): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)","guards":[{"denominator":"(phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2","eps":"1.0e-8"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 2","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1","xo_d2","yo_d2"]},{"doc":"phi and time derivatives to order 2","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1","phi_d2"]},{"doc":"k1, k2 and time derivatives to order 1","is_parameters":false,"name":"gains","symbols":["k1","k2","k1_d1","k2_d1"]},{"doc":"Omega and time derivatives to order 1","is_parameters":false,"name":"rate","symbols":["Omega","Omega_d1"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_posture","ops":248,"outputs":[{"doc":"","lower":null,"name":"d1","names":["xr_d1","yr_d1"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d2","names":["xr_d2","yr_d2"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture","names":["theta_r","v_r","omega_r"],"safe":[0.0,0.0,0.0],"upper":null}]},{"doc":"elliptical limit cycle (2.16)-(2.22): derivatives to 3rd order along the ODE (Lie derivatives), (2.10), (2.11)","guards":[{"denominator":"(phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2","eps":"1.0e-8"},{"denominator":"sqrt((phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2)","eps":"0.0001"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 3","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1","xo_d2","yo_d2","xo_d3","yo_d3"]},{"doc":"phi and time derivatives to order 3","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1","phi_d2","phi_d3"]},{"doc":"k1, k2 and time derivatives to order 2","is_parameters":false,"name":"gains","symbols":["k1","k2","k1_d1","k2_d1","k1_d2","k2_d2"]},{"doc":"Omega and time derivatives to order 2","is_parameters":false,"name":"rate","symbols":["Omega","Omega_d1","Omega_d2"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_reference","ops":1491,"outputs":[{"doc":"","lower":null,"name":"d1","names":["xr_d1","yr_d1"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d2","names":["xr_d2","yr_d2"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d3","names":["xr_d3","yr_d3"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture","names":["theta_r","v_r","omega_r"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture_rates","names":["v_r_d1","omega_r_d1"],"safe":[0.0,0.0],"upper":null}]},{"doc":"ellipse level l (2.18) (l > 0 outside) and phase on the ellipse","guards":[],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 0","is_parameters":false,"name":"centre","symbols":["xo","yo"]},{"doc":"phi and time derivatives to order 0","is_parameters":false,"name":"orientation","symbols":["phi"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d"]}],"name":"limit_cycle_level","ops":24,"outputs":[{"doc":"","lower":null,"name":"level","names":["l","theta"],"safe":[0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["a","b","d"],"nominal":[0.5,0.3,1.0]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"Omega":{"range":[0.05,1.0]},"Omega_d1":{"range":[-0.3,0.3]},"Omega_d2":{"range":[-0.3,0.3]},"a":{"nominal":0.5,"range":[0.2,1.0]},"b":{"nominal":0.3,"range":[0.2,1.0]},"d":{"nominal":1.0,"range":[-1.0,1.0]},"k1":{"range":[0.05,1.5]},"k1_d1":{"range":[-0.3,0.3]},"k1_d2":{"range":[-0.3,0.3]},"k2":{"range":[0.05,1.5]},"k2_d1":{"range":[-0.3,0.3]},"k2_d2":{"range":[-0.3,0.3]},"phi":{"range":[-3.1,3.1]},"phi_d1":{"range":[-0.3,0.3]},"phi_d2":{"range":[-0.3,0.3]},"phi_d3":{"range":[-0.3,0.3]},"x_r":{"range":[-2.0,2.0]},"xo":{"range":[-1.0,1.0]},"xo_d1":{"range":[-0.3,0.3]},"xo_d2":{"range":[-0.3,0.3]},"xo_d3":{"range":[-0.3,0.3]},"y_r":{"range":[-2.0,2.0]},"yo":{"range":[-1.0,1.0]},"yo_d1":{"range":[-0.3,0.3]},"yo_d2":{"range":[-0.3,0.3]},"yo_d3":{"range":[-0.3,0.3]}}}'
 
 #: rows per block: large batches are evaluated block by block so that every temporary
 #: array stays in cache (one allocation per operation otherwise misses it at N = 1e5)
@@ -81,7 +81,7 @@ def limit_cycle_rhs(state, centre, orientation, gains, rate, params):
     rate: (..., 1) = (Omega) -- Omega and time derivatives to order 0
     params: (..., 3) = (a, b, d) -- trajectory parameters
     returns: rate (..., 2), status (...)
-    Total ops: 51
+    Total ops: 52
     """
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(centre, 4, "centre")
@@ -119,6 +119,8 @@ def _limit_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         a = _c5[0]
         b = _c5[1]
         d = _c5[2]
+        _tmp15 = (1.0/b)
+        _tmp14 = (1.0/a)
         _tmp1 = numpy.sin(phi)
         _tmp2 = numpy.cos(phi)
         _tmp0 = y_r - yo
@@ -126,12 +128,12 @@ def _limit_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = Omega*d
         _tmp6 = -_tmp0*_tmp2 + _tmp1*_tmp3
-        _tmp7 = (1.0/(b*b))
-        _tmp8 = (_tmp4*_tmp4)/(a*a) - 1.0
+        _tmp7 = (_tmp15*_tmp15)
+        _tmp8 = (_tmp14*_tmp14)*(_tmp4*_tmp4) - 1.0
         _tmp9 = (_tmp6*_tmp6)*_tmp7 + _tmp8
-        _tmp10 = _tmp4*_tmp5*b/a + _tmp6*_tmp9*k2
+        _tmp10 = _tmp14*_tmp4*_tmp5*b + _tmp6*_tmp9*k2
         _tmp11 = -_tmp6
-        _tmp12 = _tmp5*a/b
+        _tmp12 = _tmp15*_tmp5*a
         _tmp13 = _tmp4*k1
         _o0 = numpy.empty(lead + (2,))
         _o0[..., 0] = -_tmp0*phi_d1 - _tmp1*_tmp10 - _tmp2*(_tmp11*_tmp12 + _tmp13*((_tmp11*_tmp11)*_tmp7 + _tmp8)) + xo_d1
@@ -160,7 +162,7 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
     rate: (..., 2) = (Omega, Omega_d1) -- Omega and time derivatives to order 1
     params: (..., 3) = (a, b, d) -- trajectory parameters
     returns: d1 (..., 2), d2 (..., 2), posture (..., 3), status (...)
-    Total ops: 250
+    Total ops: 248
     """
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(centre, 6, "centre")
@@ -216,9 +218,9 @@ def _limit_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         _tmp9 = _tmp5*_tmp8
         _tmp10 = Omega*d
         _tmp11 = _tmp10
-        _tmp12 = (1.0/(b*b))
+        _tmp12 = (_tmp6*_tmp6)
         _tmp13 = (_tmp5*_tmp5)
-        _tmp14 = (1.0/(a*a))
+        _tmp14 = (_tmp23*_tmp23)
         _tmp15 = _tmp0*_tmp2 + _tmp1*_tmp3
         _tmp16 = (_tmp15*_tmp15)
         _tmp17 = _tmp14*_tmp16 - 1.0
@@ -332,7 +334,7 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
     rate: (..., 3) = (Omega, Omega_d1, Omega_d2) -- Omega and time derivatives to order 2
     params: (..., 3) = (a, b, d) -- trajectory parameters
     returns: d1 (..., 2), d2 (..., 2), d3 (..., 2), posture (..., 3), posture_rates (..., 2), status (...)
-    Total ops: 1493
+    Total ops: 1491
     """
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(centre, 8, "centre")
@@ -394,9 +396,9 @@ def _limit_cycle_reference_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         _tmp9 = Omega*d
         _tmp10 = _tmp9
         _tmp11 = _tmp10*_tmp8
-        _tmp12 = (1.0/(b*b))
+        _tmp12 = (_tmp6*_tmp6)
         _tmp13 = (_tmp5*_tmp5)
-        _tmp14 = (1.0/(a*a))
+        _tmp14 = (_tmp25*_tmp25)
         _tmp15 = _tmp0*_tmp2 + _tmp1*_tmp3
         _tmp16 = (_tmp15*_tmp15)
         _tmp17 = _tmp14*_tmp16
@@ -913,7 +915,7 @@ def limit_cycle_level(state, centre, orientation, params):
     orientation: (..., 1) = (phi) -- phi and time derivatives to order 0
     params: (..., 3) = (a, b, d) -- trajectory parameters
     returns: level (..., 2), status (...)
-    Total ops: 22
+    Total ops: 24
     """
     _a0 = _as_arg(state, 2, "state")
     _a1 = _as_arg(centre, 2, "centre")
@@ -941,6 +943,8 @@ def _limit_cycle_level_rows(_a0, _a1, _a2, _a3, ):
         a = _c3[0]
         b = _c3[1]
         d = _c3[2]
+        _tmp7 = (1.0/b)
+        _tmp6 = (1.0/a)
         _tmp2 = numpy.sin(phi)
         _tmp0 = numpy.cos(phi)
         _tmp1 = x_r - xo
@@ -948,8 +952,8 @@ def _limit_cycle_level_rows(_a0, _a1, _a2, _a3, ):
         _tmp4 = _tmp0*_tmp1 + _tmp2*_tmp3
         _tmp5 = -_tmp0*_tmp3 + _tmp1*_tmp2
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = (_tmp4*_tmp4)/(a*a) + (_tmp5*_tmp5)/(b*b) - 1.0
-        _o0[..., 1] = numpy.arctan2(-_tmp5/b, _tmp4/a)
+        _o0[..., 0] = (_tmp4*_tmp4)*(_tmp6*_tmp6) + (_tmp5*_tmp5)*(_tmp7*_tmp7) - 1.0
+        _o0[..., 1] = numpy.arctan2(-_tmp5*_tmp7, _tmp4*_tmp6)
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

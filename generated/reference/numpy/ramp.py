@@ -22,8 +22,8 @@ FUNCTIONS = ("gain_ramp", )
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: reference/ramp.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "df4ab2ce53d6bcc08d0cff6917d237939cb9dc942c4531a3bcb751648bbab844"
-MANIFEST_JSON = '{"bundle":"ramp","data":{},"doc":"gain and orbit-rate ramps","format":"nhgen-bundle/1","functions":[{"doc":"5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives","guards":[],"inputs":[{"doc":"time (s)","is_parameters":false,"name":"time","symbols":["t"]},{"doc":"ramp start t0 (s), period t1 - t0 (s), final value, floor","is_parameters":true,"name":"params","symbols":["t0","period","final","floor"]}],"name":"gain_ramp","ops":53,"outputs":[{"doc":"","lower":null,"name":"gain","names":["k","k_d1","k_d2"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["t0","period","final","floor"],"nominal":[0.0,5.0,0.8,0.01]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"final":{"nominal":0.8,"range":[0.1,2.0]},"floor":{"nominal":0.01,"range":[0.005,0.1]},"period":{"nominal":5.0,"range":[0.5,6.0]},"t":{"range":[-1.0,10.0]},"t0":{"nominal":0.0,"range":[0.0,2.0]}}}'
+MANIFEST_SHA256 = "4f5f94422d2ba9e6a6077a874b1712a276dc9a417248647e78a7a077951364f4"
+MANIFEST_JSON = '{"bundle":"ramp","data":{},"doc":"gain and orbit-rate ramps","format":"nhgen-bundle/1","functions":[{"doc":"5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives","guards":[],"inputs":[{"doc":"time (s)","is_parameters":false,"name":"time","symbols":["t"]},{"doc":"ramp start t0 (s), period t1 - t0 (s), final value, floor","is_parameters":true,"name":"params","symbols":["t0","period","final","floor"]}],"name":"gain_ramp","ops":51,"outputs":[{"doc":"","lower":null,"name":"gain","names":["k","k_d1","k_d2"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["t0","period","final","floor"],"nominal":[0.0,5.0,0.8,0.01]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"final":{"nominal":0.8,"range":[0.1,2.0]},"floor":{"nominal":0.01,"range":[0.005,0.1]},"period":{"nominal":5.0,"range":[0.5,6.0]},"t":{"range":[-1.0,10.0]},"t0":{"nominal":0.0,"range":[0.0,2.0]}}}'
 
 
 def _sign(z):
@@ -52,7 +52,7 @@ def gain_ramp(time, params):
     time: (t) -- time (s)
     params: (t0, period, final, floor) -- ramp start t0 (s), period t1 - t0 (s), final value, floor
     returns: gain (k, k_d1, k_d2), status
-    Total ops: 53
+    Total ops: 51
     """
     t, = time
     t0, period, final, floor = params
@@ -61,12 +61,12 @@ def gain_ramp(time, params):
     status = 0
     try:
         _tmp0 = _min(period, _max(0.0, t - t0))
-        _tmp1 = 6.0*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period*period)
-        _tmp2 = 15.0*(_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period)
-        _tmp3 = (1.0/(period*period*period))
+        _tmp1 = 6.0*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
+        _tmp2 = 15.0*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
+        _tmp3 = (_tmp7*_tmp7*_tmp7)
         _tmp4 = 10.0*(_tmp0*_tmp0*_tmp0)*_tmp3
         _tmp5 = (_tmp0*_tmp0)
-        _tmp6 = (1.0/(period*period))
+        _tmp6 = (_tmp7*_tmp7)
         _tmp7 = (1.0/period)
         _tmp8 = _tmp0*_tmp7
         _tmp9 = _tmp8

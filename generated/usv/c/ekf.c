@@ -223,7 +223,7 @@ int nh_usv_ekf_predict(
 }
 
 /* EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu
- * Total ops: 807
+ * Total ops: 806
  */
 int nh_usv_ekf_camera_update(
     const float state[6],
@@ -358,7 +358,7 @@ int nh_usv_ekf_camera_update(
     const float _tmp67 = P_psi_omega*_tmp27 + P_x_omega*_tmp7 - _tmp66;
     const float _tmp68 = P_psi_omega*_tmp33;
     const float _tmp69 = P_x_omega*_tmp3 + P_y_omega*_tmp27 - _tmp68;
-    const float _tmp70 = (1.0F/(_tmp23*_tmp23));
+    const float _tmp70 = (_tmp24*_tmp24);
     const float _tmp71 = _tmp5*_tmp70;
     const float _tmp72 = _tmp22*_tmp70;
     const float _tmp73 = _tmp1*_tmp70;

@@ -29,7 +29,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/ekf.manifest.json).
-MANIFEST_SHA256 = "1b45177960ff245aa8b468f517a20cc857e7738a8f1489b3fbf12a60acf062ac"
+MANIFEST_SHA256 = "222b28b949fac9e54ba3de65599163f2e5c2c7eed0b1a51ec4f7d1d67082c91a"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -619,7 +619,7 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp67 = P_psi_omega*_tmp27 + P_x_omega*_tmp7 - _tmp66
         _tmp68 = P_psi_omega*_tmp33
         _tmp69 = P_x_omega*_tmp3 + P_y_omega*_tmp27 - _tmp68
-        _tmp70 = (_h("0x1.0000000000000p+0")/(_tmp23*_tmp23))
+        _tmp70 = (_tmp24*_tmp24)
         _tmp71 = _tmp5*_tmp70
         _tmp72 = _tmp22*_tmp70
         _tmp73 = _tmp1*_tmp70

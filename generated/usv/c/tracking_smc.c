@@ -13,7 +13,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)
- * Total ops: 334
+ * Total ops: 329
  */
 int nh_usv_tracking_law(
     const float state[6],
@@ -120,16 +120,16 @@ int nh_usv_tracking_law(
     const float _tmp55 = (1.0F/m22);
     const float _tmp56 = _tmp49*kr;
     const float _tmp57 = _tmp27*_tmp56;
-    const float _tmp58 = (lambda2*lambda2);
-    const float _tmp59 = _tmp13*_tmp7;
-    const float _tmp60 = _tmp16 + _tmp59 - vy;
-    const float _tmp61 = _tmp106*a2;
-    const float _tmp62 = _tmp61*d2;
-    const float _tmp63 = _tmp48 - _tmp55*_tmp62 + kr*((_tmp11*_tmp11) + (_tmp7*_tmp7));
-    const float _tmp64 = _tmp106*vy;
-    const float _tmp65 = _tmp46*omega + _tmp64*d2;
-    const float _tmp66 = _tmp55*_tmp65;
-    const float _tmp67 = _tmp63*_tmp66;
+    const float _tmp58 = _tmp106*a2;
+    const float _tmp59 = _tmp58*d2;
+    const float _tmp60 = _tmp48 - _tmp55*_tmp59 + kr;
+    const float _tmp61 = _tmp106*vy;
+    const float _tmp62 = _tmp46*omega + _tmp61*d2;
+    const float _tmp63 = _tmp55*_tmp62;
+    const float _tmp64 = _tmp60*_tmp63;
+    const float _tmp65 = (lambda2*lambda2);
+    const float _tmp66 = _tmp13*_tmp7;
+    const float _tmp67 = _tmp16 + _tmp66 - vy;
     const float _tmp68 = (1.0F/m33);
     const float _tmp69 = nh_spowf(omega, a3);
     const float _tmp70 = _tmp69*d3;
@@ -139,11 +139,11 @@ int nh_usv_tracking_law(
     const float _tmp74 = -_tmp14;
     const float _tmp75 = _tmp40 + _tmp74;
     const float _tmp76 = _tmp26 + _tmp36;
-    const float _tmp77 = omega*(_tmp11*_tmp9 - _tmp59);
+    const float _tmp77 = omega*(_tmp11*_tmp9 - _tmp66);
     const float _tmp78 = -_tmp35;
     const float _tmp79 = _tmp55*omega;
     const float _tmp80 = m22*m33;
-    const float _tmp81 = I2*_tmp58 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp60 - _tmp66 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega;
+    const float _tmp81 = I2*_tmp65 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp67 - _tmp63 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega;
     const float _tmp82 = _tmp28*xt;
     const float _tmp83 = _tmp31*yt;
     const float _tmp84 = _tmp28*x;
@@ -163,15 +163,15 @@ int nh_usv_tracking_law(
     const float _tmp97 = _tmp33 - _tmp42*lambda1 + _tmp76;
     const float _tmp98 = _tmp45 + 0.019F*nh_fabsf(_tmp97);
     const float _tmp99 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)));
-    const float _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp67;
-    const float _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp58*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76);
+    const float _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp64;
+    const float _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp65*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76);
     const float _tmp102 = _tmp101 + _tmp92*_tmp94;
     const float _tmp103 = _tmp68*_tmp92;
-    const float _tmp104 = (1.0F/(m22*m22));
-    const float _tmp105 = _tmp80*(_tmp90 - 1.0F)*nh_fabsf(_tmp102) + _tmp90*(_tmp80*(eta2 + 0.019F*nh_fabsf(vx*(-_tmp103*_tmp55 + _tmp63*_tmp79 + _tmp94*vy))) + m22*(0.0068F*nh_fabsf(_tmp101) + 0.00085F*nh_fabsf(_tmp69*_tmp93)) + m33*(0.023F*nh_fabsf(_tmp2*omega) + 0.12F*nh_fabsf(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp63*_tmp65 + _tmp95 - _tmp99*omega) + _tmp55*(omega*omega)*vy + _tmp62*_tmp65/(m22*m22*m22) - _tmp72*_tmp94)) + 0.3F*nh_fabsf(_tmp61*_tmp66 - _tmp63*_tmp64)));
+    const float _tmp104 = (_tmp55*_tmp55);
+    const float _tmp105 = _tmp80*(_tmp90 - 1.0F)*nh_fabsf(_tmp102) + _tmp90*(_tmp80*(eta2 + 0.019F*nh_fabsf(vx*(-_tmp103*_tmp55 + _tmp60*_tmp79 + _tmp94*vy))) + m22*(0.0068F*nh_fabsf(_tmp101) + 0.00085F*nh_fabsf(_tmp69*_tmp93)) + m33*(0.023F*nh_fabsf(_tmp2*omega) + 0.12F*nh_fabsf(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp60*_tmp62 + _tmp95 - _tmp99*omega) + (_tmp55*_tmp55*_tmp55)*_tmp59*_tmp62 + _tmp55*(omega*omega)*vy - _tmp72*_tmp94)) + 0.3F*nh_fabsf(_tmp58*_tmp63 - _tmp60*_tmp61)));
     const float _g1 = nh_guardf(-_tmp41*m22 - _tmp46, eps_b, &status);
     input[0] = f_lim*nh_satf(-_tmp0*(_tmp44*(_tmp45 + 0.019F*nh_fabsf(_tmp37)) - m11*(_tmp37 + _tmp6)));
-    input[1] = T_lim*nh_satf((-_tmp105*nh_satf(_tmp81/Phi2) + _tmp80*(_tmp100 + _tmp58*_tmp60 - _tmp68*_tmp91*(_tmp73 + _tmp75) + _tmp79*f_lim*nh_satf(-_tmp0*(m11*(-_tmp25 + _tmp29 + _tmp32 - _tmp5 + _tmp77 + _tmp78) + (_tmp45 + 0.019F*nh_fabsf(-_tmp34 + _tmp77 + _tmp78))*nh_satf(_tmp38*(-_tmp10 + _tmp39 + _tmp74 + vx)))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1));
+    input[1] = T_lim*nh_satf((-_tmp105*nh_satf(_tmp81/Phi2) + _tmp80*(_tmp100 + _tmp65*_tmp67 - _tmp68*_tmp91*(_tmp73 + _tmp75) + _tmp79*f_lim*nh_satf(-_tmp0*(m11*(-_tmp25 + _tmp29 + _tmp32 - _tmp5 + _tmp77 + _tmp78) + (_tmp45 + 0.019F*nh_fabsf(-_tmp34 + _tmp77 + _tmp78))*nh_satf(_tmp38*(-_tmp10 + _tmp39 + _tmp74 + vx)))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1));
     surfaces[0] = _tmp43;
     surfaces[1] = _tmp81;
     integrands[0] = _tmp42;

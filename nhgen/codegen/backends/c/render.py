@@ -204,6 +204,17 @@ def common_files() -> dict[str, str]:
     return {f"{COMMON_DIR}/nh_math.h": env.get_template("c/nh_math.h.jinja").render(header=header, pow=pow_context())}
 
 
+def math_mirror_module() -> dict:
+    """The float32 mirror of nh_math.h as a namespace (what every ``<bundle>_f32.py`` embeds):
+    for tests and the accuracy bench, without a bundle."""
+    import numpy
+
+    text = jinja_env().get_template("c/nh_math_f32.py.jinja").render(pow=pow_context())
+    ns: dict = {"numpy": numpy}
+    exec(compile(text, "nh_math_f32", "exec"), ns)
+    return ns
+
+
 def pow_context() -> dict:
     """The integer pow's tables (``pow_tables``), as C rows and as Python lists."""
     t = pow_tables.tables()
