@@ -70,7 +70,10 @@ def test_c_printer_rules(rendered):
     for lit in re.findall(r"(?<![\w.])\d+\.\d*(?:e[-+]?\d+)?F?", code):
         assert lit.endswith("F"), lit
     # cos(theta)**3 is multiplied out, pow only for the fractional power phi
-    assert "(_tmp5*_tmp5*_tmp5)" in src
+    # (sin and cos of theta come from one nh_sincosf call)
+    sin_t, cos_t = re.search(r"nh_sincosf\(theta, &(\w+), &(\w+)\);", src).groups()
+    assert f"({cos_t}*{cos_t}*{cos_t})" in src
+    assert "nh_sinf(" not in src and "nh_cosf(" not in src
     assert src.count("nh_powf(") == 1
     assert "nh_sqrtf(_tmp4)" in src
     assert "typedef struct" in rendered["demo/c/toy.h"]

@@ -356,13 +356,13 @@ def share_reciprocals(replacements: list, reduced: list, tmp_gen) -> tuple[list,
         def is_inv_pow(node, b=b):
             return isinstance(node, sp.Pow) and node.base == b and node.exp.is_Integer and node.exp < 0
 
-        replacements = [(sym, e if sym == r else e.replace(is_inv_pow, rep)) for sym, e in replacements]
+        # r goes right after the statements b depends on (before its first use)
+        replacements = [(sym, e.replace(is_inv_pow, rep)) for sym, e in replacements if sym != r]
         reduced = [e.replace(is_inv_pow, rep) for e in reduced]
-        if not own:
-            defined = [sym for sym, _ in replacements]
-            deps = [defined.index(x) for x in b.free_symbols if x in defined]
-            pos = max(deps) + 1 if deps else 0
-            replacements.insert(pos, (r, inv))
+        defined = [sym for sym, _ in replacements]
+        deps = [defined.index(x) for x in b.free_symbols if x in defined]
+        pos = max(deps) + 1 if deps else 0
+        replacements.insert(pos, (r, inv))
     return replacements, reduced
 
 

@@ -45,6 +45,8 @@ int nh_reference_coordinated_cycle_rhs(
     const float b = params->b;
     const float d = params->d;
     const float kappa = params->kappa;
+    const float _tmp11 = (1.0F/b);
+    const float _tmp10 = (1.0F/a);
     float _tmp24, _tmp25;
     nh_sincosf(theta_s, &_tmp24, &_tmp25);
     float _tmp3, _tmp1;
@@ -57,8 +59,6 @@ int nh_reference_coordinated_cycle_rhs(
     const float _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3;
     const float _tmp8 = -_tmp7;
     const float _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8);
-    const float _tmp10 = (1.0F/a);
-    const float _tmp11 = (1.0F/b);
     const float _tmp12 = _tmp11*_tmp8;
     const float _tmp13 = _tmp10*_tmp4;
     const float _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24;
@@ -124,6 +124,8 @@ int nh_reference_coordinated_cycle_posture(
     const float b = params->b;
     const float d = params->d;
     const float kappa = params->kappa;
+    const float _tmp16 = (1.0F/b);
+    const float _tmp21 = (1.0F/a);
     float _tmp20, _tmp22;
     nh_sincosf(theta_s, &_tmp20, &_tmp22);
     float _tmp3, _tmp0;
@@ -142,11 +144,9 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp13 = _tmp12 - 1.0F;
     const float _tmp14 = _tmp5*k1;
     const float _tmp15 = _tmp14;
-    const float _tmp16 = (1.0F/b);
     const float _tmp17 = _tmp16*a;
     const float _tmp18 = _tmp17;
     const float _tmp19 = _tmp10*_tmp18;
-    const float _tmp21 = (1.0F/a);
     const float _tmp23 = _tmp16*_tmp22;
     const float _tmp24 = _tmp23;
     const float _tmp25 = _tmp10*_tmp24;

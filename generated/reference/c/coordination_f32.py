@@ -354,6 +354,8 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         b = _a6[..., 1]
         d = _a6[..., 2]
         kappa = _a6[..., 3]
+        _tmp11 = (_h("0x1.0000000000000p+0")/b)
+        _tmp10 = (_h("0x1.0000000000000p+0")/a)
         _tmp24, _tmp25 = nh_sincosf(theta_s)
         _tmp3, _tmp1 = nh_sincosf(phi)
         _tmp0 = y_r - yo
@@ -364,8 +366,6 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
         _tmp8 = -_tmp7
         _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
-        _tmp10 = (_h("0x1.0000000000000p+0")/a)
-        _tmp11 = (_h("0x1.0000000000000p+0")/b)
         _tmp12 = _tmp11*_tmp8
         _tmp13 = _tmp10*_tmp4
         _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
@@ -432,6 +432,8 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         b = _a6[..., 1]
         d = _a6[..., 2]
         kappa = _a6[..., 3]
+        _tmp16 = (_h("0x1.0000000000000p+0")/b)
+        _tmp21 = (_h("0x1.0000000000000p+0")/a)
         _tmp20, _tmp22 = nh_sincosf(theta_s)
         _tmp3, _tmp0 = nh_sincosf(phi)
         _tmp1 = (_tmp21*_tmp21)
@@ -448,11 +450,9 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp13 = _tmp12 + _h("-0x1.0000000000000p+0")
         _tmp14 = _tmp5*k1
         _tmp15 = _tmp14
-        _tmp16 = (_h("0x1.0000000000000p+0")/b)
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
         _tmp19 = _tmp10*_tmp18
-        _tmp21 = (_h("0x1.0000000000000p+0")/a)
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
         _tmp25 = _tmp10*_tmp24

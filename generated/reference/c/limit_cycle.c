@@ -110,13 +110,14 @@ int nh_reference_limit_cycle_posture(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
+    const float _tmp6 = (1.0F/b);
+    const float _tmp23 = (1.0F/a);
     float _tmp1, _tmp0;
     nh_sincosf(phi, &_tmp1, &_tmp0);
     const float _tmp2 = x_r - xo;
     const float _tmp3 = y_r - yo;
     const float _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2;
     const float _tmp5 = -_tmp4;
-    const float _tmp6 = (1.0F/b);
     const float _tmp7 = _tmp6*a;
     const float _tmp8 = _tmp7;
     const float _tmp9 = _tmp5*_tmp8;
@@ -133,7 +134,6 @@ int nh_reference_limit_cycle_posture(
     const float _tmp20 = _tmp19;
     const float _tmp21 = _tmp11*_tmp9 + _tmp18*_tmp20;
     const float _tmp22 = _tmp0*_tmp21;
-    const float _tmp23 = (1.0F/a);
     const float _tmp24 = _tmp23*b;
     const float _tmp25 = _tmp24;
     const float _tmp26 = _tmp15*_tmp25;
@@ -267,13 +267,14 @@ int nh_reference_limit_cycle_reference(
     const float a = params->a;
     const float b = params->b;
     const float d = params->d;
+    const float _tmp6 = (1.0F/b);
+    const float _tmp25 = (1.0F/a);
     float _tmp1, _tmp0;
     nh_sincosf(phi, &_tmp1, &_tmp0);
     const float _tmp2 = x_r - xo;
     const float _tmp3 = y_r - yo;
     const float _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2;
     const float _tmp5 = -_tmp4;
-    const float _tmp6 = (1.0F/b);
     const float _tmp7 = _tmp6*a;
     const float _tmp8 = _tmp7;
     const float _tmp9 = Omega*d;
@@ -292,7 +293,6 @@ int nh_reference_limit_cycle_reference(
     const float _tmp22 = _tmp21;
     const float _tmp23 = _tmp11*_tmp5 + _tmp20*_tmp22;
     const float _tmp24 = _tmp0*_tmp23;
-    const float _tmp25 = (1.0F/a);
     const float _tmp26 = _tmp25*b;
     const float _tmp27 = _tmp26;
     const float _tmp28 = _tmp10*_tmp27;

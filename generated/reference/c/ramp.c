@@ -24,6 +24,7 @@ int nh_reference_gain_ramp(
     const float period = params->period;
     const float final = params->final;
     const float floor = params->floor;
+    const float _tmp7 = (1.0F/period);
     const float _tmp0 = nh_minf(period, nh_maxf(0.0F, t - t0));
     const float _tmp1 = 6.0F*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7);
     const float _tmp2 = 15.0F*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7);
@@ -31,7 +32,6 @@ int nh_reference_gain_ramp(
     const float _tmp4 = 10.0F*(_tmp0*_tmp0*_tmp0)*_tmp3;
     const float _tmp5 = (_tmp0*_tmp0);
     const float _tmp6 = (_tmp7*_tmp7);
-    const float _tmp7 = (1.0F/period);
     const float _tmp8 = _tmp0*_tmp7;
     const float _tmp9 = _tmp8;
     const float _tmp10 = _tmp5*_tmp6;

@@ -333,6 +333,7 @@ def gain_ramp(time, params):
         period = _a1[..., 1]
         final = _a1[..., 2]
         floor = _a1[..., 3]
+        _tmp7 = (_h("0x1.0000000000000p+0")/period)
         _tmp0 = nh_minf(period, nh_maxf(_h("0x0.0p+0"), t - t0))
         _tmp1 = _h("0x1.8000000000000p+2")*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
         _tmp2 = _h("0x1.e000000000000p+3")*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
@@ -340,7 +341,6 @@ def gain_ramp(time, params):
         _tmp4 = _h("0x1.4000000000000p+3")*(_tmp0*_tmp0*_tmp0)*_tmp3
         _tmp5 = (_tmp0*_tmp0)
         _tmp6 = (_tmp7*_tmp7)
-        _tmp7 = (_h("0x1.0000000000000p+0")/period)
         _tmp8 = _tmp0*_tmp7
         _tmp9 = _tmp8
         _tmp10 = _tmp5*_tmp6

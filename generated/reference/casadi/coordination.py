@@ -99,6 +99,8 @@ def build_coordinated_cycle_rhs():
     d = _a6[2]
     kappa = _a6[3]
     _singular = 0
+    _tmp11 = (1.0/b)
+    _tmp10 = (1.0/a)
     _tmp24 = ca.sin(theta_s)
     _tmp25 = ca.cos(theta_s)
     _tmp3 = ca.sin(phi)
@@ -111,8 +113,6 @@ def build_coordinated_cycle_rhs():
     _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
     _tmp8 = -_tmp7
     _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
-    _tmp10 = (1.0/a)
-    _tmp11 = (1.0/b)
     _tmp12 = _tmp11*_tmp8
     _tmp13 = _tmp10*_tmp4
     _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
@@ -192,6 +192,8 @@ def build_coordinated_cycle_posture():
     d = _a6[2]
     kappa = _a6[3]
     _singular = 0
+    _tmp16 = (1.0/b)
+    _tmp21 = (1.0/a)
     _tmp20 = ca.sin(theta_s)
     _tmp22 = ca.cos(theta_s)
     _tmp3 = ca.sin(phi)
@@ -210,11 +212,9 @@ def build_coordinated_cycle_posture():
     _tmp13 = _tmp12 - 1.0
     _tmp14 = _tmp5*k1
     _tmp15 = _tmp14
-    _tmp16 = (1.0/b)
     _tmp17 = _tmp16*a
     _tmp18 = _tmp17
     _tmp19 = _tmp10*_tmp18
-    _tmp21 = (1.0/a)
     _tmp23 = _tmp16*_tmp22
     _tmp24 = _tmp23
     _tmp25 = _tmp10*_tmp24

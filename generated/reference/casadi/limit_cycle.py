@@ -173,13 +173,14 @@ def build_limit_cycle_posture():
     b = _a5[1]
     d = _a5[2]
     _singular = 0
+    _tmp6 = (1.0/b)
+    _tmp23 = (1.0/a)
     _tmp1 = ca.sin(phi)
     _tmp0 = ca.cos(phi)
     _tmp2 = x_r - xo
     _tmp3 = y_r - yo
     _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
     _tmp5 = -_tmp4
-    _tmp6 = (1.0/b)
     _tmp7 = _tmp6*a
     _tmp8 = _tmp7
     _tmp9 = _tmp5*_tmp8
@@ -196,7 +197,6 @@ def build_limit_cycle_posture():
     _tmp20 = _tmp19
     _tmp21 = _tmp11*_tmp9 + _tmp18*_tmp20
     _tmp22 = _tmp0*_tmp21
-    _tmp23 = (1.0/a)
     _tmp24 = _tmp23*b
     _tmp25 = _tmp24
     _tmp26 = _tmp15*_tmp25
@@ -334,13 +334,14 @@ def build_limit_cycle_reference():
     b = _a5[1]
     d = _a5[2]
     _singular = 0
+    _tmp6 = (1.0/b)
+    _tmp25 = (1.0/a)
     _tmp1 = ca.sin(phi)
     _tmp0 = ca.cos(phi)
     _tmp2 = x_r - xo
     _tmp3 = y_r - yo
     _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
     _tmp5 = -_tmp4
-    _tmp6 = (1.0/b)
     _tmp7 = _tmp6*a
     _tmp8 = _tmp7
     _tmp9 = Omega*d
@@ -359,7 +360,6 @@ def build_limit_cycle_reference():
     _tmp22 = _tmp21
     _tmp23 = _tmp11*_tmp5 + _tmp20*_tmp22
     _tmp24 = _tmp0*_tmp23
-    _tmp25 = (1.0/a)
     _tmp26 = _tmp25*b
     _tmp27 = _tmp26
     _tmp28 = _tmp10*_tmp27

@@ -73,6 +73,7 @@ def build_gain_ramp():
     final = _a1[2]
     floor = _a1[3]
     _singular = 0
+    _tmp7 = (1.0/period)
     _tmp0 = _min(period, _max(0.0, t - t0))
     _tmp1 = 6.0*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
     _tmp2 = 15.0*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
@@ -80,7 +81,6 @@ def build_gain_ramp():
     _tmp4 = 10.0*(_tmp0*_tmp0*_tmp0)*_tmp3
     _tmp5 = (_tmp0*_tmp0)
     _tmp6 = (_tmp7*_tmp7)
-    _tmp7 = (1.0/period)
     _tmp8 = _tmp0*_tmp7
     _tmp9 = _tmp8
     _tmp10 = _tmp5*_tmp6

@@ -76,6 +76,8 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         return ((0.0, 0.0), 2)
     status = 0
     try:
+        _tmp11 = (1.0/b)
+        _tmp10 = (1.0/a)
         _tmp24 = math.sin(theta_s)
         _tmp25 = math.cos(theta_s)
         _tmp3 = math.sin(phi)
@@ -88,8 +90,6 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
         _tmp8 = -_tmp7
         _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
-        _tmp10 = (1.0/a)
-        _tmp11 = (1.0/b)
         _tmp12 = _tmp11*_tmp8
         _tmp13 = _tmp10*_tmp4
         _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
@@ -141,6 +141,8 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp16 = (1.0/b)
+        _tmp21 = (1.0/a)
         _tmp20 = math.sin(theta_s)
         _tmp22 = math.cos(theta_s)
         _tmp3 = math.sin(phi)
@@ -159,11 +161,9 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp13 = _tmp12 - 1.0
         _tmp14 = _tmp5*k1
         _tmp15 = _tmp14
-        _tmp16 = (1.0/b)
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
         _tmp19 = _tmp10*_tmp18
-        _tmp21 = (1.0/a)
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
         _tmp25 = _tmp10*_tmp24

@@ -121,6 +121,8 @@ def _coordinated_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         b = _c6[1]
         d = _c6[2]
         kappa = _c6[3]
+        _tmp11 = (1.0/b)
+        _tmp10 = (1.0/a)
         _tmp24 = numpy.sin(theta_s)
         _tmp25 = numpy.cos(theta_s)
         _tmp3 = numpy.sin(phi)
@@ -133,8 +135,6 @@ def _coordinated_cycle_rhs_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
         _tmp8 = -_tmp7
         _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
-        _tmp10 = (1.0/a)
-        _tmp11 = (1.0/b)
         _tmp12 = _tmp11*_tmp8
         _tmp13 = _tmp10*_tmp4
         _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
@@ -228,6 +228,8 @@ def _coordinated_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         b = _c6[1]
         d = _c6[2]
         kappa = _c6[3]
+        _tmp16 = (1.0/b)
+        _tmp21 = (1.0/a)
         _tmp20 = numpy.sin(theta_s)
         _tmp22 = numpy.cos(theta_s)
         _tmp3 = numpy.sin(phi)
@@ -246,11 +248,9 @@ def _coordinated_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, _a6, ):
         _tmp13 = _tmp12 - 1.0
         _tmp14 = _tmp5*k1
         _tmp15 = _tmp14
-        _tmp16 = (1.0/b)
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
         _tmp19 = _tmp10*_tmp18
-        _tmp21 = (1.0/a)
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
         _tmp25 = _tmp10*_tmp24

@@ -124,13 +124,14 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp6 = (1.0/b)
+        _tmp23 = (1.0/a)
         _tmp1 = math.sin(phi)
         _tmp0 = math.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = -_tmp4
-        _tmp6 = (1.0/b)
         _tmp7 = _tmp6*a
         _tmp8 = _tmp7
         _tmp9 = _tmp5*_tmp8
@@ -147,7 +148,6 @@ def limit_cycle_posture(state, centre, orientation, gains, rate, params):
         _tmp20 = _tmp19
         _tmp21 = _tmp11*_tmp9 + _tmp18*_tmp20
         _tmp22 = _tmp0*_tmp21
-        _tmp23 = (1.0/a)
         _tmp24 = _tmp23*b
         _tmp25 = _tmp24
         _tmp26 = _tmp15*_tmp25
@@ -252,13 +252,14 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0), 2)
     status = 0
     try:
+        _tmp6 = (1.0/b)
+        _tmp25 = (1.0/a)
         _tmp1 = math.sin(phi)
         _tmp0 = math.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = -_tmp4
-        _tmp6 = (1.0/b)
         _tmp7 = _tmp6*a
         _tmp8 = _tmp7
         _tmp9 = Omega*d
@@ -277,7 +278,6 @@ def limit_cycle_reference(state, centre, orientation, gains, rate, params):
         _tmp22 = _tmp21
         _tmp23 = _tmp11*_tmp5 + _tmp20*_tmp22
         _tmp24 = _tmp0*_tmp23
-        _tmp25 = (1.0/a)
         _tmp26 = _tmp25*b
         _tmp27 = _tmp26
         _tmp28 = _tmp10*_tmp27

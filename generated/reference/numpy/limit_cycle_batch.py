@@ -206,13 +206,14 @@ def _limit_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         a = _c5[0]
         b = _c5[1]
         d = _c5[2]
+        _tmp6 = (1.0/b)
+        _tmp23 = (1.0/a)
         _tmp1 = numpy.sin(phi)
         _tmp0 = numpy.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = -_tmp4
-        _tmp6 = (1.0/b)
         _tmp7 = _tmp6*a
         _tmp8 = _tmp7
         _tmp9 = _tmp5*_tmp8
@@ -229,7 +230,6 @@ def _limit_cycle_posture_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         _tmp20 = _tmp19
         _tmp21 = _tmp11*_tmp9 + _tmp18*_tmp20
         _tmp22 = _tmp0*_tmp21
-        _tmp23 = (1.0/a)
         _tmp24 = _tmp23*b
         _tmp25 = _tmp24
         _tmp26 = _tmp15*_tmp25
@@ -384,13 +384,14 @@ def _limit_cycle_reference_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         a = _c5[0]
         b = _c5[1]
         d = _c5[2]
+        _tmp6 = (1.0/b)
+        _tmp25 = (1.0/a)
         _tmp1 = numpy.sin(phi)
         _tmp0 = numpy.cos(phi)
         _tmp2 = x_r - xo
         _tmp3 = y_r - yo
         _tmp4 = -_tmp0*_tmp3 + _tmp1*_tmp2
         _tmp5 = -_tmp4
-        _tmp6 = (1.0/b)
         _tmp7 = _tmp6*a
         _tmp8 = _tmp7
         _tmp9 = Omega*d
@@ -409,7 +410,6 @@ def _limit_cycle_reference_rows(_a0, _a1, _a2, _a3, _a4, _a5, ):
         _tmp22 = _tmp21
         _tmp23 = _tmp11*_tmp5 + _tmp20*_tmp22
         _tmp24 = _tmp0*_tmp23
-        _tmp25 = (1.0/a)
         _tmp26 = _tmp25*b
         _tmp27 = _tmp26
         _tmp28 = _tmp10*_tmp27

@@ -60,6 +60,7 @@ def gain_ramp(time, params):
         return ((0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp7 = (1.0/period)
         _tmp0 = _min(period, _max(0.0, t - t0))
         _tmp1 = 6.0*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
         _tmp2 = 15.0*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
@@ -67,7 +68,6 @@ def gain_ramp(time, params):
         _tmp4 = 10.0*(_tmp0*_tmp0*_tmp0)*_tmp3
         _tmp5 = (_tmp0*_tmp0)
         _tmp6 = (_tmp7*_tmp7)
-        _tmp7 = (1.0/period)
         _tmp8 = _tmp0*_tmp7
         _tmp9 = _tmp8
         _tmp10 = _tmp5*_tmp6

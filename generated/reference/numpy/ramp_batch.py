@@ -90,6 +90,7 @@ def _gain_ramp_rows(_a0, _a1, ):
         period = _c1[1]
         final = _c1[2]
         floor = _c1[3]
+        _tmp7 = (1.0/period)
         _tmp0 = _min(period, _max(0.0, t - t0))
         _tmp1 = 6.0*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
         _tmp2 = 15.0*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
@@ -97,7 +98,6 @@ def _gain_ramp_rows(_a0, _a1, ):
         _tmp4 = 10.0*(_tmp0*_tmp0*_tmp0)*_tmp3
         _tmp5 = (_tmp0*_tmp0)
         _tmp6 = (_tmp7*_tmp7)
-        _tmp7 = (1.0/period)
         _tmp8 = _tmp0*_tmp7
         _tmp9 = _tmp8
         _tmp10 = _tmp5*_tmp6

@@ -61,6 +61,7 @@ int nh_usv_tracking_law(
     const float eps_b = params->eps_b;
     const float f_lim = params->f_lim;
     const float T_lim = params->T_lim;
+    const float _tmp55 = (1.0F/m22);
     float _tmp11, _tmp7;
     nh_sincosf(psi, &_tmp11, &_tmp7);
     const float _tmp106 = nh_powf(nh_fabsf(vy), a2 - 1.0F);
@@ -117,7 +118,6 @@ int nh_usv_tracking_law(
     const float _tmp52 = _tmp51*yt_d1;
     const float _tmp53 = _tmp31 + _tmp49;
     const float _tmp54 = yt_d2*(_tmp28 + _tmp50);
-    const float _tmp55 = (1.0F/m22);
     const float _tmp56 = _tmp49*kr;
     const float _tmp57 = _tmp27*_tmp56;
     const float _tmp58 = _tmp106*a2;

@@ -367,6 +367,7 @@ def tracking_law(state, integrals, target, params):
         eps_b = _a3[..., 16]
         f_lim = _a3[..., 17]
         T_lim = _a3[..., 18]
+        _tmp55 = (_h("0x1.0000000000000p+0")/m22)
         _tmp11, _tmp7 = nh_sincosf(psi)
         _tmp106 = nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
         _tmp0 = (_h("0x1.0000000000000p+0")/f_lim)
@@ -422,7 +423,6 @@ def tracking_law(state, integrals, target, params):
         _tmp52 = _tmp51*yt_d1
         _tmp53 = _tmp31 + _tmp49
         _tmp54 = yt_d2*(_tmp28 + _tmp50)
-        _tmp55 = (_h("0x1.0000000000000p+0")/m22)
         _tmp56 = _tmp49*kr
         _tmp57 = _tmp27*_tmp56
         _tmp58 = _tmp106*a2

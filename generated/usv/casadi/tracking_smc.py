@@ -112,6 +112,7 @@ def build_tracking_law():
     f_lim = _a3[17]
     T_lim = _a3[18]
     _singular = 0
+    _tmp55 = (1.0/m22)
     _tmp11 = ca.sin(psi)
     _tmp7 = ca.cos(psi)
     _tmp106 = ca.power(ca.fabs(vy), a2 - 1.0)
@@ -168,7 +169,6 @@ def build_tracking_law():
     _tmp52 = _tmp51*yt_d1
     _tmp53 = _tmp31 + _tmp49
     _tmp54 = yt_d2*(_tmp28 + _tmp50)
-    _tmp55 = (1.0/m22)
     _tmp56 = _tmp49*kr
     _tmp57 = _tmp27*_tmp56
     _tmp58 = _tmp106*a2

@@ -68,6 +68,7 @@ def tracking_law(state, integrals, target, params):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0), 2)
     status = 0
     try:
+        _tmp55 = (1.0/m22)
         _tmp11 = math.sin(psi)
         _tmp7 = math.cos(psi)
         _tmp106 = math.pow(abs(vy), a2 - 1.0)
@@ -124,7 +125,6 @@ def tracking_law(state, integrals, target, params):
         _tmp52 = _tmp51*yt_d1
         _tmp53 = _tmp31 + _tmp49
         _tmp54 = yt_d2*(_tmp28 + _tmp50)
-        _tmp55 = (1.0/m22)
         _tmp56 = _tmp49*kr
         _tmp57 = _tmp27*_tmp56
         _tmp58 = _tmp106*a2

@@ -128,6 +128,7 @@ def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
         eps_b = _c3[16]
         f_lim = _c3[17]
         T_lim = _c3[18]
+        _tmp55 = (1.0/m22)
         _tmp11 = numpy.sin(psi)
         _tmp7 = numpy.cos(psi)
         _tmp106 = numpy.power(numpy.abs(vy), a2 - 1.0)
@@ -184,7 +185,6 @@ def _tracking_law_rows(_a0, _a1, _a2, _a3, ):
         _tmp52 = _tmp51*yt_d1
         _tmp53 = _tmp31 + _tmp49
         _tmp54 = yt_d2*(_tmp28 + _tmp50)
-        _tmp55 = (1.0/m22)
         _tmp56 = _tmp49*kr
         _tmp57 = _tmp27*_tmp56
         _tmp58 = _tmp106*a2
