@@ -366,6 +366,115 @@ def share_reciprocals(replacements: list, reduced: list, tmp_gen) -> tuple[list,
     return replacements, reduced
 
 
+#: sums are compared in expanded form only up to this many operations (time bound)
+EXPAND_MAX_OPS = 80
+
+
+def share_expanded(replacements: list, reduced: list) -> tuple[list, list]:
+    """Sums equal up to expansion: a sum whose expansion in the inputs equals, or is the
+    negative of, that of an earlier sum statement ``t`` becomes ``t`` (``-t``).  The derivation
+    writes the same rotated tracking error (3.50) once factored and once expanded, e.g.
+    ``c (kr (x - xt) - xt') + s (...)`` and ``c xt' + s yt' + kr c xt + ... - kr s y``; CSE
+    sees different trees.  sin/cos/abs/... are atoms of the expansion.  Exact identities only
+    (``expand`` is an identity; nothing is divided), so values and singular sets are unchanged
+    up to rounding.  Sums larger than ``EXPAND_MAX_OPS`` operations are not compared."""
+    full: dict = {}
+    avail: dict = {}
+    cache: dict = {}
+
+    def canon(e):
+        if e in cache:
+            return cache[e]
+        fe = e.xreplace(full)
+        k = sp.expand(fe, power_base=False, power_exp=False, log=False, multinomial=True) \
+            if sp.count_ops(fe) <= EXPAND_MAX_OPS else None
+        cache[e] = k = (k if k != 0 else None)
+        return k
+
+    seen: dict = {}  # expansion -> the first sum written with it (made the same tree for CSE)
+
+    def visit(e, top=False):
+        if isinstance(e, sp.Add) and not top:
+            k = canon(e)
+            if k is not None:
+                if k in avail:
+                    return avail[k]
+                if -k in avail:
+                    return -avail[-k]
+                if k in seen:
+                    return seen[k]
+        if not e.args:
+            return e
+        args = [visit(a) for a in e.args]
+        e2 = e.func(*args) if any(a is not b for a, b in zip(args, e.args)) else e
+        if isinstance(e2, sp.Add) and not top:
+            k = canon(e)
+            if k is not None and k not in seen:
+                seen[k] = e2
+        return e2
+
+    out = []
+    for sym, e in replacements:
+        e2 = visit(e, top=True)
+        out.append((sym, e2))
+        full[sym] = e2.xreplace(full)
+        if isinstance(e2, sp.Add):
+            k = canon(e2)
+            if k is not None and k not in avail and -k not in avail:
+                avail[k] = sym
+    return out, [visit(e) for e in reduced]
+
+
+def recse(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """A last CSE over the statements after the sharing passes: a temporary that is only a
+    negation (``t = -u``) is written as ``-u`` where it is used, so that ``c (-u)`` and ``c u``
+    become one product; sums made identical by :func:`share_expanded` become one temporary.
+    New temporaries go right before their first use (depth first, deterministic)."""
+    sub: dict = {}
+    kept = []
+    for sym, e in replacements:
+        e = e.xreplace(sub)
+        if isinstance(e, sp.Mul) and len(e.args) == 2 and e.args[0] == -1 and not isinstance(e.args[1], guard):
+            sub[sym] = e
+            continue
+        kept.append((sym, e))
+    reduced = [e.xreplace(sub) for e in reduced]
+    rep, red = sp.cse([e for _, e in kept] + reduced, symbols=tmp_gen, optimizations="basic", order="canonical")
+    defs = dict(rep)
+    emitted: set = set()
+    order: list = []
+
+    def emit(sym, expr):
+        for dep in sorted(expr.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+        if sym not in emitted:
+            emitted.add(sym)
+            order.append((sym, expr))
+
+    for (sym, _), e in zip(kept, red[:len(kept)]):
+        emit(sym, e)
+    outs = red[len(kept):]
+    for e in outs:
+        for dep in sorted(e.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+    return order, outs
+
+
+def drop_unused(replacements: list, reduced: list) -> list:
+    """The statements some output still depends on (after the sharing passes), in order."""
+    need = set()
+    for e in reduced:
+        need |= e.free_symbols
+    keep = []
+    for sym, e in reversed(replacements):
+        if sym in need:
+            keep.append((sym, e))
+            need |= e.free_symbols
+    return keep[::-1]
+
+
 def share_sincos(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
     """``sin(a)`` and ``cos(a)`` of the same argument (the heading in the rotations (3.1),
     (3.50)) become two adjacent statements ``s = sin(a)``, ``c = cos(a)``, placed right after
@@ -428,6 +537,9 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     replacements, reduced = share_spow(replacements, reduced, tmp_gen)
     replacements, reduced = share_sincos(replacements, reduced, tmp_gen)
     replacements, reduced = share_reciprocals(replacements, reduced, tmp_gen)
+    replacements, reduced = share_expanded(replacements, reduced)
+    replacements, reduced = recse(replacements, reduced, tmp_gen)
+    replacements = drop_unused(replacements, reduced)
 
     statements: list[Statement] = []
     guard_syms: dict = {}

@@ -45,7 +45,7 @@ static const nh_diffdrive_ekf_params_t nh_diffdrive_ekf_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json). */
-#define NH_DIFFDRIVE_EKF_MANIFEST_SHA256 "dcf45ce8493e053d6beabcd273ef9f8af52d315da7f73d07b9bb5ab233d2b24f"
+#define NH_DIFFDRIVE_EKF_MANIFEST_SHA256 "185ca8b12f9a842e08676bcef152b6e952d2da639f54d57d3ccb2cb03c40460e"
 
 /* EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q
  *   in  state: x, y, theta

@@ -28,14 +28,14 @@ int nh_diffdrive_odometry_update(
     const float r = params->r;
     const float l = params->l;
     const float _tmp0 = r*(dphiL - dphiR)/l;
-    const float _tmp1 = -theta;
-    const float _tmp2 = -0.5F*_tmp0 - _tmp1;
+    const float _tmp6 = -theta;
+    const float _tmp2 = -0.5F*_tmp0 - _tmp6;
     float _tmp4, _tmp5;
     nh_sincosf(_tmp2, &_tmp4, &_tmp5);
     const float _tmp3 = (0.5F)*r*(dphiL + dphiR);
     pose_next[0] = _tmp3*_tmp5 + x;
     pose_next[1] = _tmp3*_tmp4 + y;
-    pose_next[2] = -_tmp0 - _tmp1;
+    pose_next[2] = -_tmp0 - _tmp6;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(theta) & nh_isfinitef(dphiR) &
             nh_isfinitef(dphiL) & nh_isfinitef(r) & nh_isfinitef(l) & nh_isfinitef(pose_next[0])
             & nh_isfinitef(pose_next[1]) & nh_isfinitef(pose_next[2]))) {

@@ -337,14 +337,14 @@ def odometry_update(pose, increments, params):
         r = _a2[..., 0]
         l = _a2[..., 1]
         _tmp0 = r*(dphiL - dphiR)/l
-        _tmp1 = -theta
-        _tmp2 = -_h("0x1.0000000000000p-1")*_tmp0 - _tmp1
+        _tmp6 = -theta
+        _tmp2 = -_h("0x1.0000000000000p-1")*_tmp0 - _tmp6
         _tmp4, _tmp5 = nh_sincosf(_tmp2)
         _tmp3 = (_h("0x1.0000000000000p-1"))*r*(dphiL + dphiR)
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = _tmp3*_tmp5 + x
         _o0[..., 1] = _tmp3*_tmp4 + y
-        _o0[..., 2] = -_tmp0 - _tmp1
+        _o0[..., 2] = -_tmp0 - _tmp6
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

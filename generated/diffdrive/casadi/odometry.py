@@ -78,12 +78,12 @@ def build_odometry_update():
     l = _a2[1]
     _singular = 0
     _tmp0 = r*(dphiL - dphiR)/l
-    _tmp1 = -theta
-    _tmp2 = -0.5*_tmp0 - _tmp1
+    _tmp6 = -theta
+    _tmp2 = -0.5*_tmp0 - _tmp6
     _tmp4 = ca.sin(_tmp2)
     _tmp5 = ca.cos(_tmp2)
     _tmp3 = (0.5)*r*(dphiL + dphiR)
-    _o0 = ca.vertcat(_tmp3*_tmp5 + x, _tmp3*_tmp4 + y, -_tmp0 - _tmp1)
+    _o0 = ca.vertcat(_tmp3*_tmp5 + x, _tmp3*_tmp4 + y, -_tmp0 - _tmp6)
     _ok = _all([_a0, _a1, _a2, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

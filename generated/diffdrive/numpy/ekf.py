@@ -29,8 +29,8 @@ FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: diffdrive/ekf.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "dcf45ce8493e053d6beabcd273ef9f8af52d315da7f73d07b9bb5ab233d2b24f"
-MANIFEST_JSON = '{"bundle":"ekf","data":{"estimator":{"angles":["theta"],"buffer_steps":10,"camera_every":5,"camera_rate":20.0,"control_rate":100.0,"file":"diffdrive.toml","gate":0.999,"gate_threshold":16.26623619623813,"initial_sigma":{"theta":0.03,"x":0.01,"y":0.01},"latency":0.05,"latency_steps":5,"measures":["x","y","theta"],"process":"odometry","relock_frames":20,"states":["x","y","theta"],"surface_slip":{"high":0.2,"low":0.02,"none":0.005}},"limits":{},"model":{"angles":["theta"],"inputs":["wR","wL"],"name":"diffdrive","states":["x","y","theta"],"title":"kinematic differential-drive robot (LEGO NXT)","variant":null}},"doc":"EKF of diffdrive: robot pose from 100 Hz wheel encoders and the 20 Hz overhead camera","format":"nhgen-bundle/1","functions":[{"doc":"EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q","guards":[],"inputs":[{"doc":"x (m), y (m), theta (rad)","is_parameters":false,"name":"state","symbols":["x","y","theta"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"]},{"doc":"encoder angle increments over one control period (rad)","is_parameters":false,"name":"increments","symbols":["dphiR","dphiL"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"]}],"name":"ekf_predict","ops":105,"outputs":[{"doc":"","lower":null,"name":"state_next","names":["x","y","theta"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_next","names":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu","guards":[{"denominator":"P_theta_theta*P_x_x*P_y_y + P_theta_theta*P_x_x*cam_sigma_y**2 - P_theta_theta*P_x_y**2 + P_theta_theta*P_y_y*cam_sigma_x**2 + P_theta_theta*cam_sigma_x**2*cam_sigma_y**2 - P_x_theta**2*P_y_y - P_x_theta**2*cam_sigma_y**2 + 2*P_x_theta*P_x_y*P_y_theta - P_x_x*P_y_theta**2 + P_x_x*P_y_y*cam_sigma_theta**2 + P_x_x*cam_sigma_theta**2*cam_sigma_y**2 - P_x_y**2*cam_sigma_theta**2 - P_y_theta**2*cam_sigma_x**2 + P_y_y*cam_sigma_theta**2*cam_sigma_x**2 + cam_sigma_theta**2*cam_sigma_x**2*cam_sigma_y**2","eps":"1.0e-30"}],"inputs":[{"doc":"x (m), y (m), theta (rad)","is_parameters":false,"name":"state","symbols":["x","y","theta"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"]},{"doc":"camera pose measurement x, y, theta","is_parameters":false,"name":"camera","symbols":["z_x","z_y","z_theta"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"]}],"name":"ekf_camera_update","ops":341,"outputs":[{"doc":"","lower":null,"name":"state_post","names":["x","y","theta"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_post","names":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"innovation","names":["nu_x","nu_y","nu_theta"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"nis","names":["nis"],"safe":[0.0],"upper":null}]},{"doc":"Jacobians of the process model (encoder odometry (2.4) with the midpoint heading), row-major","guards":[],"inputs":[{"doc":"x (m), y (m), theta (rad)","is_parameters":false,"name":"state","symbols":["x","y","theta"]},{"doc":"encoder angle increments over one control period (rad)","is_parameters":false,"name":"increments","symbols":["dphiR","dphiL"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"]}],"name":"ekf_jacobians","ops":28,"outputs":[{"doc":"","lower":null,"name":"F","names":["dx_dx","dx_dy","dx_dtheta","dy_dx","dy_dy","dy_dtheta","dtheta_dx","dtheta_dy","dtheta_dtheta"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"G","names":["dx_ddphiR","dx_ddphiL","dy_ddphiR","dy_ddphiL","dtheta_ddphiR","dtheta_ddphiL"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]}],"model":"diffdrive","parameters":{"argument":"params","names":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"],"nominal":[0.028,0.12,0.02,0.0015,0.003,0.003,0.02]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"P_theta_theta":{"range":[1e-05,0.001]},"P_x_theta":{"range":[-2e-06,2e-06]},"P_x_x":{"range":[1e-05,0.001]},"P_x_y":{"range":[-2e-06,2e-06]},"P_y_theta":{"range":[-2e-06,2e-06]},"P_y_y":{"range":[1e-05,0.001]},"cam_sigma_theta":{"kind":"parameter","nominal":0.02,"range":[0.01,0.03],"source":"estimators/diffdrive.toml"},"cam_sigma_x":{"kind":"parameter","nominal":0.003,"range":[0.0015,0.0045000000000000005],"source":"estimators/diffdrive.toml"},"cam_sigma_y":{"kind":"parameter","nominal":0.003,"range":[0.0015,0.0045000000000000005],"source":"estimators/diffdrive.toml"},"dphiL":{"range":[-0.3,0.3]},"dphiR":{"range":[-0.3,0.3]},"enc_sigma":{"kind":"parameter","nominal":0.0015,"range":[0.00075,0.0022500000000000003],"source":"estimators/diffdrive.toml"},"enc_slip":{"kind":"parameter","nominal":0.02,"range":[0.01,0.03],"source":"estimators/diffdrive.toml"},"l":{"doc":"track width (wheel separation)","kind":"parameter","nominal":0.12,"range":[0.118,0.122],"source":"NXT chassis track","uncertainty":0.002,"unit":"m"},"r":{"doc":"wheel radius","kind":"parameter","nominal":0.028,"range":[0.0275,0.0285],"source":"NXT 56 mm wheel","uncertainty":0.0005,"unit":"m"},"theta":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"wL":{"doc":"left wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"wR":{"doc":"right wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"x":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"y":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"z_theta":{"range":[-3.14159,3.14159]},"z_x":{"range":[-2.0,2.0]},"z_y":{"range":[-2.0,2.0]}}}'
+MANIFEST_SHA256 = "185ca8b12f9a842e08676bcef152b6e952d2da639f54d57d3ccb2cb03c40460e"
+MANIFEST_JSON = '{"bundle":"ekf","data":{"estimator":{"angles":["theta"],"buffer_steps":10,"camera_every":5,"camera_rate":20.0,"control_rate":100.0,"file":"diffdrive.toml","gate":0.999,"gate_threshold":16.26623619623813,"initial_sigma":{"theta":0.03,"x":0.01,"y":0.01},"latency":0.05,"latency_steps":5,"measures":["x","y","theta"],"process":"odometry","relock_frames":20,"states":["x","y","theta"],"surface_slip":{"high":0.2,"low":0.02,"none":0.005}},"limits":{},"model":{"angles":["theta"],"inputs":["wR","wL"],"name":"diffdrive","states":["x","y","theta"],"title":"kinematic differential-drive robot (LEGO NXT)","variant":null}},"doc":"EKF of diffdrive: robot pose from 100 Hz wheel encoders and the 20 Hz overhead camera","format":"nhgen-bundle/1","functions":[{"doc":"EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q","guards":[],"inputs":[{"doc":"x (m), y (m), theta (rad)","is_parameters":false,"name":"state","symbols":["x","y","theta"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"]},{"doc":"encoder angle increments over one control period (rad)","is_parameters":false,"name":"increments","symbols":["dphiR","dphiL"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"]}],"name":"ekf_predict","ops":105,"outputs":[{"doc":"","lower":null,"name":"state_next","names":["x","y","theta"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_next","names":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu","guards":[{"denominator":"P_theta_theta*P_x_x*P_y_y + P_theta_theta*P_x_x*cam_sigma_y**2 - P_theta_theta*P_x_y**2 + P_theta_theta*P_y_y*cam_sigma_x**2 + P_theta_theta*cam_sigma_x**2*cam_sigma_y**2 - P_x_theta**2*P_y_y - P_x_theta**2*cam_sigma_y**2 + 2*P_x_theta*P_x_y*P_y_theta - P_x_x*P_y_theta**2 + P_x_x*P_y_y*cam_sigma_theta**2 + P_x_x*cam_sigma_theta**2*cam_sigma_y**2 - P_x_y**2*cam_sigma_theta**2 - P_y_theta**2*cam_sigma_x**2 + P_y_y*cam_sigma_theta**2*cam_sigma_x**2 + cam_sigma_theta**2*cam_sigma_x**2*cam_sigma_y**2","eps":"1.0e-30"}],"inputs":[{"doc":"x (m), y (m), theta (rad)","is_parameters":false,"name":"state","symbols":["x","y","theta"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"]},{"doc":"camera pose measurement x, y, theta","is_parameters":false,"name":"camera","symbols":["z_x","z_y","z_theta"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"]}],"name":"ekf_camera_update","ops":320,"outputs":[{"doc":"","lower":null,"name":"state_post","names":["x","y","theta"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_post","names":["P_x_x","P_x_y","P_x_theta","P_y_y","P_y_theta","P_theta_theta"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"innovation","names":["nu_x","nu_y","nu_theta"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"nis","names":["nis"],"safe":[0.0],"upper":null}]},{"doc":"Jacobians of the process model (encoder odometry (2.4) with the midpoint heading), row-major","guards":[],"inputs":[{"doc":"x (m), y (m), theta (rad)","is_parameters":false,"name":"state","symbols":["x","y","theta"]},{"doc":"encoder angle increments over one control period (rad)","is_parameters":false,"name":"increments","symbols":["dphiR","dphiL"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"]}],"name":"ekf_jacobians","ops":28,"outputs":[{"doc":"","lower":null,"name":"F","names":["dx_dx","dx_dy","dx_dtheta","dy_dx","dy_dy","dy_dtheta","dtheta_dx","dtheta_dy","dtheta_dtheta"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"G","names":["dx_ddphiR","dx_ddphiL","dy_ddphiR","dy_ddphiL","dtheta_ddphiR","dtheta_ddphiL"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]}],"model":"diffdrive","parameters":{"argument":"params","names":["r","l","enc_slip","enc_sigma","cam_sigma_x","cam_sigma_y","cam_sigma_theta"],"nominal":[0.028,0.12,0.02,0.0015,0.003,0.003,0.02]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"P_theta_theta":{"range":[1e-05,0.001]},"P_x_theta":{"range":[-2e-06,2e-06]},"P_x_x":{"range":[1e-05,0.001]},"P_x_y":{"range":[-2e-06,2e-06]},"P_y_theta":{"range":[-2e-06,2e-06]},"P_y_y":{"range":[1e-05,0.001]},"cam_sigma_theta":{"kind":"parameter","nominal":0.02,"range":[0.01,0.03],"source":"estimators/diffdrive.toml"},"cam_sigma_x":{"kind":"parameter","nominal":0.003,"range":[0.0015,0.0045000000000000005],"source":"estimators/diffdrive.toml"},"cam_sigma_y":{"kind":"parameter","nominal":0.003,"range":[0.0015,0.0045000000000000005],"source":"estimators/diffdrive.toml"},"dphiL":{"range":[-0.3,0.3]},"dphiR":{"range":[-0.3,0.3]},"enc_sigma":{"kind":"parameter","nominal":0.0015,"range":[0.00075,0.0022500000000000003],"source":"estimators/diffdrive.toml"},"enc_slip":{"kind":"parameter","nominal":0.02,"range":[0.01,0.03],"source":"estimators/diffdrive.toml"},"l":{"doc":"track width (wheel separation)","kind":"parameter","nominal":0.12,"range":[0.118,0.122],"source":"NXT chassis track","uncertainty":0.002,"unit":"m"},"r":{"doc":"wheel radius","kind":"parameter","nominal":0.028,"range":[0.0275,0.0285],"source":"NXT 56 mm wheel","uncertainty":0.0005,"unit":"m"},"theta":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"wL":{"doc":"left wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"wR":{"doc":"right wheel rate","kind":"input","range":[-15.0,15.0],"unit":"rad/s"},"x":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"y":{"doc":"position","kind":"state","range":[-2.0,2.0],"unit":"m"},"z_theta":{"range":[-3.14159,3.14159]},"z_x":{"range":[-2.0,2.0]},"z_y":{"range":[-2.0,2.0]}}}'
 
 
 def _sign(z):
@@ -74,8 +74,8 @@ def ekf_predict(state, cov, increments, params):
         _tmp0 = (1.0/l)
         _tmp1 = _tmp0*r
         _tmp2 = _tmp1*(dphiL - dphiR)
-        _tmp3 = -theta
-        _tmp4 = -0.5*_tmp2 - _tmp3
+        _tmp35 = -theta
+        _tmp4 = -0.5*_tmp2 - _tmp35
         _tmp10 = math.sin(_tmp4)
         _tmp5 = math.cos(_tmp4)
         _tmp6 = dphiL + dphiR
@@ -108,7 +108,7 @@ def ekf_predict(state, cov, increments, params):
         _tmp34 = (_tmp0*_tmp0)*_tmp22
         _o0_0 = _tmp9 + x
         _o0_1 = _tmp11 + y
-        _o0_2 = -_tmp2 - _tmp3
+        _o0_2 = -_tmp2 - _tmp35
         _o1_0 = -P_x_theta*_tmp11 + P_x_x + _tmp10*_tmp14 + (_tmp18*_tmp18)*_tmp24 + (_tmp25*_tmp25)*_tmp27
         _o1_1 = P_x_y - P_y_theta*_tmp11 - _tmp14*_tmp5 + _tmp18*_tmp24*_tmp30 + _tmp25*_tmp27*_tmp31
         _o1_2 = -P_theta_theta*_tmp11 + P_x_theta + (0.25)*_tmp0*_tmp22*_tmp25*_tmp26 - _tmp18*_tmp33
@@ -131,7 +131,7 @@ def ekf_camera_update(state, cov, camera, params):
     params: (r, l, enc_slip, enc_sigma, cam_sigma_x, cam_sigma_y, cam_sigma_theta) -- model parameters and declared noises (nominal values)
     returns: state_post (x, y, theta), cov_post (P_x_x, P_x_y, P_x_theta, P_y_y, P_y_theta, P_theta_theta), innovation (nu_x, nu_y, nu_theta), nis (nis), status
     guard: |P_theta_theta*P_x_x*P_y_y + P_theta_theta*P_x_x*cam_sigma_y**2 - P_theta_theta*P_x_y**2 + P_theta_theta*P_y_y*cam_sigma_x**2 + P_theta_theta*cam_sigma_x**2*cam_sigma_y**2 - P_x_theta**2*P_y_y - P_x_theta**2*cam_sigma_y**2 + 2*P_x_theta*P_x_y*P_y_theta - P_x_x*P_y_theta**2 + P_x_x*P_y_y*cam_sigma_theta**2 + P_x_x*cam_sigma_theta**2*cam_sigma_y**2 - P_x_y**2*cam_sigma_theta**2 - P_y_theta**2*cam_sigma_x**2 + P_y_y*cam_sigma_theta**2*cam_sigma_x**2 + cam_sigma_theta**2*cam_sigma_x**2*cam_sigma_y**2| >= 1.0e-30
-    Total ops: 341
+    Total ops: 320
     """
     x, y, theta = state
     P_x_x, P_x_y, P_x_theta, P_y_y, P_y_theta, P_theta_theta = cov
@@ -175,45 +175,48 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp27 = -P_x_theta*P_x_y + P_y_theta*_tmp26
         _tmp28 = P_theta_theta*_tmp26 - _tmp21 + _tmp26*_tmp5
         _tmp29 = P_x_y*_tmp28
-        _tmp30 = P_x_theta*_tmp27 + P_x_x*_tmp7 - _tmp29
+        _tmp103 = P_x_theta*_tmp27 + P_x_x*_tmp7 - _tmp29
+        _tmp30 = _tmp103
         _tmp31 = y - z_y
         _tmp32 = _tmp24*_tmp31
         _tmp33 = P_x_x*_tmp2 + _tmp2*_tmp22 - _tmp20
         _tmp34 = P_x_theta*_tmp33
-        _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+        _tmp104 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+        _tmp35 = _tmp104
         _tmp36 = theta - z_theta
         _tmp101 = math.sin(_tmp36)
         _tmp102 = math.cos(_tmp36)
         _tmp37 = math.atan2(-_tmp101, _tmp102)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
-        _tmp40 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
+        _tmp105 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
+        _tmp40 = _tmp105
         _tmp41 = P_y_theta*_tmp27
         _tmp42 = P_y_y*_tmp28
         _tmp43 = _tmp41 - _tmp42 + _tmp8
         _tmp44 = P_y_theta*_tmp33
-        _tmp45 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+        _tmp106 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+        _tmp45 = _tmp106
         _tmp46 = P_x_theta*_tmp15
-        _tmp47 = P_theta_theta*_tmp3 + P_y_theta*_tmp7 - _tmp46
+        _tmp107 = P_theta_theta*_tmp3 + P_y_theta*_tmp7 - _tmp46
+        _tmp47 = _tmp107
         _tmp48 = P_y_theta*_tmp28
-        _tmp49 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48
+        _tmp108 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48
+        _tmp49 = _tmp108
         _tmp50 = P_theta_theta*_tmp33
         _tmp51 = _tmp4 + _tmp41 - _tmp50
         _tmp52 = (_tmp24*_tmp24)
         _tmp53 = _tmp5*_tmp52
         _tmp54 = _tmp22*_tmp52
         _tmp55 = _tmp1*_tmp52
-        _tmp56 = -_tmp3
-        _tmp57 = -_tmp27
-        _tmp58 = P_x_x*_tmp56 + P_x_y*_tmp57 + _tmp34
+        _tmp58 = -_tmp104
         _tmp59 = _tmp24*_tmp58
-        _tmp60 = -_tmp7
-        _tmp61 = P_x_theta*_tmp57 + P_x_x*_tmp60 + _tmp29
+        _tmp61 = -_tmp103
         _tmp62 = _tmp24*_tmp61
         _tmp63 = P_x_theta*_tmp24
-        _tmp64 = _tmp56*_tmp63
+        _tmp64 = -_tmp3*_tmp63
         _tmp65 = P_x_y*_tmp24
-        _tmp66 = _tmp60*_tmp65 - 1.0
+        _tmp66 = -_tmp65*_tmp7 - 1.0
         _tmp67 = _tmp17*_tmp24 + _tmp64 + _tmp66
         _tmp68 = P_x_y*_tmp67 + P_y_theta*_tmp59 + P_y_y*_tmp62
         _tmp69 = _tmp24*_tmp68
@@ -227,36 +230,32 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp77 = _tmp18*_tmp54
         _tmp78 = _tmp30*_tmp55
         _tmp79 = _tmp78
-        _tmp80 = -_tmp45
-        _tmp81 = -_tmp40
         _tmp82 = _tmp24*_tmp74
         _tmp83 = _tmp24*_tmp41
         _tmp84 = P_y_y*_tmp24*_tmp28 - _tmp73 - _tmp83
-        _tmp85 = -_tmp49
-        _tmp86 = -_tmp47
         _tmp87 = P_theta_theta*_tmp24*_tmp33 - _tmp72 - _tmp83 - 1.0
-        _tmp88 = P_x_y*_tmp56 + P_y_y*_tmp57 + _tmp44
-        _tmp89 = P_y_theta*_tmp56 + P_y_y*_tmp60 + _tmp39
+        _tmp88 = -_tmp106
+        _tmp89 = -_tmp105
         _tmp90 = P_y_theta*_tmp24
-        _tmp91 = _tmp57*_tmp90
+        _tmp91 = -_tmp27*_tmp90
         _tmp92 = _tmp24*_tmp42 + _tmp66 + _tmp91
         _tmp93 = P_theta_theta*_tmp24*_tmp88 + P_y_theta*_tmp92 + _tmp63*_tmp89
         _tmp94 = P_x_x*_tmp24
         _tmp95 = _tmp24*(P_x_y*_tmp92 + _tmp63*_tmp88 + _tmp89*_tmp94)
         _tmp96 = P_y_y*_tmp92 + _tmp65*_tmp89 + _tmp88*_tmp90
-        _tmp97 = _tmp24*_tmp85
-        _tmp98 = P_theta_theta*_tmp56 + P_y_theta*_tmp60 + _tmp46
-        _tmp99 = P_theta_theta*_tmp57 + P_x_theta*_tmp60 + _tmp48
+        _tmp97 = -_tmp24*_tmp49
+        _tmp98 = -_tmp107
+        _tmp99 = -_tmp108
         _tmp100 = _tmp24*_tmp50 + _tmp64 + _tmp91 - 1.0
         _o0_0 = _tmp18*_tmp25 + _tmp30*_tmp32 - _tmp35*_tmp38 + x
         _o0_1 = _tmp25*_tmp40 + _tmp32*_tmp43 - _tmp38*_tmp45 + y
         _o0_2 = _tmp25*_tmp47 + _tmp32*_tmp49 - _tmp38*_tmp51 + theta
-        _o1_0 = (_tmp18*_tmp18)*_tmp54 + _tmp30*(-_tmp69 + _tmp78) + _tmp35*(-_tmp71 + _tmp75) - _tmp74*(-_tmp16*_tmp24 + _tmp72 + _tmp73)
-        _o1_1 = _tmp40*_tmp77 + _tmp43*_tmp79 + _tmp45*_tmp76 + _tmp68*_tmp84 + _tmp71*_tmp80 + _tmp81*_tmp82
-        _o1_2 = _tmp47*_tmp77 + _tmp49*_tmp79 + _tmp51*_tmp76 + _tmp69*_tmp85 + _tmp70*_tmp87 + _tmp82*_tmp86
-        _o1_3 = _tmp24*_tmp80*_tmp93 + (_tmp40*_tmp40)*_tmp54 + (_tmp43*_tmp43)*_tmp55 + (_tmp45*_tmp45)*_tmp53 + _tmp81*_tmp95 + _tmp84*_tmp96
-        _o1_4 = _tmp40*_tmp47*_tmp54 + _tmp43*_tmp49*_tmp55 + _tmp45*_tmp51*_tmp53 + _tmp86*_tmp95 + _tmp87*_tmp93 + _tmp96*_tmp97
-        _o1_5 = _tmp24*_tmp86*(P_x_theta*_tmp100 + _tmp65*_tmp99 + _tmp94*_tmp98) + (_tmp47*_tmp47)*_tmp54 + (_tmp49*_tmp49)*_tmp55 + (_tmp51*_tmp51)*_tmp53 + _tmp87*(P_theta_theta*_tmp100 + _tmp63*_tmp98 + _tmp90*_tmp99) + _tmp97*(P_y_theta*_tmp100 + P_y_y*_tmp24*_tmp99 + _tmp65*_tmp98)
+        _o1_0 = (_tmp18*_tmp18)*_tmp54 - _tmp30*(_tmp69 - _tmp78) - _tmp35*(_tmp71 - _tmp75) - _tmp74*(-_tmp16*_tmp24 + _tmp72 + _tmp73)
+        _o1_1 = _tmp40*_tmp77 - _tmp40*_tmp82 + _tmp43*_tmp79 - _tmp45*_tmp71 + _tmp45*_tmp76 + _tmp68*_tmp84
+        _o1_2 = _tmp47*_tmp77 - _tmp47*_tmp82 - _tmp49*_tmp69 + _tmp49*_tmp79 + _tmp51*_tmp76 + _tmp70*_tmp87
+        _o1_3 = -_tmp24*_tmp45*_tmp93 + (_tmp40*_tmp40)*_tmp54 - _tmp40*_tmp95 + (_tmp43*_tmp43)*_tmp55 + (_tmp45*_tmp45)*_tmp53 + _tmp84*_tmp96
+        _o1_4 = _tmp40*_tmp47*_tmp54 + _tmp43*_tmp49*_tmp55 + _tmp45*_tmp51*_tmp53 - _tmp47*_tmp95 + _tmp87*_tmp93 + _tmp96*_tmp97
+        _o1_5 = -_tmp24*_tmp47*(P_x_theta*_tmp100 + _tmp65*_tmp99 + _tmp94*_tmp98) + (_tmp47*_tmp47)*_tmp54 + (_tmp49*_tmp49)*_tmp55 + (_tmp51*_tmp51)*_tmp53 + _tmp87*(P_theta_theta*_tmp100 + _tmp63*_tmp98 + _tmp90*_tmp99) + _tmp97*(P_y_theta*_tmp100 + P_y_y*_tmp24*_tmp99 + _tmp65*_tmp98)
         _o2_0 = -_tmp19
         _o2_1 = -_tmp31
         _o2_2 = _tmp37

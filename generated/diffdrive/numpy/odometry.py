@@ -63,14 +63,14 @@ def odometry_update(pose, increments, params):
     status = 0
     try:
         _tmp0 = r*(dphiL - dphiR)/l
-        _tmp1 = -theta
-        _tmp2 = -0.5*_tmp0 - _tmp1
+        _tmp6 = -theta
+        _tmp2 = -0.5*_tmp0 - _tmp6
         _tmp4 = math.sin(_tmp2)
         _tmp5 = math.cos(_tmp2)
         _tmp3 = (0.5)*r*(dphiL + dphiR)
         _o0_0 = _tmp3*_tmp5 + x
         _o0_1 = _tmp3*_tmp4 + y
-        _o0_2 = -_tmp0 - _tmp1
+        _o0_2 = -_tmp0 - _tmp6
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o0_2 != 0.0:

@@ -96,15 +96,15 @@ def _odometry_update_rows(_a0, _a1, _a2, ):
         r = _c2[0]
         l = _c2[1]
         _tmp0 = r*(dphiL - dphiR)/l
-        _tmp1 = -theta
-        _tmp2 = -0.5*_tmp0 - _tmp1
+        _tmp6 = -theta
+        _tmp2 = -0.5*_tmp0 - _tmp6
         _tmp4 = numpy.sin(_tmp2)
         _tmp5 = numpy.cos(_tmp2)
         _tmp3 = (0.5)*r*(dphiL + dphiR)
         _o0 = numpy.empty(lead + (3,))
         _o0[..., 0] = _tmp3*_tmp5 + x
         _o0[..., 1] = _tmp3*_tmp4 + y
-        _o0[..., 2] = -_tmp0 - _tmp1
+        _o0[..., 2] = -_tmp0 - _tmp6
         ok = numpy.ones(lead, dtype=bool)
         ok &= numpy.isfinite(_a0).all(axis=-1)
         ok &= numpy.isfinite(_a1).all(axis=-1)

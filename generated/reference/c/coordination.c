@@ -16,7 +16,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)
- * Total ops: 73
+ * Total ops: 63
  */
 int nh_reference_coordinated_cycle_rhs(
     const float state[2],
@@ -57,23 +57,25 @@ int nh_reference_coordinated_cycle_rhs(
     const float _tmp5 = (_tmp10*_tmp10)*(_tmp4*_tmp4);
     const float _tmp6 = (_tmp11*_tmp11);
     const float _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3;
-    const float _tmp8 = -_tmp7;
-    const float _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8);
-    const float _tmp12 = _tmp11*_tmp8;
+    const float _tmp26 = _tmp5 + _tmp6*(_tmp7*_tmp7);
+    const float _tmp9 = _tmp26;
+    const float _tmp27 = _tmp11*_tmp7;
+    const float _tmp12 = -_tmp27;
     const float _tmp13 = _tmp10*_tmp4;
     const float _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24;
     const float _g0 = nh_guardf(nh_sqrtf(_tmp9), 1.0e-06F, &status);
     const float _tmp15 = d*kappa/_g0;
     const float _tmp16 = Omega*d;
     const float _tmp17 = _tmp16*a;
-    const float _tmp18 = _tmp5 + _tmp6*(_tmp7*_tmp7) - 1.0F;
+    const float _tmp18 = _tmp26 - 1.0F;
     const float _tmp19 = _tmp14*_tmp15 - 1.0F;
     const float _tmp20 = _tmp19;
-    const float _tmp21 = -_tmp20;
     const float _tmp22 = _tmp13*_tmp16*b;
     const float _tmp23 = _tmp18*_tmp7*k2;
-    rate_out[0] = -_tmp0*phi_d1 - _tmp1*(-_tmp12*_tmp17*_tmp19 + _tmp4*k1*(_tmp9 - 1.0F)) - _tmp3*(_tmp21*_tmp22 + _tmp23) + xo_d1;
-    rate_out[1] = _tmp1*(-_tmp20*_tmp22 + _tmp23) + _tmp2*phi_d1 + _tmp3*(_tmp11*_tmp17*_tmp21*_tmp7 - _tmp18*_tmp4*k1) + yo_d1;
+    const float _tmp28 = _tmp20*_tmp22 - _tmp23;
+    const float _tmp29 = _tmp18*_tmp4*k1;
+    rate_out[0] = -_tmp0*phi_d1 + _tmp1*(_tmp12*_tmp17*_tmp19 - _tmp29) + _tmp28*_tmp3 + xo_d1;
+    rate_out[1] = -_tmp1*_tmp28 + _tmp2*phi_d1 - _tmp3*(_tmp17*_tmp20*_tmp27 + _tmp29) + yo_d1;
     if (!(nh_isfinitef(x_r) & nh_isfinitef(y_r) & nh_isfinitef(xo) & nh_isfinitef(yo) &
             nh_isfinitef(xo_d1) & nh_isfinitef(yo_d1) & nh_isfinitef(phi) & nh_isfinitef(phi_d1)
             & nh_isfinitef(k1) & nh_isfinitef(k2) & nh_isfinitef(Omega) & nh_isfinitef(theta_s)
@@ -87,7 +89,7 @@ int nh_reference_coordinated_cycle_rhs(
 }
 
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)
- * Total ops: 451
+ * Total ops: 443
  */
 int nh_reference_coordinated_cycle_posture(
     const float state[2],
@@ -138,18 +140,20 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp7 = _tmp1*_tmp6;
     const float _tmp8 = (_tmp16*_tmp16);
     const float _tmp9 = -_tmp0*_tmp4 + _tmp2*_tmp3;
-    const float _tmp10 = -_tmp9;
-    const float _tmp11 = (_tmp10*_tmp10);
+    const float _tmp172 = (_tmp9*_tmp9);
+    const float _tmp11 = _tmp172;
     const float _tmp12 = _tmp11*_tmp8 + _tmp7;
     const float _tmp13 = _tmp12 - 1.0F;
     const float _tmp14 = _tmp5*k1;
     const float _tmp15 = _tmp14;
     const float _tmp17 = _tmp16*a;
     const float _tmp18 = _tmp17;
-    const float _tmp19 = _tmp10*_tmp18;
+    const float _tmp173 = _tmp18*_tmp9;
+    const float _tmp19 = -_tmp173;
     const float _tmp23 = _tmp16*_tmp22;
     const float _tmp24 = _tmp23;
-    const float _tmp25 = _tmp10*_tmp24;
+    const float _tmp174 = _tmp24*_tmp9;
+    const float _tmp25 = -_tmp174;
     const float _tmp26 = _tmp21*_tmp5;
     const float _tmp27 = -_tmp20*_tmp26 + _tmp25;
     const float _tmp28 = nh_sqrtf(_tmp12);
@@ -159,31 +163,30 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp31 = _tmp30;
     const float _tmp32 = _tmp31*d;
     const float _tmp33 = _tmp27*_tmp32 - 1.0F;
-    const float _tmp34 = -_tmp33;
     const float _tmp35 = Omega*d;
     const float _tmp36 = _tmp35;
-    const float _tmp37 = _tmp34*_tmp36;
+    const float _tmp37 = -_tmp33*_tmp36;
     const float _tmp38 = _tmp13*_tmp15 + _tmp19*_tmp37;
     const float _tmp39 = _tmp0*_tmp38;
-    const float _tmp40 = (_tmp9*_tmp9);
+    const float _tmp40 = _tmp172;
     const float _tmp41 = _tmp40*_tmp8 + _tmp7;
     const float _tmp42 = _tmp41 - 1.0F;
     const float _tmp43 = _tmp42*k2;
     const float _tmp44 = _tmp43;
     const float _tmp45 = _tmp33;
-    const float _tmp46 = -_tmp45;
     const float _tmp47 = _tmp26;
     const float _tmp48 = _tmp47*b;
     const float _tmp49 = _tmp36*_tmp48;
-    const float _tmp50 = _tmp44*_tmp9 + _tmp46*_tmp49;
+    const float _tmp175 = -_tmp45*_tmp49;
+    const float _tmp50 = _tmp175 + _tmp44*_tmp9;
     const float _tmp51 = _tmp3*_tmp50 + _tmp39;
     const float _tmp52 = _tmp4*phi_d1 - xo_d1;
     const float _tmp53 = _tmp51 + _tmp52;
-    const float _tmp54 = -_tmp53;
-    const float _tmp55 = _tmp36*_tmp46;
-    const float _tmp56 = _tmp18*_tmp9;
+    const float _tmp176 = _tmp36*_tmp45;
+    const float _tmp55 = -_tmp176;
+    const float _tmp56 = _tmp173;
     const float _tmp57 = _tmp2*phi_d1 + yo_d1;
-    const float _tmp58 = _tmp0*(_tmp43*_tmp9 - _tmp45*_tmp49) - _tmp3*(_tmp14*_tmp42 - _tmp55*_tmp56) + _tmp57;
+    const float _tmp58 = _tmp0*(_tmp175 + _tmp43*_tmp9) - _tmp3*(_tmp14*_tmp42 - _tmp55*_tmp56) + _tmp57;
     const float _tmp59 = _tmp0*_tmp42;
     const float _tmp60 = _tmp59;
     const float _tmp61 = _tmp5*k1_d1;
@@ -191,12 +194,14 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp63 = _tmp0*_tmp19 + _tmp3*_tmp48;
     const float _tmp64 = _tmp16*_tmp20;
     const float _tmp65 = (Omega*Omega)*(d*d*d);
-    const float _tmp66 = _tmp31*_tmp65*(_tmp10*_tmp64 + _tmp22*_tmp47);
+    const float _tmp177 = _tmp65*(_tmp22*_tmp47 - _tmp64*_tmp9);
+    const float _tmp66 = _tmp177*_tmp31;
     const float _tmp67 = Omega_d1*d;
-    const float _tmp68 = _tmp34*_tmp67;
+    const float _tmp68 = -_tmp33*_tmp67;
     const float _tmp69 = _tmp1*_tmp5;
     const float _tmp70 = _tmp69;
-    const float _tmp71 = _tmp10*_tmp8;
+    const float _tmp178 = _tmp8*_tmp9;
+    const float _tmp71 = -_tmp178;
     const float _tmp72 = _tmp0*_tmp71 + _tmp3*_tmp70;
     const float _tmp73 = 2.0F*_tmp72;
     const float _tmp74 = _tmp73*k2;
@@ -211,7 +216,7 @@ int nh_reference_coordinated_cycle_posture(
     const float _g1 = nh_guardf(_tmp82, 1.0e-06F, &status);
     const float _tmp83 = (1.0F/_g1);
     const float _tmp84 = _tmp83/_tmp82;
-    const float _tmp85 = _tmp24*_tmp84*_tmp9;
+    const float _tmp85 = _tmp174*_tmp84;
     const float _tmp86 = _tmp0*_tmp24 - _tmp3*_tmp79;
     const float _tmp87 = _tmp83*kappa;
     const float _tmp88 = _tmp87*(_tmp72*_tmp85 + _tmp81*_tmp84 + _tmp86);
@@ -219,7 +224,8 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp90 = _tmp21*b;
     const float _tmp91 = _tmp3*_tmp55;
     const float _tmp92 = _tmp89 - _tmp90*_tmp91;
-    const float _tmp93 = -_tmp74*_tmp9 + _tmp78*_tmp88 + _tmp92;
+    const float _tmp179 = -_tmp74*_tmp9;
+    const float _tmp93 = _tmp179 + _tmp78*_tmp88 + _tmp92;
     const float _tmp94 = (1.0F/_tmp28);
     const float _tmp95 = _tmp29*_tmp94;
     const float _tmp96 = _tmp95;
@@ -230,15 +236,15 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp101 = _tmp0*_tmp37;
     const float _tmp102 = _tmp100 + _tmp101*_tmp18 + _tmp99*k1;
     const float _tmp103 = _tmp30*_tmp76;
-    const float _tmp104 = _tmp10*_tmp103*_tmp17*_tmp98 - _tmp102;
-    const float _tmp105 = _tmp10*k2;
+    const float _tmp104 = -_tmp102 - _tmp103*_tmp17*_tmp9*_tmp98;
+    const float _tmp180 = _tmp9*k2;
+    const float _tmp105 = -_tmp180;
     const float _tmp106 = -_tmp0*_tmp69 + _tmp3*_tmp71;
-    const float _tmp107 = 2.0F*_tmp106;
+    const float _tmp181 = 2.0F*_tmp106;
+    const float _tmp107 = _tmp181;
     const float _tmp108 = _tmp80*_tmp96;
     const float _tmp109 = _tmp0*_tmp79 + _tmp24*_tmp3;
-    const float _tmp110 = -_tmp109;
-    const float _tmp111 = -_tmp108;
-    const float _tmp112 = _tmp106*(_tmp10*_tmp23*_tmp95 + _tmp111) + _tmp110;
+    const float _tmp112 = -_tmp106*(_tmp108 + _tmp23*_tmp9*_tmp95) - _tmp109;
     const float _tmp113 = _tmp101*_tmp90 + _tmp99*k2;
     const float _tmp114 = -_tmp103*_tmp112*_tmp26*b + _tmp105*_tmp107 + _tmp113;
     const float _tmp115 = _tmp13*k1;
@@ -248,43 +254,41 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp119 = _tmp19*_tmp77;
     const float _tmp120 = _tmp112*_tmp119*_tmp31 - _tmp116 + _tmp117 + _tmp118;
     const float _tmp121 = _tmp13*k2;
-    const float _tmp122 = -_tmp10*_tmp121 + _tmp37*_tmp48;
+    const float _tmp122 = _tmp121*_tmp9 + _tmp37*_tmp48;
     const float _tmp123 = -_tmp3*_tmp38;
     const float _tmp124 = -_tmp1 + _tmp8;
-    const float _tmp125 = -_tmp124;
-    const float _tmp126 = 2.0F*_tmp125;
+    const float _tmp182 = 2.0F*_tmp124;
+    const float _tmp126 = -_tmp182;
     const float _tmp127 = _tmp37*_tmp90;
     const float _tmp128 = _tmp24*_tmp5;
-    const float _tmp129 = _tmp10*_tmp79;
-    const float _tmp130 = _tmp125*_tmp96;
+    const float _tmp129 = -_tmp79*_tmp9;
+    const float _tmp130 = -_tmp124*_tmp96;
     const float _tmp131 = _tmp128*(_tmp11*_tmp130 + 1.0F) - _tmp129*(_tmp130*_tmp6 - 1.0F);
     const float _tmp132 = _tmp131*_tmp31;
     const float _tmp133 = _tmp132;
-    const float _tmp134 = _tmp10*(_tmp115 + _tmp126*_tmp6*k1) + _tmp119*_tmp133 - _tmp17*_tmp34*_tmp35*_tmp5;
+    const float _tmp134 = _tmp119*_tmp133 + _tmp17*_tmp33*_tmp35*_tmp5 - _tmp9*(_tmp115 + _tmp126*_tmp6*k1);
     const float _tmp135 = _tmp0*_tmp50 + _tmp123 + _tmp57;
     const float _tmp136 = _tmp31*_tmp98;
-    const float _tmp137 = -_tmp136;
-    const float _tmp138 = _tmp102 + _tmp119*_tmp137;
+    const float _tmp138 = _tmp102 - _tmp119*_tmp136;
     const float _tmp139 = _tmp122*_tmp3 + _tmp39 + _tmp52;
-    const float _tmp140 = -_tmp106;
-    const float _tmp141 = 2.0F*_tmp140;
-    const float _tmp142 = _tmp31*(_tmp109 + _tmp140*(_tmp111 + _tmp97));
+    const float _tmp141 = -_tmp181;
+    const float _tmp142 = _tmp31*(_tmp106*(_tmp108 - _tmp97) + _tmp109);
     const float _tmp143 = _tmp116 - _tmp118 + _tmp119*_tmp142 + _tmp141*_tmp15;
     const float _tmp144 = _tmp66 + _tmp68;
-    const float _tmp145 = -_tmp135*(_tmp0*_tmp138 - _tmp3*(_tmp0*_tmp121 + _tmp10*_tmp74 - _tmp127*_tmp3 - _tmp137*_tmp78) + phi_d1) + _tmp139*(_tmp0*_tmp143 + _tmp3*(-_tmp105*_tmp141 + _tmp113 + _tmp142*_tmp78)) - _tmp144*_tmp63 - _tmp4*phi_d2 - _tmp42*_tmp62*k2_d1 - _tmp60*_tmp61 - phi_d1*(_tmp0*(_tmp122 + _tmp134) + _tmp123 + _tmp3*(_tmp10*_tmp127 + _tmp133*_tmp78 + _tmp5*(-_tmp11*_tmp126*k2 + _tmp121))) - xo_d1*(_tmp0*_tmp120 - _tmp114*_tmp3) + xo_d2 - yo_d1*(_tmp0*_tmp104 + _tmp3*_tmp93 - phi_d1);
+    const float _tmp145 = -_tmp135*(_tmp0*_tmp138 - _tmp3*(_tmp0*_tmp121 - _tmp127*_tmp3 + _tmp136*_tmp78 + _tmp179) + phi_d1) + _tmp139*(_tmp0*_tmp143 + _tmp3*(-_tmp105*_tmp141 + _tmp113 + _tmp142*_tmp78)) - _tmp144*_tmp63 - _tmp4*phi_d2 - _tmp42*_tmp62*k2_d1 - _tmp60*_tmp61 - phi_d1*(_tmp0*(_tmp122 + _tmp134) + _tmp123 + _tmp3*(-_tmp127*_tmp9 + _tmp133*_tmp78 - _tmp5*(_tmp11*_tmp126*k2 - _tmp121))) - xo_d1*(_tmp0*_tmp120 - _tmp114*_tmp3) + xo_d2 - yo_d1*(_tmp0*_tmp104 + _tmp3*_tmp93 - phi_d1);
     const float _tmp146 = _tmp56*_tmp77;
     const float _tmp147 = _tmp0*_tmp55;
     const float _tmp148 = _tmp3*_tmp42;
     const float _tmp149 = _tmp147*_tmp18 + _tmp148*k1;
-    const float _tmp150 = _tmp8*_tmp9;
+    const float _tmp150 = _tmp178;
     const float _tmp151 = -_tmp0*_tmp150 + _tmp1*_tmp3*_tmp5;
     const float _tmp152 = 2.0F*_tmp151;
-    const float _tmp153 = _tmp9*k2;
+    const float _tmp153 = _tmp180;
     const float _tmp154 = -_tmp152*_tmp153;
-    const float _tmp155 = _tmp36*_tmp45*_tmp90;
+    const float _tmp155 = _tmp176*_tmp90;
     const float _tmp156 = _tmp80*_tmp84;
     const float _tmp157 = _tmp78*_tmp87;
-    const float _tmp158 = -_tmp0*(_tmp132*_tmp78 + _tmp5*k2*(2.0F*_tmp124*_tmp40 + _tmp42) - _tmp55*_tmp9*_tmp90) + _tmp134*_tmp3 + _tmp51;
+    const float _tmp158 = -_tmp0*(_tmp132*_tmp78 + _tmp5*k2*(_tmp182*_tmp40 + _tmp42) - _tmp55*_tmp9*_tmp90) + _tmp134*_tmp3 + _tmp51;
     const float _tmp159 = _tmp136;
     const float _tmp160 = _tmp154 + _tmp159*_tmp78 + _tmp92;
     const float _tmp161 = _tmp3*_tmp44;
@@ -298,12 +302,13 @@ int nh_reference_coordinated_cycle_posture(
     const float _tmp169 = -_tmp165 + _tmp19*_tmp3;
     const float _tmp170 = _tmp0*_tmp160;
     const float _tmp171 = _tmp158*phi_d1 - _tmp167;
+    const float _tmp183 = -_tmp53;
     const float _g2 = nh_guardf(_tmp168, 1.0e-08F, &status);
-    d1[0] = _tmp54;
+    d1[0] = _tmp183;
     d1[1] = _tmp58;
     d2[0] = _tmp145;
-    d2[1] = _tmp166*(_tmp46*_tmp67 + _tmp65*_tmp87*(_tmp22*_tmp26 - _tmp64*_tmp9)) - _tmp171 - _tmp53*(_tmp0*(-_tmp0*_tmp155 + 2.0F*_tmp153*_tmp162 + _tmp157*(-_tmp110 - _tmp162*_tmp163) + _tmp161) + _tmp3*(_tmp117 + _tmp146*_tmp164*_tmp87 + _tmp18*_tmp91 - _tmp59*k1) + phi_d1) - _tmp58*(_tmp170 + _tmp3*(_tmp146*_tmp159 + _tmp149 + _tmp15*_tmp152)) + yo_d1*(_tmp0*(_tmp154 + _tmp155*_tmp3 + _tmp157*(_tmp151*_tmp163 + _tmp86) + _tmp89) + _tmp3*(_tmp100 + _tmp146*_tmp88 + _tmp149));
-    posture[0] = nh_atan2f(_tmp58, _tmp54);
+    d2[1] = -_tmp166*(-_tmp177*_tmp87 + _tmp45*_tmp67) - _tmp171 - _tmp53*(_tmp0*(-_tmp0*_tmp155 + 2.0F*_tmp153*_tmp162 + _tmp157*(_tmp109 - _tmp162*_tmp163) + _tmp161) + _tmp3*(_tmp117 + _tmp146*_tmp164*_tmp87 + _tmp18*_tmp91 - _tmp59*k1) + phi_d1) - _tmp58*(_tmp170 + _tmp3*(_tmp146*_tmp159 + _tmp149 + _tmp15*_tmp152)) + yo_d1*(_tmp0*(_tmp154 + _tmp155*_tmp3 + _tmp157*(_tmp151*_tmp163 + _tmp86) + _tmp89) + _tmp3*(_tmp100 + _tmp146*_tmp88 + _tmp149));
+    posture[0] = nh_atan2f(_tmp58, _tmp183);
     posture[1] = nh_sqrtf(_tmp168);
     posture[2] = -(_tmp135*_tmp145 - _tmp139*(_tmp135*(_tmp138*_tmp3 + _tmp170) + _tmp139*(_tmp0*(-_tmp107*_tmp153 + _tmp147*_tmp90 + _tmp157*_tmp164 + _tmp161) - _tmp143*_tmp3 + phi_d1) + _tmp144*_tmp169 + _tmp171 - yo_d1*(_tmp0*_tmp93 - _tmp104*_tmp3)))/_g2;
     if (!(nh_isfinitef(x_r) & nh_isfinitef(y_r) & nh_isfinitef(xo) & nh_isfinitef(yo) &

@@ -37,7 +37,7 @@ static const nh_reference_coordination_params_t nh_reference_coordination_params
 };
 
 /* SHA-256 of the core of this bundle's manifest (reference/coordination.manifest.json). */
-#define NH_REFERENCE_COORDINATION_MANIFEST_SHA256 "72b36f989999ab1f42f19db6afa2b3ee59efeff2d77a9596553f13f63404ad74"
+#define NH_REFERENCE_COORDINATION_MANIFEST_SHA256 "ec4312690bc818401f0f79d373ce28a2405a3340a4594f921aaa6d84574177b6"
 
 /* elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)
  *   in  state: x_r, y_r

@@ -38,7 +38,7 @@ static const nh_reference_limit_cycle_params_t nh_reference_limit_cycle_params_d
 };
 
 /* SHA-256 of the core of this bundle's manifest (reference/limit_cycle.manifest.json). */
-#define NH_REFERENCE_LIMIT_CYCLE_MANIFEST_SHA256 "91f9f2d78f777236c8c3825b7efb702383832fc61136e122947098653f768d24"
+#define NH_REFERENCE_LIMIT_CYCLE_MANIFEST_SHA256 "7603c52fdd4885297801090e21372ed2dd6d4792fa4f790e807646dba21fe193"
 
 /* elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)
  *   in  state: x_r, y_r

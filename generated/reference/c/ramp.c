@@ -11,7 +11,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
- * Total ops: 51
+ * Total ops: 50
  */
 int nh_reference_gain_ramp(
     const float time[1],
@@ -44,7 +44,7 @@ int nh_reference_gain_ramp(
     const float _tmp17 = _tmp1 - _tmp2 + _tmp4;
     gain[0] = final*(_tmp17 - floor*(_tmp17 - 1.0F));
     gain[1] = -30.0F*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0F*_tmp8*floor + 2.0F*_tmp9);
-    gain[2] = -60.0F*_tmp0*_tmp15*(-2.0F*_tmp11 + 2.0F*_tmp12 - _tmp13*_tmp16 + _tmp14);
+    gain[2] = 60.0F*_tmp0*_tmp15*(2.0F*_tmp11 - 2.0F*_tmp12 + _tmp13*_tmp16 - _tmp14);
     if (!(nh_isfinitef(t) & nh_isfinitef(t0) & nh_isfinitef(period) & nh_isfinitef(final) &
             nh_isfinitef(floor) & nh_isfinitef(gain[0]) & nh_isfinitef(gain[1]) &
             nh_isfinitef(gain[2]))) {

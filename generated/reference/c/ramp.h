@@ -32,7 +32,7 @@ static const nh_reference_ramp_params_t nh_reference_ramp_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (reference/ramp.manifest.json). */
-#define NH_REFERENCE_RAMP_MANIFEST_SHA256 "4f5f94422d2ba9e6a6077a874b1712a276dc9a417248647e78a7a077951364f4"
+#define NH_REFERENCE_RAMP_MANIFEST_SHA256 "9863ead34a052634b860fa89f13c9367df43bd490db7805001c97fd7e7810f53"
 
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
  *   in  time: t

@@ -21,7 +21,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("gain_ramp", )
 
 #: SHA-256 of the core of this bundle's manifest (reference/ramp.manifest.json).
-MANIFEST_SHA256 = "4f5f94422d2ba9e6a6077a874b1712a276dc9a417248647e78a7a077951364f4"
+MANIFEST_SHA256 = "9863ead34a052634b860fa89f13c9367df43bd490db7805001c97fd7e7810f53"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -354,7 +354,7 @@ def gain_ramp(time, params):
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = final*(_tmp17 - floor*(_tmp17 + _h("-0x1.0000000000000p+0")))
         _o0[..., 1] = -_h("0x1.e000000000000p+4")*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - _h("0x1.0000000000000p+1")*_tmp8*floor + _h("0x1.0000000000000p+1")*_tmp9)
-        _o0[..., 2] = -_h("0x1.e000000000000p+5")*_tmp0*_tmp15*(-_h("0x1.0000000000000p+1")*_tmp11 + _h("0x1.0000000000000p+1")*_tmp12 - _tmp13*_tmp16 + _tmp14)
+        _o0[..., 2] = _h("0x1.e000000000000p+5")*_tmp0*_tmp15*(_h("0x1.0000000000000p+1")*_tmp11 - _h("0x1.0000000000000p+1")*_tmp12 + _tmp13*_tmp16 - _tmp14)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

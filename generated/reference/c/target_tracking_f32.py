@@ -380,23 +380,23 @@ def target_tracking_posture(state, target, gains):
         k2_d1 = _a2[..., 3]
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
-        _tmp2 = -_tmp1
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
-        _tmp5 = -_tmp4
         _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
         _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
         _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+        _tmp9 = -_tmp1
+        _tmp10 = -_tmp4
         _g0, _m = nh_guardf(_tmp8, _h("0x1.5798ee0000000p-27"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = _tmp2
-        _o0[..., 1] = _tmp5
+        _o0[..., 0] = _tmp9
+        _o0[..., 1] = _tmp10
         _o1 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o1[..., 0] = _tmp6
         _o1[..., 1] = _tmp7
         _o2 = numpy.empty(lead + (3,), dtype=numpy.float32)
-        _o2[..., 0] = nh_atan2f(_tmp5, _tmp2)
+        _o2[..., 0] = nh_atan2f(_tmp10, _tmp9)
         _o2[..., 1] = nh_sqrtf(_tmp8)
         _o2[..., 2] = -(_tmp1*_tmp7 - _tmp4*_tmp6)/_g0
         ok = numpy.ones(lead, dtype=bool)
@@ -440,10 +440,8 @@ def target_tracking_reference(state, target, gains):
         k2_d2 = _a2[..., 5]
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
-        _tmp2 = -_tmp1
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
-        _tmp5 = -_tmp4
         _tmp6 = _tmp1 + xt_d1
         _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
         _tmp8 = _tmp4 + yt_d1
@@ -460,11 +458,13 @@ def target_tracking_reference(state, target, gains):
         _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
         _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
         _tmp19 = _tmp16*_tmp17
+        _tmp20 = -_tmp1
+        _tmp21 = -_tmp4
         _g1, _m = nh_guardf(_tmp15, _h("0x1.a36e2e0000000p-14"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = _tmp2
-        _o0[..., 1] = _tmp5
+        _o0[..., 0] = _tmp20
+        _o0[..., 1] = _tmp21
         _o1 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o1[..., 0] = _tmp7
         _o1[..., 1] = _tmp9
@@ -472,7 +472,7 @@ def target_tracking_reference(state, target, gains):
         _o2[..., 0] = _tmp11
         _o2[..., 1] = _tmp13
         _o3 = numpy.empty(lead + (3,), dtype=numpy.float32)
-        _o3[..., 0] = nh_atan2f(_tmp5, _tmp2)
+        _o3[..., 0] = nh_atan2f(_tmp21, _tmp20)
         _o3[..., 1] = _tmp15
         _o3[..., 2] = -_tmp19
         _o4 = numpy.empty(lead + (2,), dtype=numpy.float32)

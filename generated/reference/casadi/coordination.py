@@ -28,8 +28,8 @@ FUNCTIONS = ("coordinated_cycle_rhs", "coordinated_cycle_posture", )
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: reference/coordination.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "72b36f989999ab1f42f19db6afa2b3ee59efeff2d77a9596553f13f63404ad74"
-MANIFEST_JSON = '{"bundle":"coordination","data":{},"doc":"limit cycle with phase slots for coordinated robots (Section 2.3)","format":"nhgen-bundle/1","functions":[{"doc":"elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)","guards":[{"denominator":"sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2)","eps":"1.0e-6"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 1","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1"]},{"doc":"phi and time derivatives to order 1","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1"]},{"doc":"k1, k2 and time derivatives to order 0","is_parameters":false,"name":"gains","symbols":["k1","k2"]},{"doc":"Omega and time derivatives to order 0","is_parameters":false,"name":"rate","symbols":["Omega"]},{"doc":"theta_s and time derivatives to order 0","is_parameters":false,"name":"phase","symbols":["theta_s"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d","kappa"]}],"name":"coordinated_cycle_rhs","ops":73,"outputs":[{"doc":"","lower":null,"name":"rate","names":["xr_dot","yr_dot"],"safe":[0.0,0.0],"upper":null}]},{"doc":"elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)","guards":[{"denominator":"sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2)","eps":"1.0e-6"},{"denominator":"(phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2","eps":"1.0e-8"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 2","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1","xo_d2","yo_d2"]},{"doc":"phi and time derivatives to order 2","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1","phi_d2"]},{"doc":"k1, k2 and time derivatives to order 1","is_parameters":false,"name":"gains","symbols":["k1","k2","k1_d1","k2_d1"]},{"doc":"Omega and time derivatives to order 1","is_parameters":false,"name":"rate","symbols":["Omega","Omega_d1"]},{"doc":"theta_s and time derivatives to order 0","is_parameters":false,"name":"phase","symbols":["theta_s"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d","kappa"]}],"name":"coordinated_cycle_posture","ops":451,"outputs":[{"doc":"","lower":null,"name":"d1","names":["xr_d1","yr_d1"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d2","names":["xr_d2","yr_d2"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture","names":["theta_r","v_r","omega_r"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["a","b","d","kappa"],"nominal":[0.5,0.3,1.0,0.5]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"Omega":{"range":[0.05,1.0]},"Omega_d1":{"range":[-0.3,0.3]},"a":{"nominal":0.5,"range":[0.2,1.0]},"b":{"nominal":0.3,"range":[0.2,1.0]},"d":{"nominal":1.0,"range":[-1.0,1.0]},"k1":{"range":[0.05,1.5]},"k1_d1":{"range":[-0.3,0.3]},"k2":{"range":[0.05,1.5]},"k2_d1":{"range":[-0.3,0.3]},"kappa":{"nominal":0.5,"range":[0.1,0.9]},"phi":{"range":[-3.1,3.1]},"phi_d1":{"range":[-0.3,0.3]},"phi_d2":{"range":[-0.3,0.3]},"theta_s":{"range":[-3.1,3.1]},"x_r":{"range":[-2.0,2.0]},"xo":{"range":[-1.0,1.0]},"xo_d1":{"range":[-0.3,0.3]},"xo_d2":{"range":[-0.3,0.3]},"y_r":{"range":[-2.0,2.0]},"yo":{"range":[-1.0,1.0]},"yo_d1":{"range":[-0.3,0.3]},"yo_d2":{"range":[-0.3,0.3]}}}'
+MANIFEST_SHA256 = "ec4312690bc818401f0f79d373ce28a2405a3340a4594f921aaa6d84574177b6"
+MANIFEST_JSON = '{"bundle":"coordination","data":{},"doc":"limit cycle with phase slots for coordinated robots (Section 2.3)","format":"nhgen-bundle/1","functions":[{"doc":"elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): right-hand side (2.8)","guards":[{"denominator":"sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2)","eps":"1.0e-6"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 1","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1"]},{"doc":"phi and time derivatives to order 1","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1"]},{"doc":"k1, k2 and time derivatives to order 0","is_parameters":false,"name":"gains","symbols":["k1","k2"]},{"doc":"Omega and time derivatives to order 0","is_parameters":false,"name":"rate","symbols":["Omega"]},{"doc":"theta_s and time derivatives to order 0","is_parameters":false,"name":"phase","symbols":["theta_s"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d","kappa"]}],"name":"coordinated_cycle_rhs","ops":63,"outputs":[{"doc":"","lower":null,"name":"rate","names":["xr_dot","yr_dot"],"safe":[0.0,0.0],"upper":null}]},{"doc":"elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): 1st and 2nd derivatives along the ODE, posture and velocity (2.10), (2.11)","guards":[{"denominator":"sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2)","eps":"1.0e-6"},{"denominator":"(phi_d1*(x_r - xo) + yo_d1 + (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi))**2 + (-phi_d1*(y_r - yo) + xo_d1 - (Omega*b*d*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/a - k2*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*sin(phi) + (-Omega*a*d*(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*(d*kappa*(-(-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))*cos(theta_s)/(b*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6)) + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*sin(theta_s)/(a*guard(sqrt((-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2), 1.0e-6))) + 1)/b - k1*((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))*(-1 + (-(x_r - xo)*sin(phi) + (y_r - yo)*cos(phi))**2/b**2 + ((x_r - xo)*cos(phi) + (y_r - yo)*sin(phi))**2/a**2))*cos(phi))**2","eps":"1.0e-8"}],"inputs":[{"doc":"reference position x_r, y_r (m)","is_parameters":false,"name":"state","symbols":["x_r","y_r"]},{"doc":"xo, yo and time derivatives to order 2","is_parameters":false,"name":"centre","symbols":["xo","yo","xo_d1","yo_d1","xo_d2","yo_d2"]},{"doc":"phi and time derivatives to order 2","is_parameters":false,"name":"orientation","symbols":["phi","phi_d1","phi_d2"]},{"doc":"k1, k2 and time derivatives to order 1","is_parameters":false,"name":"gains","symbols":["k1","k2","k1_d1","k2_d1"]},{"doc":"Omega and time derivatives to order 1","is_parameters":false,"name":"rate","symbols":["Omega","Omega_d1"]},{"doc":"theta_s and time derivatives to order 0","is_parameters":false,"name":"phase","symbols":["theta_s"]},{"doc":"trajectory parameters","is_parameters":true,"name":"params","symbols":["a","b","d","kappa"]}],"name":"coordinated_cycle_posture","ops":443,"outputs":[{"doc":"","lower":null,"name":"d1","names":["xr_d1","yr_d1"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"d2","names":["xr_d2","yr_d2"],"safe":[0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"posture","names":["theta_r","v_r","omega_r"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["a","b","d","kappa"],"nominal":[0.5,0.3,1.0,0.5]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"Omega":{"range":[0.05,1.0]},"Omega_d1":{"range":[-0.3,0.3]},"a":{"nominal":0.5,"range":[0.2,1.0]},"b":{"nominal":0.3,"range":[0.2,1.0]},"d":{"nominal":1.0,"range":[-1.0,1.0]},"k1":{"range":[0.05,1.5]},"k1_d1":{"range":[-0.3,0.3]},"k2":{"range":[0.05,1.5]},"k2_d1":{"range":[-0.3,0.3]},"kappa":{"nominal":0.5,"range":[0.1,0.9]},"phi":{"range":[-3.1,3.1]},"phi_d1":{"range":[-0.3,0.3]},"phi_d2":{"range":[-0.3,0.3]},"theta_s":{"range":[-3.1,3.1]},"x_r":{"range":[-2.0,2.0]},"xo":{"range":[-1.0,1.0]},"xo_d1":{"range":[-0.3,0.3]},"xo_d2":{"range":[-0.3,0.3]},"y_r":{"range":[-2.0,2.0]},"yo":{"range":[-1.0,1.0]},"yo_d1":{"range":[-0.3,0.3]},"yo_d2":{"range":[-0.3,0.3]}}}'
 
 
 def _sign(z):
@@ -73,7 +73,7 @@ def build_coordinated_cycle_rhs():
     input params: (a, b, d, kappa) -- trajectory parameters
     output rate: (xr_dot, yr_dot)
     output status
-    Total ops: 73
+    Total ops: 63
     """
     _a0 = ca.SX.sym("state", 2)
     _a1 = ca.SX.sym("centre", 4)
@@ -111,9 +111,10 @@ def build_coordinated_cycle_rhs():
     _tmp5 = (_tmp10*_tmp10)*(_tmp4*_tmp4)
     _tmp6 = (_tmp11*_tmp11)
     _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
-    _tmp8 = -_tmp7
-    _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
-    _tmp12 = _tmp11*_tmp8
+    _tmp26 = _tmp5 + _tmp6*(_tmp7*_tmp7)
+    _tmp9 = _tmp26
+    _tmp27 = _tmp11*_tmp7
+    _tmp12 = -_tmp27
     _tmp13 = _tmp10*_tmp4
     _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
     _g0 = ca.sqrt(_tmp9)
@@ -123,13 +124,14 @@ def build_coordinated_cycle_rhs():
     _tmp15 = d*kappa/_g0
     _tmp16 = Omega*d
     _tmp17 = _tmp16*a
-    _tmp18 = _tmp5 + _tmp6*(_tmp7*_tmp7) - 1.0
+    _tmp18 = _tmp26 - 1.0
     _tmp19 = _tmp14*_tmp15 - 1.0
     _tmp20 = _tmp19
-    _tmp21 = -_tmp20
     _tmp22 = _tmp13*_tmp16*b
     _tmp23 = _tmp18*_tmp7*k2
-    _o0 = ca.vertcat(-_tmp0*phi_d1 - _tmp1*(-_tmp12*_tmp17*_tmp19 + _tmp4*k1*(_tmp9 - 1.0)) - _tmp3*(_tmp21*_tmp22 + _tmp23) + xo_d1, _tmp1*(-_tmp20*_tmp22 + _tmp23) + _tmp2*phi_d1 + _tmp3*(_tmp11*_tmp17*_tmp21*_tmp7 - _tmp18*_tmp4*k1) + yo_d1)
+    _tmp28 = _tmp20*_tmp22 - _tmp23
+    _tmp29 = _tmp18*_tmp4*k1
+    _o0 = ca.vertcat(-_tmp0*phi_d1 + _tmp1*(_tmp12*_tmp17*_tmp19 - _tmp29) + _tmp28*_tmp3 + xo_d1, -_tmp1*_tmp28 + _tmp2*phi_d1 - _tmp3*(_tmp17*_tmp20*_tmp27 + _tmp29) + yo_d1)
     _ok = _all([_a0, _a1, _a2, _a3, _a4, _a5, _a6, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)
@@ -160,7 +162,7 @@ def build_coordinated_cycle_posture():
     output d2: (xr_d2, yr_d2)
     output posture: (theta_r, v_r, omega_r)
     output status
-    Total ops: 451
+    Total ops: 443
     """
     _a0 = ca.SX.sym("state", 2)
     _a1 = ca.SX.sym("centre", 6)
@@ -206,18 +208,20 @@ def build_coordinated_cycle_posture():
     _tmp7 = _tmp1*_tmp6
     _tmp8 = (_tmp16*_tmp16)
     _tmp9 = -_tmp0*_tmp4 + _tmp2*_tmp3
-    _tmp10 = -_tmp9
-    _tmp11 = (_tmp10*_tmp10)
+    _tmp172 = (_tmp9*_tmp9)
+    _tmp11 = _tmp172
     _tmp12 = _tmp11*_tmp8 + _tmp7
     _tmp13 = _tmp12 - 1.0
     _tmp14 = _tmp5*k1
     _tmp15 = _tmp14
     _tmp17 = _tmp16*a
     _tmp18 = _tmp17
-    _tmp19 = _tmp10*_tmp18
+    _tmp173 = _tmp18*_tmp9
+    _tmp19 = -_tmp173
     _tmp23 = _tmp16*_tmp22
     _tmp24 = _tmp23
-    _tmp25 = _tmp10*_tmp24
+    _tmp174 = _tmp24*_tmp9
+    _tmp25 = -_tmp174
     _tmp26 = _tmp21*_tmp5
     _tmp27 = -_tmp20*_tmp26 + _tmp25
     _tmp28 = ca.sqrt(_tmp12)
@@ -230,31 +234,30 @@ def build_coordinated_cycle_posture():
     _tmp31 = _tmp30
     _tmp32 = _tmp31*d
     _tmp33 = _tmp27*_tmp32 - 1.0
-    _tmp34 = -_tmp33
     _tmp35 = Omega*d
     _tmp36 = _tmp35
-    _tmp37 = _tmp34*_tmp36
+    _tmp37 = -_tmp33*_tmp36
     _tmp38 = _tmp13*_tmp15 + _tmp19*_tmp37
     _tmp39 = _tmp0*_tmp38
-    _tmp40 = (_tmp9*_tmp9)
+    _tmp40 = _tmp172
     _tmp41 = _tmp40*_tmp8 + _tmp7
     _tmp42 = _tmp41 - 1.0
     _tmp43 = _tmp42*k2
     _tmp44 = _tmp43
     _tmp45 = _tmp33
-    _tmp46 = -_tmp45
     _tmp47 = _tmp26
     _tmp48 = _tmp47*b
     _tmp49 = _tmp36*_tmp48
-    _tmp50 = _tmp44*_tmp9 + _tmp46*_tmp49
+    _tmp175 = -_tmp45*_tmp49
+    _tmp50 = _tmp175 + _tmp44*_tmp9
     _tmp51 = _tmp3*_tmp50 + _tmp39
     _tmp52 = _tmp4*phi_d1 - xo_d1
     _tmp53 = _tmp51 + _tmp52
-    _tmp54 = -_tmp53
-    _tmp55 = _tmp36*_tmp46
-    _tmp56 = _tmp18*_tmp9
+    _tmp176 = _tmp36*_tmp45
+    _tmp55 = -_tmp176
+    _tmp56 = _tmp173
     _tmp57 = _tmp2*phi_d1 + yo_d1
-    _tmp58 = _tmp0*(_tmp43*_tmp9 - _tmp45*_tmp49) - _tmp3*(_tmp14*_tmp42 - _tmp55*_tmp56) + _tmp57
+    _tmp58 = _tmp0*(_tmp175 + _tmp43*_tmp9) - _tmp3*(_tmp14*_tmp42 - _tmp55*_tmp56) + _tmp57
     _tmp59 = _tmp0*_tmp42
     _tmp60 = _tmp59
     _tmp61 = _tmp5*k1_d1
@@ -262,12 +265,14 @@ def build_coordinated_cycle_posture():
     _tmp63 = _tmp0*_tmp19 + _tmp3*_tmp48
     _tmp64 = _tmp16*_tmp20
     _tmp65 = (Omega*Omega)*(d*d*d)
-    _tmp66 = _tmp31*_tmp65*(_tmp10*_tmp64 + _tmp22*_tmp47)
+    _tmp177 = _tmp65*(_tmp22*_tmp47 - _tmp64*_tmp9)
+    _tmp66 = _tmp177*_tmp31
     _tmp67 = Omega_d1*d
-    _tmp68 = _tmp34*_tmp67
+    _tmp68 = -_tmp33*_tmp67
     _tmp69 = _tmp1*_tmp5
     _tmp70 = _tmp69
-    _tmp71 = _tmp10*_tmp8
+    _tmp178 = _tmp8*_tmp9
+    _tmp71 = -_tmp178
     _tmp72 = _tmp0*_tmp71 + _tmp3*_tmp70
     _tmp73 = 2.0*_tmp72
     _tmp74 = _tmp73*k2
@@ -285,7 +290,7 @@ def build_coordinated_cycle_posture():
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
     _tmp83 = (1.0/_g1)
     _tmp84 = _tmp83/_tmp82
-    _tmp85 = _tmp24*_tmp84*_tmp9
+    _tmp85 = _tmp174*_tmp84
     _tmp86 = _tmp0*_tmp24 - _tmp3*_tmp79
     _tmp87 = _tmp83*kappa
     _tmp88 = _tmp87*(_tmp72*_tmp85 + _tmp81*_tmp84 + _tmp86)
@@ -293,7 +298,8 @@ def build_coordinated_cycle_posture():
     _tmp90 = _tmp21*b
     _tmp91 = _tmp3*_tmp55
     _tmp92 = _tmp89 - _tmp90*_tmp91
-    _tmp93 = -_tmp74*_tmp9 + _tmp78*_tmp88 + _tmp92
+    _tmp179 = -_tmp74*_tmp9
+    _tmp93 = _tmp179 + _tmp78*_tmp88 + _tmp92
     _tmp94 = (1.0/_tmp28)
     _tmp95 = _tmp29*_tmp94
     _tmp96 = _tmp95
@@ -304,15 +310,15 @@ def build_coordinated_cycle_posture():
     _tmp101 = _tmp0*_tmp37
     _tmp102 = _tmp100 + _tmp101*_tmp18 + _tmp99*k1
     _tmp103 = _tmp30*_tmp76
-    _tmp104 = _tmp10*_tmp103*_tmp17*_tmp98 - _tmp102
-    _tmp105 = _tmp10*k2
+    _tmp104 = -_tmp102 - _tmp103*_tmp17*_tmp9*_tmp98
+    _tmp180 = _tmp9*k2
+    _tmp105 = -_tmp180
     _tmp106 = -_tmp0*_tmp69 + _tmp3*_tmp71
-    _tmp107 = 2.0*_tmp106
+    _tmp181 = 2.0*_tmp106
+    _tmp107 = _tmp181
     _tmp108 = _tmp80*_tmp96
     _tmp109 = _tmp0*_tmp79 + _tmp24*_tmp3
-    _tmp110 = -_tmp109
-    _tmp111 = -_tmp108
-    _tmp112 = _tmp106*(_tmp10*_tmp23*_tmp95 + _tmp111) + _tmp110
+    _tmp112 = -_tmp106*(_tmp108 + _tmp23*_tmp9*_tmp95) - _tmp109
     _tmp113 = _tmp101*_tmp90 + _tmp99*k2
     _tmp114 = -_tmp103*_tmp112*_tmp26*b + _tmp105*_tmp107 + _tmp113
     _tmp115 = _tmp13*k1
@@ -322,43 +328,41 @@ def build_coordinated_cycle_posture():
     _tmp119 = _tmp19*_tmp77
     _tmp120 = _tmp112*_tmp119*_tmp31 - _tmp116 + _tmp117 + _tmp118
     _tmp121 = _tmp13*k2
-    _tmp122 = -_tmp10*_tmp121 + _tmp37*_tmp48
+    _tmp122 = _tmp121*_tmp9 + _tmp37*_tmp48
     _tmp123 = -_tmp3*_tmp38
     _tmp124 = -_tmp1 + _tmp8
-    _tmp125 = -_tmp124
-    _tmp126 = 2.0*_tmp125
+    _tmp182 = 2.0*_tmp124
+    _tmp126 = -_tmp182
     _tmp127 = _tmp37*_tmp90
     _tmp128 = _tmp24*_tmp5
-    _tmp129 = _tmp10*_tmp79
-    _tmp130 = _tmp125*_tmp96
+    _tmp129 = -_tmp79*_tmp9
+    _tmp130 = -_tmp124*_tmp96
     _tmp131 = _tmp128*(_tmp11*_tmp130 + 1.0) - _tmp129*(_tmp130*_tmp6 - 1.0)
     _tmp132 = _tmp131*_tmp31
     _tmp133 = _tmp132
-    _tmp134 = _tmp10*(_tmp115 + _tmp126*_tmp6*k1) + _tmp119*_tmp133 - _tmp17*_tmp34*_tmp35*_tmp5
+    _tmp134 = _tmp119*_tmp133 + _tmp17*_tmp33*_tmp35*_tmp5 - _tmp9*(_tmp115 + _tmp126*_tmp6*k1)
     _tmp135 = _tmp0*_tmp50 + _tmp123 + _tmp57
     _tmp136 = _tmp31*_tmp98
-    _tmp137 = -_tmp136
-    _tmp138 = _tmp102 + _tmp119*_tmp137
+    _tmp138 = _tmp102 - _tmp119*_tmp136
     _tmp139 = _tmp122*_tmp3 + _tmp39 + _tmp52
-    _tmp140 = -_tmp106
-    _tmp141 = 2.0*_tmp140
-    _tmp142 = _tmp31*(_tmp109 + _tmp140*(_tmp111 + _tmp97))
+    _tmp141 = -_tmp181
+    _tmp142 = _tmp31*(_tmp106*(_tmp108 - _tmp97) + _tmp109)
     _tmp143 = _tmp116 - _tmp118 + _tmp119*_tmp142 + _tmp141*_tmp15
     _tmp144 = _tmp66 + _tmp68
-    _tmp145 = -_tmp135*(_tmp0*_tmp138 - _tmp3*(_tmp0*_tmp121 + _tmp10*_tmp74 - _tmp127*_tmp3 - _tmp137*_tmp78) + phi_d1) + _tmp139*(_tmp0*_tmp143 + _tmp3*(-_tmp105*_tmp141 + _tmp113 + _tmp142*_tmp78)) - _tmp144*_tmp63 - _tmp4*phi_d2 - _tmp42*_tmp62*k2_d1 - _tmp60*_tmp61 - phi_d1*(_tmp0*(_tmp122 + _tmp134) + _tmp123 + _tmp3*(_tmp10*_tmp127 + _tmp133*_tmp78 + _tmp5*(-_tmp11*_tmp126*k2 + _tmp121))) - xo_d1*(_tmp0*_tmp120 - _tmp114*_tmp3) + xo_d2 - yo_d1*(_tmp0*_tmp104 + _tmp3*_tmp93 - phi_d1)
+    _tmp145 = -_tmp135*(_tmp0*_tmp138 - _tmp3*(_tmp0*_tmp121 - _tmp127*_tmp3 + _tmp136*_tmp78 + _tmp179) + phi_d1) + _tmp139*(_tmp0*_tmp143 + _tmp3*(-_tmp105*_tmp141 + _tmp113 + _tmp142*_tmp78)) - _tmp144*_tmp63 - _tmp4*phi_d2 - _tmp42*_tmp62*k2_d1 - _tmp60*_tmp61 - phi_d1*(_tmp0*(_tmp122 + _tmp134) + _tmp123 + _tmp3*(-_tmp127*_tmp9 + _tmp133*_tmp78 - _tmp5*(_tmp11*_tmp126*k2 - _tmp121))) - xo_d1*(_tmp0*_tmp120 - _tmp114*_tmp3) + xo_d2 - yo_d1*(_tmp0*_tmp104 + _tmp3*_tmp93 - phi_d1)
     _tmp146 = _tmp56*_tmp77
     _tmp147 = _tmp0*_tmp55
     _tmp148 = _tmp3*_tmp42
     _tmp149 = _tmp147*_tmp18 + _tmp148*k1
-    _tmp150 = _tmp8*_tmp9
+    _tmp150 = _tmp178
     _tmp151 = -_tmp0*_tmp150 + _tmp1*_tmp3*_tmp5
     _tmp152 = 2.0*_tmp151
-    _tmp153 = _tmp9*k2
+    _tmp153 = _tmp180
     _tmp154 = -_tmp152*_tmp153
-    _tmp155 = _tmp36*_tmp45*_tmp90
+    _tmp155 = _tmp176*_tmp90
     _tmp156 = _tmp80*_tmp84
     _tmp157 = _tmp78*_tmp87
-    _tmp158 = -_tmp0*(_tmp132*_tmp78 + _tmp5*k2*(2.0*_tmp124*_tmp40 + _tmp42) - _tmp55*_tmp9*_tmp90) + _tmp134*_tmp3 + _tmp51
+    _tmp158 = -_tmp0*(_tmp132*_tmp78 + _tmp5*k2*(_tmp182*_tmp40 + _tmp42) - _tmp55*_tmp9*_tmp90) + _tmp134*_tmp3 + _tmp51
     _tmp159 = _tmp136
     _tmp160 = _tmp154 + _tmp159*_tmp78 + _tmp92
     _tmp161 = _tmp3*_tmp44
@@ -372,13 +376,14 @@ def build_coordinated_cycle_posture():
     _tmp169 = -_tmp165 + _tmp19*_tmp3
     _tmp170 = _tmp0*_tmp160
     _tmp171 = _tmp158*phi_d1 - _tmp167
+    _tmp183 = -_tmp53
     _g2 = _tmp168
     _c = ca.fabs(_g2) >= 1e-08  # guard: |d| >= eps
     _g2 = ca.if_else(_c, _g2, ca.if_else(_g2 >= 0.0, 1e-08, -1e-08))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _o0 = ca.vertcat(_tmp54, _tmp58)
-    _o1 = ca.vertcat(_tmp145, _tmp166*(_tmp46*_tmp67 + _tmp65*_tmp87*(_tmp22*_tmp26 - _tmp64*_tmp9)) - _tmp171 - _tmp53*(_tmp0*(-_tmp0*_tmp155 + 2.0*_tmp153*_tmp162 + _tmp157*(-_tmp110 - _tmp162*_tmp163) + _tmp161) + _tmp3*(_tmp117 + _tmp146*_tmp164*_tmp87 + _tmp18*_tmp91 - _tmp59*k1) + phi_d1) - _tmp58*(_tmp170 + _tmp3*(_tmp146*_tmp159 + _tmp149 + _tmp15*_tmp152)) + yo_d1*(_tmp0*(_tmp154 + _tmp155*_tmp3 + _tmp157*(_tmp151*_tmp163 + _tmp86) + _tmp89) + _tmp3*(_tmp100 + _tmp146*_tmp88 + _tmp149)))
-    _o2 = ca.vertcat(ca.atan2(_tmp58, _tmp54), ca.sqrt(_tmp168), -(_tmp135*_tmp145 - _tmp139*(_tmp135*(_tmp138*_tmp3 + _tmp170) + _tmp139*(_tmp0*(-_tmp107*_tmp153 + _tmp147*_tmp90 + _tmp157*_tmp164 + _tmp161) - _tmp143*_tmp3 + phi_d1) + _tmp144*_tmp169 + _tmp171 - yo_d1*(_tmp0*_tmp93 - _tmp104*_tmp3)))/_g2)
+    _o0 = ca.vertcat(_tmp183, _tmp58)
+    _o1 = ca.vertcat(_tmp145, -_tmp166*(-_tmp177*_tmp87 + _tmp45*_tmp67) - _tmp171 - _tmp53*(_tmp0*(-_tmp0*_tmp155 + 2.0*_tmp153*_tmp162 + _tmp157*(_tmp109 - _tmp162*_tmp163) + _tmp161) + _tmp3*(_tmp117 + _tmp146*_tmp164*_tmp87 + _tmp18*_tmp91 - _tmp59*k1) + phi_d1) - _tmp58*(_tmp170 + _tmp3*(_tmp146*_tmp159 + _tmp149 + _tmp15*_tmp152)) + yo_d1*(_tmp0*(_tmp154 + _tmp155*_tmp3 + _tmp157*(_tmp151*_tmp163 + _tmp86) + _tmp89) + _tmp3*(_tmp100 + _tmp146*_tmp88 + _tmp149)))
+    _o2 = ca.vertcat(ca.atan2(_tmp58, _tmp183), ca.sqrt(_tmp168), -(_tmp135*_tmp145 - _tmp139*(_tmp135*(_tmp138*_tmp3 + _tmp170) + _tmp139*(_tmp0*(-_tmp107*_tmp153 + _tmp147*_tmp90 + _tmp157*_tmp164 + _tmp161) - _tmp143*_tmp3 + phi_d1) + _tmp144*_tmp169 + _tmp171 - yo_d1*(_tmp0*_tmp93 - _tmp104*_tmp3)))/_g2)
     _ok = _all([_a0, _a1, _a2, _a3, _a4, _a5, _a6, _o0, _o1, _o2, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
     _o1 = ca.if_else(_ok, _o1, ca.DM([0.0, 0.0]))

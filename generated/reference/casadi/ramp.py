@@ -23,8 +23,8 @@ FUNCTIONS = ("gain_ramp", )
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: reference/ramp.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "4f5f94422d2ba9e6a6077a874b1712a276dc9a417248647e78a7a077951364f4"
-MANIFEST_JSON = '{"bundle":"ramp","data":{},"doc":"gain and orbit-rate ramps","format":"nhgen-bundle/1","functions":[{"doc":"5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives","guards":[],"inputs":[{"doc":"time (s)","is_parameters":false,"name":"time","symbols":["t"]},{"doc":"ramp start t0 (s), period t1 - t0 (s), final value, floor","is_parameters":true,"name":"params","symbols":["t0","period","final","floor"]}],"name":"gain_ramp","ops":51,"outputs":[{"doc":"","lower":null,"name":"gain","names":["k","k_d1","k_d2"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["t0","period","final","floor"],"nominal":[0.0,5.0,0.8,0.01]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"final":{"nominal":0.8,"range":[0.1,2.0]},"floor":{"nominal":0.01,"range":[0.005,0.1]},"period":{"nominal":5.0,"range":[0.5,6.0]},"t":{"range":[-1.0,10.0]},"t0":{"nominal":0.0,"range":[0.0,2.0]}}}'
+MANIFEST_SHA256 = "9863ead34a052634b860fa89f13c9367df43bd490db7805001c97fd7e7810f53"
+MANIFEST_JSON = '{"bundle":"ramp","data":{},"doc":"gain and orbit-rate ramps","format":"nhgen-bundle/1","functions":[{"doc":"5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives","guards":[],"inputs":[{"doc":"time (s)","is_parameters":false,"name":"time","symbols":["t"]},{"doc":"ramp start t0 (s), period t1 - t0 (s), final value, floor","is_parameters":true,"name":"params","symbols":["t0","period","final","floor"]}],"name":"gain_ramp","ops":50,"outputs":[{"doc":"","lower":null,"name":"gain","names":["k","k_d1","k_d2"],"safe":[0.0,0.0,0.0],"upper":null}]}],"model":"reference","parameters":{"argument":"params","names":["t0","period","final","floor"],"nominal":[0.0,5.0,0.8,0.01]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"final":{"nominal":0.8,"range":[0.1,2.0]},"floor":{"nominal":0.01,"range":[0.005,0.1]},"period":{"nominal":5.0,"range":[0.5,6.0]},"t":{"range":[-1.0,10.0]},"t0":{"nominal":0.0,"range":[0.0,2.0]}}}'
 
 
 def _sign(z):
@@ -63,7 +63,7 @@ def build_gain_ramp():
     input params: (t0, period, final, floor) -- ramp start t0 (s), period t1 - t0 (s), final value, floor
     output gain: (k, k_d1, k_d2)
     output status
-    Total ops: 51
+    Total ops: 50
     """
     _a0 = ca.SX.sym("time", 1)
     _a1 = ca.SX.sym("params", 4)
@@ -91,7 +91,7 @@ def build_gain_ramp():
     _tmp15 = _tmp3*final
     _tmp16 = 3.0*_tmp9
     _tmp17 = _tmp1 - _tmp2 + _tmp4
-    _o0 = ca.vertcat(final*(_tmp17 - floor*(_tmp17 - 1.0)), -30.0*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0*_tmp8*floor + 2.0*_tmp9), -60.0*_tmp0*_tmp15*(-2.0*_tmp11 + 2.0*_tmp12 - _tmp13*_tmp16 + _tmp14))
+    _o0 = ca.vertcat(final*(_tmp17 - floor*(_tmp17 - 1.0)), -30.0*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0*_tmp8*floor + 2.0*_tmp9), 60.0*_tmp0*_tmp15*(2.0*_tmp11 - 2.0*_tmp12 + _tmp13*_tmp16 - _tmp14))
     _ok = _all([_a0, _a1, _o0, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0]))
     _status = ca.if_else(_ok, ca.if_else(_singular, 1.0, 0.0), 2.0)

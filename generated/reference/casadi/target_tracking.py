@@ -132,20 +132,20 @@ def build_target_tracking_posture():
     _singular = 0
     _tmp0 = x_r - xt
     _tmp1 = _tmp0*k1 - xt_d1
-    _tmp2 = -_tmp1
     _tmp3 = y_r - yt
     _tmp4 = _tmp3*k2 - yt_d1
-    _tmp5 = -_tmp4
     _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
     _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
     _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+    _tmp9 = -_tmp1
+    _tmp10 = -_tmp4
     _g0 = _tmp8
     _c = ca.fabs(_g0) >= 1e-08  # guard: |d| >= eps
     _g0 = ca.if_else(_c, _g0, ca.if_else(_g0 >= 0.0, 1e-08, -1e-08))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _o0 = ca.vertcat(_tmp2, _tmp5)
+    _o0 = ca.vertcat(_tmp9, _tmp10)
     _o1 = ca.vertcat(_tmp6, _tmp7)
-    _o2 = ca.vertcat(ca.atan2(_tmp5, _tmp2), ca.sqrt(_tmp8), -(_tmp1*_tmp7 - _tmp4*_tmp6)/_g0)
+    _o2 = ca.vertcat(ca.atan2(_tmp10, _tmp9), ca.sqrt(_tmp8), -(_tmp1*_tmp7 - _tmp4*_tmp6)/_g0)
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))
     _o1 = ca.if_else(_ok, _o1, ca.DM([0.0, 0.0]))
@@ -200,10 +200,8 @@ def build_target_tracking_reference():
     _singular = 0
     _tmp0 = x_r - xt
     _tmp1 = _tmp0*k1 - xt_d1
-    _tmp2 = -_tmp1
     _tmp3 = y_r - yt
     _tmp4 = _tmp3*k2 - yt_d1
-    _tmp5 = -_tmp4
     _tmp6 = _tmp1 + xt_d1
     _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
     _tmp8 = _tmp4 + yt_d1
@@ -222,14 +220,16 @@ def build_target_tracking_reference():
     _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
     _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
     _tmp19 = _tmp16*_tmp17
+    _tmp20 = -_tmp1
+    _tmp21 = -_tmp4
     _g1 = _tmp15
     _c = ca.fabs(_g1) >= 0.0001  # guard: |d| >= eps
     _g1 = ca.if_else(_c, _g1, ca.if_else(_g1 >= 0.0, 0.0001, -0.0001))
     _singular = ca.logic_or(_singular, ca.logic_not(_c))
-    _o0 = ca.vertcat(_tmp2, _tmp5)
+    _o0 = ca.vertcat(_tmp20, _tmp21)
     _o1 = ca.vertcat(_tmp7, _tmp9)
     _o2 = ca.vertcat(_tmp11, _tmp13)
-    _o3 = ca.vertcat(ca.atan2(_tmp5, _tmp2), _tmp15, -_tmp19)
+    _o3 = ca.vertcat(ca.atan2(_tmp21, _tmp20), _tmp15, -_tmp19)
     _o4 = ca.vertcat(-_tmp18/_g1, -_tmp16*(_tmp1*_tmp13 - _tmp11*_tmp4 + 2.0*_tmp18*_tmp19))
     _ok = _all([_a0, _a1, _a2, _o0, _o1, _o2, _o3, _o4, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0]))

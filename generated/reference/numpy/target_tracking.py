@@ -97,22 +97,22 @@ def target_tracking_posture(state, target, gains):
     try:
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
-        _tmp2 = -_tmp1
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
-        _tmp5 = -_tmp4
         _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
         _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
         _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+        _tmp9 = -_tmp1
+        _tmp10 = -_tmp4
         _g0 = _tmp8
         if not (abs(_g0) >= 1e-08):  # guard: |d| < eps
             _g0 = 1e-08 if _g0 >= 0.0 else -1e-08
             status = 1
-        _o0_0 = _tmp2
-        _o0_1 = _tmp5
+        _o0_0 = _tmp9
+        _o0_1 = _tmp10
         _o1_0 = _tmp6
         _o1_1 = _tmp7
-        _o2_0 = math.atan2(_tmp5, _tmp2)
+        _o2_0 = math.atan2(_tmp10, _tmp9)
         _o2_1 = math.sqrt(_tmp8)
         _o2_2 = -(_tmp1*_tmp7 - _tmp4*_tmp6)/_g0
     except (ArithmeticError, ValueError):
@@ -142,10 +142,8 @@ def target_tracking_reference(state, target, gains):
     try:
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
-        _tmp2 = -_tmp1
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
-        _tmp5 = -_tmp4
         _tmp6 = _tmp1 + xt_d1
         _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
         _tmp8 = _tmp4 + yt_d1
@@ -164,17 +162,19 @@ def target_tracking_reference(state, target, gains):
         _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
         _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
         _tmp19 = _tmp16*_tmp17
+        _tmp20 = -_tmp1
+        _tmp21 = -_tmp4
         _g1 = _tmp15
         if not (abs(_g1) >= 0.0001):  # guard: |d| < eps
             _g1 = 0.0001 if _g1 >= 0.0 else -0.0001
             status = 1
-        _o0_0 = _tmp2
-        _o0_1 = _tmp5
+        _o0_0 = _tmp20
+        _o0_1 = _tmp21
         _o1_0 = _tmp7
         _o1_1 = _tmp9
         _o2_0 = _tmp11
         _o2_1 = _tmp13
-        _o3_0 = math.atan2(_tmp5, _tmp2)
+        _o3_0 = math.atan2(_tmp21, _tmp20)
         _o3_1 = _tmp15
         _o3_2 = -_tmp19
         _o4_0 = -_tmp18/_g1

@@ -156,25 +156,25 @@ def _target_tracking_posture_rows(_a0, _a1, _a2, ):
         k2_d1 = _c2[3]
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
-        _tmp2 = -_tmp1
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
-        _tmp5 = -_tmp4
         _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2
         _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2
         _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4)
+        _tmp9 = -_tmp1
+        _tmp10 = -_tmp4
         _g0 = _tmp8
         _m = ~(numpy.abs(_g0) >= 1e-08)  # guard: |d| < eps
         _g0 = numpy.where(_m, numpy.where(_g0 >= 0.0, 1e-08, -1e-08), _g0)
         status |= _m
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = _tmp2
-        _o0[..., 1] = _tmp5
+        _o0[..., 0] = _tmp9
+        _o0[..., 1] = _tmp10
         _o1 = numpy.empty(lead + (2,))
         _o1[..., 0] = _tmp6
         _o1[..., 1] = _tmp7
         _o2 = numpy.empty(lead + (3,))
-        _o2[..., 0] = numpy.arctan2(_tmp5, _tmp2)
+        _o2[..., 0] = numpy.arctan2(_tmp10, _tmp9)
         _o2[..., 1] = numpy.sqrt(_tmp8)
         _o2[..., 2] = -(_tmp1*_tmp7 - _tmp4*_tmp6)/_g0
         ok = numpy.ones(lead, dtype=bool)
@@ -235,10 +235,8 @@ def _target_tracking_reference_rows(_a0, _a1, _a2, ):
         k2_d2 = _c2[5]
         _tmp0 = x_r - xt
         _tmp1 = _tmp0*k1 - xt_d1
-        _tmp2 = -_tmp1
         _tmp3 = y_r - yt
         _tmp4 = _tmp3*k2 - yt_d1
-        _tmp5 = -_tmp4
         _tmp6 = _tmp1 + xt_d1
         _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2
         _tmp8 = _tmp4 + yt_d1
@@ -257,13 +255,15 @@ def _target_tracking_reference_rows(_a0, _a1, _a2, ):
         _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7
         _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9
         _tmp19 = _tmp16*_tmp17
+        _tmp20 = -_tmp1
+        _tmp21 = -_tmp4
         _g1 = _tmp15
         _m = ~(numpy.abs(_g1) >= 0.0001)  # guard: |d| < eps
         _g1 = numpy.where(_m, numpy.where(_g1 >= 0.0, 0.0001, -0.0001), _g1)
         status |= _m
         _o0 = numpy.empty(lead + (2,))
-        _o0[..., 0] = _tmp2
-        _o0[..., 1] = _tmp5
+        _o0[..., 0] = _tmp20
+        _o0[..., 1] = _tmp21
         _o1 = numpy.empty(lead + (2,))
         _o1[..., 0] = _tmp7
         _o1[..., 1] = _tmp9
@@ -271,7 +271,7 @@ def _target_tracking_reference_rows(_a0, _a1, _a2, ):
         _o2[..., 0] = _tmp11
         _o2[..., 1] = _tmp13
         _o3 = numpy.empty(lead + (3,))
-        _o3[..., 0] = numpy.arctan2(_tmp5, _tmp2)
+        _o3[..., 0] = numpy.arctan2(_tmp21, _tmp20)
         _o3[..., 1] = _tmp15
         _o3[..., 2] = -_tmp19
         _o4 = numpy.empty(lead + (2,))

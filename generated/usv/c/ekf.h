@@ -70,7 +70,7 @@ static const nh_usv_ekf_params_t nh_usv_ekf_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/ekf.manifest.json). */
-#define NH_USV_EKF_MANIFEST_SHA256 "222b28b949fac9e54ba3de65599163f2e5c2c7eed0b1a51ec4f7d1d67082c91a"
+#define NH_USV_EKF_MANIFEST_SHA256 "da50a20a783dd5e9cbefb2d0730ca96c2aae4880d5783714954119a76982d1a9"
 
 /* EKF predict: forward Euler of the equations of motion (3.1)-(3.8), power-law drag; P+ = F P F^T + Q
  *   in  state: x, y, psi, vx, vy, omega

@@ -16,7 +16,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
- * Total ops: 110
+ * Total ops: 108
  */
 int nh_usv_setpoint_law(
     const float state[6],
@@ -59,7 +59,6 @@ int nh_usv_setpoint_law(
     const float _tmp3 = y - ys;
     const float _tmp4 = _tmp2*_tmp3;
     const float _tmp5 = _tmp0*_tmp1 - _tmp4;
-    const float _tmp6 = -_tmp5;
     const float _tmp7 = (1.0F/m22);
     const float _tmp8 = _tmp7*d2;
     const float _tmp9 = m11*vx;
@@ -76,13 +75,14 @@ int nh_usv_setpoint_law(
     const float _tmp20 = lam*(psi - psis) + omega;
     const float _tmp21 = nh_satf((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*nh_satf(_tmp15*nh_powf(nh_fabsf(_tmp20), 1.0F - gamma1)/beta1)*nh_spowf(_tmp20, gamma1) + lam*omega))/T_lim);
     const float _tmp22 = gamma2 - 2.0F;
-    const float _tmp23 = -_tmp22;
-    const float _tmp24 = (1.0F/_tmp23);
-    const float _tmp25 = nh_spowf(_tmp13, _tmp23);
-    const float _tmp26 = _tmp24*gamma2;
-    const float _tmp27 = _tmp5*_tmp8 - vy;
+    const float _tmp25 = nh_spowf(_tmp13, -_tmp22);
+    const float _tmp28 = (1.0F/_tmp22);
+    const float _tmp26 = -_tmp28*gamma2;
+    const float _tmp29 = _tmp5*_tmp8 - vy;
+    const float _tmp27 = _tmp29;
+    const float _tmp30 = _tmp25*_tmp28;
     const float _g0 = nh_guardf(omega, eps_z5, &status);
-    input[0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*nh_satf(_tmp16*nh_powf(nh_fabsf(_tmp27 + _tmp25/_tmp22), 1.0F - _tmp26)/(beta2*(8.0F*Ts + _tmp14)))*nh_spowf(_tmp24*_tmp25 + _tmp6*_tmp8 + vy, _tmp26) - beta3*nh_satf(_tmp14*_tmp16/beta3)*nh_spowf(_tmp13, gamma2))/_g0))/f_lim));
+    input[0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy - (-_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp5*omega - vx) + beta2*nh_satf(_tmp16*nh_powf(nh_fabsf(_tmp27 + _tmp30), 1.0F - _tmp26)/(beta2*(8.0F*Ts + _tmp14)))*nh_spowf(-_tmp29 - _tmp30, _tmp26) + beta3*nh_satf(_tmp14*_tmp16/beta3)*nh_spowf(_tmp13, gamma2))/_g0))/f_lim));
     input[1] = T_lim*nh_satf(_tmp21);
     surfaces[0] = _tmp20;
     surfaces[1] = _tmp10/m11 + vx;
@@ -111,7 +111,7 @@ int nh_usv_setpoint_law(
 }
 
 /* USV setpoint law, surge mode of the hybrid law near z5 = 0: (3.21) and s2dot = -beta_s2 sgn(s2)|s2|^gamma1 for the surge surface (3.23)
- * Total ops: 59
+ * Total ops: 58
  */
 int nh_usv_surge_law(
     const float state[6],
@@ -161,7 +161,7 @@ int nh_usv_surge_law(
     const float _tmp10 = lam*(psi - psis) + omega;
     const float _tmp11 = (1.0F/m22);
     const float _tmp12 = _tmp2*_tmp3 - _tmp6;
-    input[0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(-_tmp1*d2*(_tmp12*omega - vx) + beta_s2*nh_spowf(_tmp8, gamma1)))/f_lim));
+    input[0] = f_lim*nh_satf(nh_satf((-_tmp0*omega + d1*vx + m11*(_tmp1*d2*(_tmp12*omega - vx) - beta_s2*nh_spowf(_tmp8, gamma1)))/f_lim));
     input[1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp9*vy + d3*omega - m33*(beta1*nh_spowf(_tmp10, gamma1) + lam*omega))/T_lim));
     surfaces[0] = _tmp10;
     surfaces[1] = _tmp8;

@@ -63,7 +63,7 @@ static const nh_usv_setpoint_smc_params_t nh_usv_setpoint_smc_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json). */
-#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "057d5add715df5fee28c3d1f83f40d83d6fdfe9d9f9fc2460a9f8c3840757114"
+#define NH_USV_SETPOINT_SMC_MANIFEST_SHA256 "8e00e77b98ead96de10e21e60beaeb62884e96df4ab9ce52b9783186842cf76c"
 
 /* USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and the Bhat-Bernstein law for (s3, s4) (3.26); the surge solve divides by guard(z5, eps_z5)
  *   in  state: x, y, psi, vx, vy, omega

@@ -26,7 +26,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("setpoint_law", "surge_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/setpoint_smc.manifest.json).
-MANIFEST_SHA256 = "057d5add715df5fee28c3d1f83f40d83d6fdfe9d9f9fc2460a9f8c3840757114"
+MANIFEST_SHA256 = "8e00e77b98ead96de10e21e60beaeb62884e96df4ab9ce52b9783186842cf76c"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -365,7 +365,6 @@ def setpoint_law(state, setpoint, params):
         _tmp3 = y - ys
         _tmp4 = _tmp2*_tmp3
         _tmp5 = _tmp0*_tmp1 - _tmp4
-        _tmp6 = -_tmp5
         _tmp7 = (_h("0x1.0000000000000p+0")/m22)
         _tmp8 = _tmp7*d2
         _tmp9 = m11*vx
@@ -382,15 +381,16 @@ def setpoint_law(state, setpoint, params):
         _tmp20 = lam*(psi - psis) + omega
         _tmp21 = nh_satf((_tmp17 - _tmp18 + _tmp19 - m33*(beta1*nh_satf(_tmp15*nh_powf(nh_fabsf(_tmp20), _h("0x1.0000000000000p+0") - gamma1)/beta1)*nh_spowf(_tmp20, gamma1) + lam*omega))/T_lim)
         _tmp22 = gamma2 + _h("-0x1.0000000000000p+1")
-        _tmp23 = -_tmp22
-        _tmp24 = (_h("0x1.0000000000000p+0")/_tmp23)
-        _tmp25 = nh_spowf(_tmp13, _tmp23)
-        _tmp26 = _tmp24*gamma2
-        _tmp27 = _tmp5*_tmp8 - vy
+        _tmp25 = nh_spowf(_tmp13, -_tmp22)
+        _tmp28 = (_h("0x1.0000000000000p+0")/_tmp22)
+        _tmp26 = -_tmp28*gamma2
+        _tmp29 = _tmp5*_tmp8 - vy
+        _tmp27 = _tmp29
+        _tmp30 = _tmp25*_tmp28
         _g0, _m = nh_guardf(omega, eps_z5)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy + (_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp6*omega + vx) - beta2*nh_satf(_tmp16*nh_powf(nh_fabsf(_tmp27 + _tmp25/_tmp22), _h("0x1.0000000000000p+0") - _tmp26)/(beta2*(_h("0x1.0000000000000p+3")*Ts + _tmp14)))*nh_spowf(_tmp24*_tmp25 + _tmp6*_tmp8 + vy, _tmp26) - beta3*nh_satf(_tmp14*_tmp16/beta3)*nh_spowf(_tmp13, gamma2))/_g0))/f_lim))
+        _o0[..., 0] = f_lim*nh_satf(nh_satf((d1*vx - m22*(omega*vy - (-_tmp11*_tmp7*(T_lim*_tmp21 - _tmp17 + _tmp18 - _tmp19)/m33 + _tmp8*omega*(_tmp5*omega - vx) + beta2*nh_satf(_tmp16*nh_powf(nh_fabsf(_tmp27 + _tmp30), _h("0x1.0000000000000p+0") - _tmp26)/(beta2*(_h("0x1.0000000000000p+3")*Ts + _tmp14)))*nh_spowf(-_tmp29 - _tmp30, _tmp26) + beta3*nh_satf(_tmp14*_tmp16/beta3)*nh_spowf(_tmp13, gamma2))/_g0))/f_lim))
         _o0[..., 1] = T_lim*nh_satf(_tmp21)
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
         _o1[..., 0] = _tmp20
@@ -461,7 +461,7 @@ def surge_law(state, setpoint, params):
         _tmp11 = (_h("0x1.0000000000000p+0")/m22)
         _tmp12 = _tmp2*_tmp3 - _tmp6
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(nh_satf(-(_tmp0*omega - d1*vx + m11*(-_tmp1*d2*(_tmp12*omega - vx) + beta_s2*nh_spowf(_tmp8, gamma1)))/f_lim))
+        _o0[..., 0] = f_lim*nh_satf(nh_satf((-_tmp0*omega + d1*vx + m11*(_tmp1*d2*(_tmp12*omega - vx) - beta_s2*nh_spowf(_tmp8, gamma1)))/f_lim))
         _o0[..., 1] = T_lim*nh_satf(nh_satf((_tmp0*vx - _tmp9*vy + d3*omega - m33*(beta1*nh_spowf(_tmp10, gamma1) + lam*omega))/T_lim))
         _o1 = numpy.empty(lead + (4,), dtype=numpy.float32)
         _o1[..., 0] = _tmp10

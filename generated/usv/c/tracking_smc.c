@@ -13,7 +13,7 @@
 NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
 
 /* USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)
- * Total ops: 329
+ * Total ops: 294
  */
 int nh_usv_tracking_law(
     const float state[6],
@@ -73,15 +73,15 @@ int nh_usv_tracking_law(
     const float _tmp5 = _tmp1*_tmp4;
     const float _tmp6 = _tmp5;
     const float _tmp8 = kr*(x - xt) - xt_d1;
-    const float _tmp9 = -_tmp8;
-    const float _tmp10 = _tmp7*_tmp9;
+    const float _tmp107 = _tmp7*_tmp8;
+    const float _tmp10 = -_tmp107;
     const float _tmp12 = kr*(y - yt) - yt_d1;
-    const float _tmp13 = -_tmp12;
-    const float _tmp14 = _tmp11*_tmp13;
+    const float _tmp108 = _tmp11*_tmp12;
+    const float _tmp14 = -_tmp108;
     const float _tmp15 = _tmp10 + _tmp14 - vx;
     const float _tmp16 = _tmp11*_tmp8;
-    const float _tmp17 = _tmp12*_tmp7 - _tmp16;
-    const float _tmp18 = -_tmp17;
+    const float _tmp109 = _tmp12*_tmp7;
+    const float _tmp17 = _tmp109 - _tmp16;
     const float _tmp19 = _tmp7*xt_d2;
     const float _tmp20 = _tmp11*yt_d2;
     const float _tmp21 = _tmp7*xt_d1;
@@ -97,17 +97,17 @@ int nh_usv_tracking_law(
     const float _tmp31 = _tmp11*kr;
     const float _tmp32 = _tmp30*_tmp31;
     const float _tmp33 = -_tmp29 - _tmp32;
-    const float _tmp34 = _tmp26 + _tmp33;
     const float _tmp35 = _tmp15*lambda1;
-    const float _tmp36 = _tmp18*omega;
-    const float _tmp37 = _tmp34 + _tmp35 + _tmp36;
+    const float _tmp110 = _tmp17*omega;
+    const float _tmp36 = -_tmp110;
     const float _tmp38 = (1.0F/Phi1);
     const float _tmp39 = I1*lambda1;
-    const float _tmp40 = _tmp7*_tmp8;
-    const float _tmp41 = _tmp11*_tmp12 + _tmp40;
+    const float _tmp40 = _tmp107;
+    const float _tmp41 = _tmp108 + _tmp40;
     const float _tmp42 = _tmp41 + vx;
     const float _tmp43 = _tmp39 + _tmp42;
-    const float _tmp44 = nh_satf(_tmp38*_tmp43);
+    const float _tmp111 = nh_satf(_tmp38*_tmp43);
+    const float _tmp44 = _tmp111;
     const float _tmp45 = eta1*m11 + 0.023F*nh_fabsf(_tmp2) + 0.12F*nh_fabsf(_tmp3);
     const float _tmp46 = m11*vx;
     const float _tmp47 = _tmp7*yt_d3;
@@ -128,7 +128,7 @@ int nh_usv_tracking_law(
     const float _tmp63 = _tmp55*_tmp62;
     const float _tmp64 = _tmp60*_tmp63;
     const float _tmp65 = (lambda2*lambda2);
-    const float _tmp66 = _tmp13*_tmp7;
+    const float _tmp66 = -_tmp109;
     const float _tmp67 = _tmp16 + _tmp66 - vy;
     const float _tmp68 = (1.0F/m33);
     const float _tmp69 = nh_spowf(omega, a3);
@@ -136,11 +136,9 @@ int nh_usv_tracking_law(
     const float _tmp71 = m11 - m22;
     const float _tmp72 = vx*vy;
     const float _tmp73 = _tmp46*_tmp55;
-    const float _tmp74 = -_tmp14;
-    const float _tmp75 = _tmp40 + _tmp74;
+    const float _tmp75 = -_tmp14 + _tmp40;
     const float _tmp76 = _tmp26 + _tmp36;
-    const float _tmp77 = omega*(_tmp11*_tmp9 - _tmp66);
-    const float _tmp78 = -_tmp35;
+    const float _tmp77 = _tmp110;
     const float _tmp79 = _tmp55*omega;
     const float _tmp80 = m22*m33;
     const float _tmp81 = I2*_tmp65 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp67 - _tmp63 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega;
@@ -152,26 +150,28 @@ int nh_usv_tracking_law(
     const float _tmp87 = -_tmp46 + _tmp86*m22;
     const float _tmp88 = nh_fabsf(_tmp87);
     const float _tmp89 = -_tmp88 + 0.12F*nh_fabsf(_tmp86) + 0.019F*nh_fabsf(vx);
-    const float _g0 = nh_guardf(-0.5F*_tmp89 + (0.5F)*nh_fabsf(_tmp89), eps_b, &status);
+    const float _g0 = nh_guardf((0.5F)*(-_tmp89 + nh_fabsf(_tmp89)), eps_b, &status);
     const float _tmp90 = _tmp88/_g0;
     const float _tmp91 = _tmp70 - _tmp71*_tmp72;
     const float _tmp92 = _tmp91;
     const float _tmp93 = _tmp41 + _tmp73;
-    const float _tmp94 = _tmp68*_tmp93;
+    const float _tmp112 = _tmp68*_tmp93;
+    const float _tmp94 = _tmp112;
     const float _tmp95 = _tmp4*omega;
     const float _tmp96 = _tmp17 + vy;
     const float _tmp97 = _tmp33 - _tmp42*lambda1 + _tmp76;
     const float _tmp98 = _tmp45 + 0.019F*nh_fabsf(_tmp97);
-    const float _tmp99 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)));
+    const float _tmp113 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)));
+    const float _tmp99 = _tmp113;
     const float _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp64;
     const float _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp65*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76);
     const float _tmp102 = _tmp101 + _tmp92*_tmp94;
     const float _tmp103 = _tmp68*_tmp92;
     const float _tmp104 = (_tmp55*_tmp55);
     const float _tmp105 = _tmp80*(_tmp90 - 1.0F)*nh_fabsf(_tmp102) + _tmp90*(_tmp80*(eta2 + 0.019F*nh_fabsf(vx*(-_tmp103*_tmp55 + _tmp60*_tmp79 + _tmp94*vy))) + m22*(0.0068F*nh_fabsf(_tmp101) + 0.00085F*nh_fabsf(_tmp69*_tmp93)) + m33*(0.023F*nh_fabsf(_tmp2*omega) + 0.12F*nh_fabsf(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp60*_tmp62 + _tmp95 - _tmp99*omega) + (_tmp55*_tmp55*_tmp55)*_tmp59*_tmp62 + _tmp55*(omega*omega)*vy - _tmp72*_tmp94)) + 0.3F*nh_fabsf(_tmp58*_tmp63 - _tmp60*_tmp61)));
-    const float _g1 = nh_guardf(-_tmp41*m22 - _tmp46, eps_b, &status);
-    input[0] = f_lim*nh_satf(-_tmp0*(_tmp44*(_tmp45 + 0.019F*nh_fabsf(_tmp37)) - m11*(_tmp37 + _tmp6)));
-    input[1] = T_lim*nh_satf((-_tmp105*nh_satf(_tmp81/Phi2) + _tmp80*(_tmp100 + _tmp65*_tmp67 - _tmp68*_tmp91*(_tmp73 + _tmp75) + _tmp79*f_lim*nh_satf(-_tmp0*(m11*(-_tmp25 + _tmp29 + _tmp32 - _tmp5 + _tmp77 + _tmp78) + (_tmp45 + 0.019F*nh_fabsf(-_tmp34 + _tmp77 + _tmp78))*nh_satf(_tmp38*(-_tmp10 + _tmp39 + _tmp74 + vx)))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1));
+    const float _g1 = nh_guardf(_tmp87, eps_b, &status);
+    input[0] = _tmp113;
+    input[1] = T_lim*nh_satf(-(_tmp105*nh_satf(_tmp81/Phi2) - _tmp80*(_tmp100 - _tmp112*_tmp91 + _tmp65*_tmp67 + _tmp79*f_lim*nh_satf(-_tmp0*(_tmp111*_tmp98 - m11*(_tmp25 - _tmp29 - _tmp32 + _tmp35 + _tmp5 - _tmp77))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1));
     surfaces[0] = _tmp43;
     surfaces[1] = _tmp81;
     integrands[0] = _tmp42;
@@ -180,7 +180,7 @@ int nh_usv_tracking_law(
     diagnostics[1] = _tmp98;
     diagnostics[2] = _tmp105;
     diagnostics[3] = -_tmp41;
-    diagnostics[4] = _tmp18;
+    diagnostics[4] = -_tmp17;
     if (!(nh_isfinitef(x) & nh_isfinitef(y) & nh_isfinitef(psi) & nh_isfinitef(vx) & nh_isfinitef(vy) &
             nh_isfinitef(omega) & nh_isfinitef(I1) & nh_isfinitef(I2) & nh_isfinitef(xt) &
             nh_isfinitef(xt_d1) & nh_isfinitef(xt_d2) & nh_isfinitef(xt_d3) & nh_isfinitef(yt) &

@@ -64,7 +64,7 @@ static const nh_usv_tracking_smc_params_t nh_usv_tracking_smc_params_default = {
 };
 
 /* SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json). */
-#define NH_USV_TRACKING_SMC_MANIFEST_SHA256 "ab77c62280e6c6c55100940099fc92bf7dc8ff98b383cd3e7ea7401dcea00d12"
+#define NH_USV_TRACKING_SMC_MANIFEST_SHA256 "6fa0ed6f0ed25eb9b6baf350f501f999ff35eb3352022ecf2efc18846f934822"
 
 /* USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)
  *   in  state: x, y, psi, vx, vy, omega

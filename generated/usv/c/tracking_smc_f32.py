@@ -23,7 +23,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("tracking_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json).
-MANIFEST_SHA256 = "ab77c62280e6c6c55100940099fc92bf7dc8ff98b383cd3e7ea7401dcea00d12"
+MANIFEST_SHA256 = "6fa0ed6f0ed25eb9b6baf350f501f999ff35eb3352022ecf2efc18846f934822"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -378,15 +378,15 @@ def tracking_law(state, integrals, target, params):
         _tmp5 = _tmp1*_tmp4
         _tmp6 = _tmp5
         _tmp8 = kr*(x - xt) - xt_d1
-        _tmp9 = -_tmp8
-        _tmp10 = _tmp7*_tmp9
+        _tmp107 = _tmp7*_tmp8
+        _tmp10 = -_tmp107
         _tmp12 = kr*(y - yt) - yt_d1
-        _tmp13 = -_tmp12
-        _tmp14 = _tmp11*_tmp13
+        _tmp108 = _tmp11*_tmp12
+        _tmp14 = -_tmp108
         _tmp15 = _tmp10 + _tmp14 - vx
         _tmp16 = _tmp11*_tmp8
-        _tmp17 = _tmp12*_tmp7 - _tmp16
-        _tmp18 = -_tmp17
+        _tmp109 = _tmp12*_tmp7
+        _tmp17 = _tmp109 - _tmp16
         _tmp19 = _tmp7*xt_d2
         _tmp20 = _tmp11*yt_d2
         _tmp21 = _tmp7*xt_d1
@@ -402,17 +402,17 @@ def tracking_law(state, integrals, target, params):
         _tmp31 = _tmp11*kr
         _tmp32 = _tmp30*_tmp31
         _tmp33 = -_tmp29 - _tmp32
-        _tmp34 = _tmp26 + _tmp33
         _tmp35 = _tmp15*lambda1
-        _tmp36 = _tmp18*omega
-        _tmp37 = _tmp34 + _tmp35 + _tmp36
+        _tmp110 = _tmp17*omega
+        _tmp36 = -_tmp110
         _tmp38 = (_h("0x1.0000000000000p+0")/Phi1)
         _tmp39 = I1*lambda1
-        _tmp40 = _tmp7*_tmp8
-        _tmp41 = _tmp11*_tmp12 + _tmp40
+        _tmp40 = _tmp107
+        _tmp41 = _tmp108 + _tmp40
         _tmp42 = _tmp41 + vx
         _tmp43 = _tmp39 + _tmp42
-        _tmp44 = nh_satf(_tmp38*_tmp43)
+        _tmp111 = nh_satf(_tmp38*_tmp43)
+        _tmp44 = _tmp111
         _tmp45 = eta1*m11 + _h("0x1.78d4fe0000000p-6")*nh_fabsf(_tmp2) + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp3)
         _tmp46 = m11*vx
         _tmp47 = _tmp7*yt_d3
@@ -433,7 +433,7 @@ def tracking_law(state, integrals, target, params):
         _tmp63 = _tmp55*_tmp62
         _tmp64 = _tmp60*_tmp63
         _tmp65 = (lambda2*lambda2)
-        _tmp66 = _tmp13*_tmp7
+        _tmp66 = -_tmp109
         _tmp67 = _tmp16 + _tmp66 - vy
         _tmp68 = (_h("0x1.0000000000000p+0")/m33)
         _tmp69 = nh_spowf(omega, a3)
@@ -441,11 +441,9 @@ def tracking_law(state, integrals, target, params):
         _tmp71 = m11 - m22
         _tmp72 = vx*vy
         _tmp73 = _tmp46*_tmp55
-        _tmp74 = -_tmp14
-        _tmp75 = _tmp40 + _tmp74
+        _tmp75 = -_tmp14 + _tmp40
         _tmp76 = _tmp26 + _tmp36
-        _tmp77 = omega*(_tmp11*_tmp9 - _tmp66)
-        _tmp78 = -_tmp35
+        _tmp77 = _tmp110
         _tmp79 = _tmp55*omega
         _tmp80 = m22*m33
         _tmp81 = I2*_tmp65 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp67 - _tmp63 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega
@@ -457,29 +455,31 @@ def tracking_law(state, integrals, target, params):
         _tmp87 = -_tmp46 + _tmp86*m22
         _tmp88 = nh_fabsf(_tmp87)
         _tmp89 = -_tmp88 + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp86) + _h("0x1.374bc60000000p-6")*nh_fabsf(vx)
-        _g0, _m = nh_guardf(-_h("0x1.0000000000000p-1")*_tmp89 + (_h("0x1.0000000000000p-1"))*nh_fabsf(_tmp89), eps_b)
+        _g0, _m = nh_guardf((_h("0x1.0000000000000p-1"))*(-_tmp89 + nh_fabsf(_tmp89)), eps_b)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _tmp90 = _tmp88/_g0
         _tmp91 = _tmp70 - _tmp71*_tmp72
         _tmp92 = _tmp91
         _tmp93 = _tmp41 + _tmp73
-        _tmp94 = _tmp68*_tmp93
+        _tmp112 = _tmp68*_tmp93
+        _tmp94 = _tmp112
         _tmp95 = _tmp4*omega
         _tmp96 = _tmp17 + vy
         _tmp97 = _tmp33 - _tmp42*lambda1 + _tmp76
         _tmp98 = _tmp45 + _h("0x1.374bc60000000p-6")*nh_fabsf(_tmp97)
-        _tmp99 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)))
+        _tmp113 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)))
+        _tmp99 = _tmp113
         _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp64
         _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp65*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76)
         _tmp102 = _tmp101 + _tmp92*_tmp94
         _tmp103 = _tmp68*_tmp92
         _tmp104 = (_tmp55*_tmp55)
         _tmp105 = _tmp80*(_tmp90 + _h("-0x1.0000000000000p+0"))*nh_fabsf(_tmp102) + _tmp90*(_tmp80*(eta2 + _h("0x1.374bc60000000p-6")*nh_fabsf(vx*(-_tmp103*_tmp55 + _tmp60*_tmp79 + _tmp94*vy))) + m22*(_h("0x1.bda5120000000p-8")*nh_fabsf(_tmp101) + _h("0x1.bda5120000000p-11")*nh_fabsf(_tmp69*_tmp93)) + m33*(_h("0x1.78d4fe0000000p-6")*nh_fabsf(_tmp2*omega) + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp60*_tmp62 + _tmp95 - _tmp99*omega) + (_tmp55*_tmp55*_tmp55)*_tmp59*_tmp62 + _tmp55*(omega*omega)*vy - _tmp72*_tmp94)) + _h("0x1.3333340000000p-2")*nh_fabsf(_tmp58*_tmp63 - _tmp60*_tmp61)))
-        _g1, _m = nh_guardf(-_tmp41*m22 - _tmp46, eps_b)
+        _g1, _m = nh_guardf(_tmp87, eps_b)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(-_tmp0*(_tmp44*(_tmp45 + _h("0x1.374bc60000000p-6")*nh_fabsf(_tmp37)) - m11*(_tmp37 + _tmp6)))
-        _o0[..., 1] = T_lim*nh_satf((-_tmp105*nh_satf(_tmp81/Phi2) + _tmp80*(_tmp100 + _tmp65*_tmp67 - _tmp68*_tmp91*(_tmp73 + _tmp75) + _tmp79*f_lim*nh_satf(-_tmp0*(m11*(-_tmp25 + _tmp29 + _tmp32 - _tmp5 + _tmp77 + _tmp78) + (_tmp45 + _h("0x1.374bc60000000p-6")*nh_fabsf(-_tmp34 + _tmp77 + _tmp78))*nh_satf(_tmp38*(-_tmp10 + _tmp39 + _tmp74 + vx)))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1))
+        _o0[..., 0] = _tmp113
+        _o0[..., 1] = T_lim*nh_satf(-(_tmp105*nh_satf(_tmp81/Phi2) - _tmp80*(_tmp100 - _tmp112*_tmp91 + _tmp65*_tmp67 + _tmp79*f_lim*nh_satf(-_tmp0*(_tmp111*_tmp98 - m11*(_tmp25 - _tmp29 - _tmp32 + _tmp35 + _tmp5 - _tmp77))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1))
         _o1 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o1[..., 0] = _tmp43
         _o1[..., 1] = _tmp81
@@ -491,7 +491,7 @@ def tracking_law(state, integrals, target, params):
         _o3[..., 1] = _tmp98
         _o3[..., 2] = _tmp105
         _o3[..., 3] = -_tmp41
-        _o3[..., 4] = _tmp18
+        _o3[..., 4] = -_tmp17
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

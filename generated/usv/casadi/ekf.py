@@ -31,8 +31,8 @@ FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: usv/ekf.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "222b28b949fac9e54ba3de65599163f2e5c2c7eed0b1a51ec4f7d1d67082c91a"
-MANIFEST_JSON = '{"bundle":"ekf","data":{"estimator":{"angles":["psi"],"buffer_steps":10,"camera_every":5,"camera_rate":20.0,"control_rate":100.0,"file":"usv.toml","gate":0.999,"gate_threshold":16.26623619623813,"initial_sigma":{"omega":0.1,"psi":0.03,"vx":0.05,"vy":0.05,"x":0.01,"y":0.01},"latency":0.05,"latency_steps":5,"measures":["x","y","psi"],"process":"euler","relock_frames":20,"states":["x","y","psi","vx","vy","omega"],"surface_slip":{}},"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"power"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"EKF of usv: vessel pose and body velocities from the 20 Hz overhead camera and the commanded forces","format":"nhgen-bundle/1","functions":[{"doc":"EKF predict: forward Euler of the equations of motion (3.1)-(3.8), power-law drag; P+ = F P F^T + Q","guards":[],"inputs":[{"doc":"x (m), y (m), psi (rad), vx (m/s), vy (m/s), omega (rad/s)","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"]},{"doc":"f (N), T (N m)","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"]}],"name":"ekf_predict","ops":317,"outputs":[{"doc":"","lower":null,"name":"state_next","names":["x","y","psi","vx","vy","omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_next","names":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu","guards":[{"denominator":"P_psi_psi*P_x_x*P_y_y + P_psi_psi*P_x_x*cam_sigma_y**2 - P_psi_psi*P_x_y**2 + P_psi_psi*P_y_y*cam_sigma_x**2 + P_psi_psi*cam_sigma_x**2*cam_sigma_y**2 - P_x_psi**2*P_y_y - P_x_psi**2*cam_sigma_y**2 + 2*P_x_psi*P_x_y*P_y_psi - P_x_x*P_y_psi**2 + P_x_x*P_y_y*cam_sigma_psi**2 + P_x_x*cam_sigma_psi**2*cam_sigma_y**2 - P_x_y**2*cam_sigma_psi**2 - P_y_psi**2*cam_sigma_x**2 + P_y_y*cam_sigma_psi**2*cam_sigma_x**2 + cam_sigma_psi**2*cam_sigma_x**2*cam_sigma_y**2","eps":"1.0e-30"}],"inputs":[{"doc":"x (m), y (m), psi (rad), vx (m/s), vy (m/s), omega (rad/s)","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"]},{"doc":"camera pose measurement x, y, psi","is_parameters":false,"name":"camera","symbols":["z_x","z_y","z_psi"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"]}],"name":"ekf_camera_update","ops":806,"outputs":[{"doc":"","lower":null,"name":"state_post","names":["x","y","psi","vx","vy","omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_post","names":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"innovation","names":["nu_x","nu_y","nu_psi"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"nis","names":["nis"],"safe":[0.0],"upper":null}]},{"doc":"Jacobians of the process model (forward Euler of the equations of motion (3.1)-(3.8), power-law drag), row-major","guards":[],"inputs":[{"doc":"x (m), y (m), psi (rad), vx (m/s), vy (m/s), omega (rad/s)","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"f (N), T (N m)","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"]}],"name":"ekf_jacobians","ops":51,"outputs":[{"doc":"","lower":null,"name":"F","names":["dx_dx","dx_dy","dx_dpsi","dx_dvx","dx_dvy","dx_domega","dy_dx","dy_dy","dy_dpsi","dy_dvx","dy_dvy","dy_domega","dpsi_dx","dpsi_dy","dpsi_dpsi","dpsi_dvx","dpsi_dvy","dpsi_domega","dvx_dx","dvx_dy","dvx_dpsi","dvx_dvx","dvx_dvy","dvx_domega","dvy_dx","dvy_dy","dvy_dpsi","dvy_dvx","dvy_dvy","dvy_domega","domega_dx","domega_dy","domega_dpsi","domega_dvx","domega_dvy","domega_domega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"G","names":["dx_df","dx_dT","dy_df","dy_dT","dpsi_df","dpsi_dT","dvx_df","dvx_dT","dvy_df","dvy_dT","domega_df","domega_dT"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.51,1.75,1.59,0.01,0.0005,0.0005,0.0005,0.01,0.01,0.03,0.002,0.002,0.01]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"P_omega_omega":{"range":[1e-05,0.001]},"P_psi_omega":{"range":[-2e-06,2e-06]},"P_psi_psi":{"range":[1e-05,0.001]},"P_psi_vx":{"range":[-2e-06,2e-06]},"P_psi_vy":{"range":[-2e-06,2e-06]},"P_vx_omega":{"range":[-2e-06,2e-06]},"P_vx_vx":{"range":[1e-05,0.001]},"P_vx_vy":{"range":[-2e-06,2e-06]},"P_vy_omega":{"range":[-2e-06,2e-06]},"P_vy_vy":{"range":[1e-05,0.001]},"P_x_omega":{"range":[-2e-06,2e-06]},"P_x_psi":{"range":[-2e-06,2e-06]},"P_x_vx":{"range":[-2e-06,2e-06]},"P_x_vy":{"range":[-2e-06,2e-06]},"P_x_x":{"range":[1e-05,0.001]},"P_x_y":{"range":[-2e-06,2e-06]},"P_y_omega":{"range":[-2e-06,2e-06]},"P_y_psi":{"range":[-2e-06,2e-06]},"P_y_vx":{"range":[-2e-06,2e-06]},"P_y_vy":{"range":[-2e-06,2e-06]},"P_y_y":{"range":[1e-05,0.001]},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"cam_sigma_psi":{"kind":"parameter","nominal":0.01,"range":[0.005,0.015],"source":"estimators/usv.toml"},"cam_sigma_x":{"kind":"parameter","nominal":0.002,"range":[0.001,0.003],"source":"estimators/usv.toml"},"cam_sigma_y":{"kind":"parameter","nominal":0.002,"range":[0.001,0.003],"source":"estimators/usv.toml"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"dt":{"kind":"parameter","nominal":0.01,"range":[0.005,0.02],"source":"estimators/usv.toml"},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"q_omega":{"kind":"parameter","nominal":0.03,"range":[0.015,0.045],"source":"estimators/usv.toml"},"q_psi":{"kind":"parameter","nominal":0.0005,"range":[0.00025,0.00075],"source":"estimators/usv.toml"},"q_vx":{"kind":"parameter","nominal":0.01,"range":[0.005,0.015],"source":"estimators/usv.toml"},"q_vy":{"kind":"parameter","nominal":0.01,"range":[0.005,0.015],"source":"estimators/usv.toml"},"q_x":{"kind":"parameter","nominal":0.0005,"range":[0.00025,0.00075],"source":"estimators/usv.toml"},"q_y":{"kind":"parameter","nominal":0.0005,"range":[0.00025,0.00075],"source":"estimators/usv.toml"},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"},"z_psi":{"range":[-3.14159,3.14159]},"z_x":{"range":[-3.0,3.0]},"z_y":{"range":[-3.0,3.0]}}}'
+MANIFEST_SHA256 = "da50a20a783dd5e9cbefb2d0730ca96c2aae4880d5783714954119a76982d1a9"
+MANIFEST_JSON = '{"bundle":"ekf","data":{"estimator":{"angles":["psi"],"buffer_steps":10,"camera_every":5,"camera_rate":20.0,"control_rate":100.0,"file":"usv.toml","gate":0.999,"gate_threshold":16.26623619623813,"initial_sigma":{"omega":0.1,"psi":0.03,"vx":0.05,"vy":0.05,"x":0.01,"y":0.01},"latency":0.05,"latency_steps":5,"measures":["x","y","psi"],"process":"euler","relock_frames":20,"states":["x","y","psi","vx","vy","omega"],"surface_slip":{}},"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"power"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"EKF of usv: vessel pose and body velocities from the 20 Hz overhead camera and the commanded forces","format":"nhgen-bundle/1","functions":[{"doc":"EKF predict: forward Euler of the equations of motion (3.1)-(3.8), power-law drag; P+ = F P F^T + Q","guards":[],"inputs":[{"doc":"x (m), y (m), psi (rad), vx (m/s), vy (m/s), omega (rad/s)","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"]},{"doc":"f (N), T (N m)","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"]}],"name":"ekf_predict","ops":309,"outputs":[{"doc":"","lower":null,"name":"state_next","names":["x","y","psi","vx","vy","omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_next","names":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]},{"doc":"EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu","guards":[{"denominator":"P_psi_psi*P_x_x*P_y_y + P_psi_psi*P_x_x*cam_sigma_y**2 - P_psi_psi*P_x_y**2 + P_psi_psi*P_y_y*cam_sigma_x**2 + P_psi_psi*cam_sigma_x**2*cam_sigma_y**2 - P_x_psi**2*P_y_y - P_x_psi**2*cam_sigma_y**2 + 2*P_x_psi*P_x_y*P_y_psi - P_x_x*P_y_psi**2 + P_x_x*P_y_y*cam_sigma_psi**2 + P_x_x*cam_sigma_psi**2*cam_sigma_y**2 - P_x_y**2*cam_sigma_psi**2 - P_y_psi**2*cam_sigma_x**2 + P_y_y*cam_sigma_psi**2*cam_sigma_x**2 + cam_sigma_psi**2*cam_sigma_x**2*cam_sigma_y**2","eps":"1.0e-30"}],"inputs":[{"doc":"x (m), y (m), psi (rad), vx (m/s), vy (m/s), omega (rad/s)","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"covariance, upper triangle row by row","is_parameters":false,"name":"cov","symbols":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"]},{"doc":"camera pose measurement x, y, psi","is_parameters":false,"name":"camera","symbols":["z_x","z_y","z_psi"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"]}],"name":"ekf_camera_update","ops":749,"outputs":[{"doc":"","lower":null,"name":"state_post","names":["x","y","psi","vx","vy","omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"cov_post","names":["P_x_x","P_x_y","P_x_psi","P_x_vx","P_x_vy","P_x_omega","P_y_y","P_y_psi","P_y_vx","P_y_vy","P_y_omega","P_psi_psi","P_psi_vx","P_psi_vy","P_psi_omega","P_vx_vx","P_vx_vy","P_vx_omega","P_vy_vy","P_vy_omega","P_omega_omega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"innovation","names":["nu_x","nu_y","nu_psi"],"safe":[0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"nis","names":["nis"],"safe":[0.0],"upper":null}]},{"doc":"Jacobians of the process model (forward Euler of the equations of motion (3.1)-(3.8), power-law drag), row-major","guards":[],"inputs":[{"doc":"x (m), y (m), psi (rad), vx (m/s), vy (m/s), omega (rad/s)","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"f (N), T (N m)","is_parameters":false,"name":"input","symbols":["f","T"]},{"doc":"model parameters and declared noises (nominal values)","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"]}],"name":"ekf_jacobians","ops":51,"outputs":[{"doc":"","lower":null,"name":"F","names":["dx_dx","dx_dy","dx_dpsi","dx_dvx","dx_dvy","dx_domega","dy_dx","dy_dy","dy_dpsi","dy_dvx","dy_dvy","dy_domega","dpsi_dx","dpsi_dy","dpsi_dpsi","dpsi_dvx","dpsi_dvy","dpsi_domega","dvx_dx","dvx_dy","dvx_dpsi","dvx_dvx","dvx_dvy","dvx_domega","dvy_dx","dvy_dy","dvy_dpsi","dvy_dvx","dvy_dvy","dvy_domega","domega_dx","domega_dy","domega_dpsi","domega_dvx","domega_dvy","domega_domega"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null},{"doc":"","lower":null,"name":"G","names":["dx_df","dx_dT","dy_df","dy_dT","dpsi_df","dpsi_dT","dvx_df","dvx_dT","dvy_df","dvy_dT","domega_df","domega_dT"],"safe":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","a1","a2","a3","dt","q_x","q_y","q_psi","q_vx","q_vy","q_omega","cam_sigma_x","cam_sigma_y","cam_sigma_psi"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.51,1.75,1.59,0.01,0.0005,0.0005,0.0005,0.01,0.01,0.03,0.002,0.002,0.01]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"P_omega_omega":{"range":[1e-05,0.001]},"P_psi_omega":{"range":[-2e-06,2e-06]},"P_psi_psi":{"range":[1e-05,0.001]},"P_psi_vx":{"range":[-2e-06,2e-06]},"P_psi_vy":{"range":[-2e-06,2e-06]},"P_vx_omega":{"range":[-2e-06,2e-06]},"P_vx_vx":{"range":[1e-05,0.001]},"P_vx_vy":{"range":[-2e-06,2e-06]},"P_vy_omega":{"range":[-2e-06,2e-06]},"P_vy_vy":{"range":[1e-05,0.001]},"P_x_omega":{"range":[-2e-06,2e-06]},"P_x_psi":{"range":[-2e-06,2e-06]},"P_x_vx":{"range":[-2e-06,2e-06]},"P_x_vy":{"range":[-2e-06,2e-06]},"P_x_x":{"range":[1e-05,0.001]},"P_x_y":{"range":[-2e-06,2e-06]},"P_y_omega":{"range":[-2e-06,2e-06]},"P_y_psi":{"range":[-2e-06,2e-06]},"P_y_vx":{"range":[-2e-06,2e-06]},"P_y_vy":{"range":[-2e-06,2e-06]},"P_y_y":{"range":[1e-05,0.001]},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"cam_sigma_psi":{"kind":"parameter","nominal":0.01,"range":[0.005,0.015],"source":"estimators/usv.toml"},"cam_sigma_x":{"kind":"parameter","nominal":0.002,"range":[0.001,0.003],"source":"estimators/usv.toml"},"cam_sigma_y":{"kind":"parameter","nominal":0.002,"range":[0.001,0.003],"source":"estimators/usv.toml"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"dt":{"kind":"parameter","nominal":0.01,"range":[0.005,0.02],"source":"estimators/usv.toml"},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"q_omega":{"kind":"parameter","nominal":0.03,"range":[0.015,0.045],"source":"estimators/usv.toml"},"q_psi":{"kind":"parameter","nominal":0.0005,"range":[0.00025,0.00075],"source":"estimators/usv.toml"},"q_vx":{"kind":"parameter","nominal":0.01,"range":[0.005,0.015],"source":"estimators/usv.toml"},"q_vy":{"kind":"parameter","nominal":0.01,"range":[0.005,0.015],"source":"estimators/usv.toml"},"q_x":{"kind":"parameter","nominal":0.0005,"range":[0.00025,0.00075],"source":"estimators/usv.toml"},"q_y":{"kind":"parameter","nominal":0.0005,"range":[0.00025,0.00075],"source":"estimators/usv.toml"},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"},"z_psi":{"range":[-3.14159,3.14159]},"z_x":{"range":[-3.0,3.0]},"z_y":{"range":[-3.0,3.0]}}}'
 
 
 def _sign(z):
@@ -74,7 +74,7 @@ def build_ekf_predict():
     output state_next: (x, y, psi, vx, vy, omega)
     output cov_next: (P_x_x, P_x_y, P_x_psi, P_x_vx, P_x_vy, P_x_omega, P_y_y, P_y_psi, P_y_vx, P_y_vy, P_y_omega, P_psi_psi, P_psi_vx, P_psi_vy, P_psi_omega, P_vx_vx, P_vx_vy, P_vx_omega, P_vy_vy, P_vy_omega, P_omega_omega)
     output status
-    Total ops: 317
+    Total ops: 309
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("cov", 21)
@@ -149,10 +149,8 @@ def build_ekf_predict():
     _tmp14 = _tmp1*dt
     _tmp15 = _tmp0*dt
     _tmp16 = P_psi_vy*_tmp3 - P_vx_vy*_tmp15 + P_vy_vy*_tmp14 - P_x_vy
-    _tmp17 = -_tmp16
     _tmp18 = P_vx_vy*_tmp14
     _tmp19 = P_psi_vx*_tmp3 - P_vx_vx*_tmp15 - P_x_vx + _tmp18
-    _tmp20 = -_tmp19
     _tmp21 = P_psi_psi*_tmp3 - P_psi_vx*_tmp15 + P_psi_vy*_tmp14 - P_x_psi
     _tmp22 = _tmp15
     _tmp23 = P_vy_omega*dt
@@ -161,15 +159,17 @@ def build_ekf_predict():
     _tmp26 = _tmp25*dt
     _tmp27 = _tmp4*_tmp6*m22
     _tmp28 = _tmp5*_tmp6
-    _tmp29 = _tmp58*_tmp7*a1*d1 - 1.0
+    _tmp60 = _tmp58*d1
+    _tmp29 = _tmp60*_tmp7*a1 - 1.0
     _tmp30 = _tmp4*_tmp9*m11
-    _tmp31 = -_tmp25
     _tmp32 = _tmp10*_tmp8
-    _tmp33 = _tmp10*_tmp59*a2*d2 - 1.0
+    _tmp61 = _tmp59*d2
+    _tmp33 = _tmp10*_tmp61*a2 - 1.0
     _tmp34 = _tmp11*_tmp13
     _tmp35 = _tmp34*vx
     _tmp36 = _tmp34*vy
-    _tmp37 = _tmp13*_tmp57*a3*d3 - 1.0
+    _tmp62 = _tmp57*d3
+    _tmp37 = _tmp13*_tmp62*a3 - 1.0
     _tmp38 = P_psi_vx*_tmp2 + P_vx_vx*_tmp14 + P_vx_vy*_tmp22 + P_y_vx
     _tmp39 = P_psi_vy*_tmp2 + P_vy_vy*_tmp22 + P_y_vy + _tmp18
     _tmp40 = P_psi_psi*_tmp2 + P_psi_vx*_tmp14 + P_psi_vy*_tmp22 + P_y_psi
@@ -184,13 +184,12 @@ def build_ekf_predict():
     _tmp49 = -P_vx_vy*_tmp29 + P_vy_vy*_tmp27 + _tmp23*_tmp28
     _tmp50 = -P_vx_omega*_tmp29 + P_vy_omega*_tmp27 + _tmp28*_tmp44
     _tmp51 = -P_vx_vx*_tmp29 + P_vx_vy*_tmp27 + _tmp24*_tmp28
-    _tmp52 = -_tmp33
-    _tmp53 = P_vx_vx*_tmp30 - P_vx_vy*_tmp52 + _tmp24*_tmp43
-    _tmp54 = P_vx_omega*_tmp30 - P_vy_omega*_tmp52 + _tmp43*_tmp44
-    _tmp55 = P_vx_vy*_tmp30 - P_vy_vy*_tmp52 + _tmp23*_tmp43
+    _tmp53 = P_vx_vx*_tmp30 + P_vx_vy*_tmp33 + _tmp24*_tmp43
+    _tmp54 = P_vx_omega*_tmp30 + P_vy_omega*_tmp33 + _tmp43*_tmp44
+    _tmp55 = P_vx_vy*_tmp30 + P_vy_vy*_tmp33 + _tmp23*_tmp43
     _tmp56 = _tmp11*_tmp12
-    _o0 = ca.vertcat(_tmp2 + x, _tmp3 + y, _tmp4 + psi, _tmp7*(_tmp5*omega - _tmp58*d1*vx + f) + vx, -_tmp10*(_tmp59*d2*vy + _tmp8*omega) + vy, _tmp13*(T + _tmp11*vx*vy - _tmp57*d3*omega) + omega)
-    _o1 = ca.vertcat(P_x_x - _tmp14*(P_x_vy + _tmp17) - _tmp3*(P_x_psi - _tmp21) + dt*(_tmp0*(P_x_vx + _tmp20) + (q_x*q_x)), P_x_y - P_y_psi*_tmp3 + P_y_vx*_tmp0*dt - _tmp14*(P_y_vy + _tmp19) - _tmp16*_tmp22 - _tmp2*_tmp21, -_tmp21 - _tmp26, -_tmp16*_tmp27 + _tmp19*_tmp29 - _tmp26*_tmp28, -_tmp17*_tmp33 - _tmp20*_tmp30 - _tmp31*_tmp32, _tmp17*_tmp35 + _tmp20*_tmp36 - _tmp31*_tmp37, P_y_y + _tmp14*(P_y_vx + _tmp38) + _tmp2*(P_y_psi + _tmp40) + _tmp22*(P_y_vy + _tmp39) + dt*(q_y*q_y), _tmp40 + _tmp42, _tmp27*_tmp39 + _tmp28*_tmp42 - _tmp29*_tmp38, -_tmp30*_tmp38 - _tmp33*_tmp39 - _tmp42*_tmp43, _tmp35*_tmp39 + _tmp36*_tmp38 - _tmp37*_tmp41, P_psi_psi + _tmp46 + dt*(P_psi_omega + (q_psi*q_psi)), _tmp27*_tmp47 + _tmp28*_tmp46 - _tmp29*_tmp48, -_tmp30*_tmp48 - _tmp33*_tmp47 - _tmp43*_tmp46, _tmp35*_tmp47 + _tmp36*_tmp48 - _tmp37*_tmp45, _tmp27*_tmp49 - _tmp29*_tmp51 + _tmp5*_tmp50*_tmp7 + dt*(q_vx*q_vx), -_tmp30*_tmp51 - _tmp32*_tmp50 - _tmp33*_tmp49, _tmp35*_tmp49 + _tmp36*_tmp51 - _tmp37*_tmp50, _tmp30*_tmp53 + _tmp32*_tmp54 + _tmp33*_tmp55 + dt*(q_vy*q_vy), -_tmp35*_tmp55 - _tmp36*_tmp53 + _tmp37*_tmp54, _tmp35*(P_vx_vy*_tmp36 - P_vy_omega*_tmp37 + P_vy_vy*_tmp35) + _tmp36*(-P_vx_omega*_tmp37 + P_vx_vx*_tmp36 + P_vx_vy*_tmp35) + _tmp37*(P_omega_omega*_tmp37 - _tmp56*(_tmp23*vx + _tmp24*vy)) + dt*(q_omega*q_omega))
+    _o0 = ca.vertcat(_tmp2 + x, _tmp3 + y, _tmp4 + psi, _tmp7*(_tmp5*omega - _tmp60*vx + f) + vx, -_tmp10*(_tmp61*vy + _tmp8*omega) + vy, _tmp13*(T + _tmp11*vx*vy - _tmp62*omega) + omega)
+    _o1 = ca.vertcat(P_x_x - _tmp14*(P_x_vy - _tmp16) - _tmp3*(P_x_psi - _tmp21) + dt*(_tmp0*(P_x_vx - _tmp19) + (q_x*q_x)), P_x_y - P_y_psi*_tmp3 + P_y_vx*_tmp0*dt - _tmp14*(P_y_vy + _tmp19) - _tmp16*_tmp22 - _tmp2*_tmp21, -_tmp21 - _tmp26, -_tmp16*_tmp27 + _tmp19*_tmp29 - _tmp26*_tmp28, _tmp16*_tmp33 + _tmp19*_tmp30 + _tmp25*_tmp32, -_tmp16*_tmp35 - _tmp19*_tmp36 + _tmp25*_tmp37, P_y_y + _tmp14*(P_y_vx + _tmp38) + _tmp2*(P_y_psi + _tmp40) + _tmp22*(P_y_vy + _tmp39) + dt*(q_y*q_y), _tmp40 + _tmp42, _tmp27*_tmp39 + _tmp28*_tmp42 - _tmp29*_tmp38, -_tmp30*_tmp38 - _tmp33*_tmp39 - _tmp42*_tmp43, _tmp35*_tmp39 + _tmp36*_tmp38 - _tmp37*_tmp41, P_psi_psi + _tmp46 + dt*(P_psi_omega + (q_psi*q_psi)), _tmp27*_tmp47 + _tmp28*_tmp46 - _tmp29*_tmp48, -_tmp30*_tmp48 - _tmp33*_tmp47 - _tmp43*_tmp46, _tmp35*_tmp47 + _tmp36*_tmp48 - _tmp37*_tmp45, _tmp27*_tmp49 - _tmp29*_tmp51 + _tmp5*_tmp50*_tmp7 + dt*(q_vx*q_vx), -_tmp30*_tmp51 - _tmp32*_tmp50 - _tmp33*_tmp49, _tmp35*_tmp49 + _tmp36*_tmp51 - _tmp37*_tmp50, _tmp30*_tmp53 + _tmp32*_tmp54 + _tmp33*_tmp55 + dt*(q_vy*q_vy), -_tmp35*_tmp55 - _tmp36*_tmp53 + _tmp37*_tmp54, _tmp35*(P_vx_vy*_tmp36 - P_vy_omega*_tmp37 + P_vy_vy*_tmp35) + _tmp36*(-P_vx_omega*_tmp37 + P_vx_vx*_tmp36 + P_vx_vy*_tmp35) + _tmp37*(P_omega_omega*_tmp37 - _tmp56*(_tmp23*vx + _tmp24*vy)) + dt*(q_omega*q_omega))
     _ok = _all([_a0, _a1, _a2, _a3, _o0, _o1, ])
     _o0 = ca.if_else(_ok, _o0, ca.DM([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
     _o1 = ca.if_else(_ok, _o1, ca.DM([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
@@ -220,7 +219,7 @@ def build_ekf_camera_update():
     output innovation: (nu_x, nu_y, nu_psi)
     output nis: (nis)
     output status
-    Total ops: 806
+    Total ops: 749
     """
     _a0 = ca.SX.sym("state", 6)
     _a1 = ca.SX.sym("cov", 21)
@@ -310,111 +309,109 @@ def build_ekf_camera_update():
     _tmp27 = -P_x_psi*P_x_y + P_y_psi*_tmp26
     _tmp28 = P_psi_psi*_tmp26 - _tmp21 + _tmp26*_tmp5
     _tmp29 = P_x_y*_tmp28
-    _tmp30 = P_x_psi*_tmp27 + P_x_x*_tmp7 - _tmp29
+    _tmp180 = P_x_psi*_tmp27 + P_x_x*_tmp7 - _tmp29
+    _tmp30 = _tmp180
     _tmp31 = y - z_y
     _tmp32 = _tmp24*_tmp31
     _tmp33 = P_x_x*_tmp2 + _tmp2*_tmp22 - _tmp20
     _tmp34 = P_x_psi*_tmp33
-    _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+    _tmp181 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+    _tmp35 = _tmp181
     _tmp36 = psi - z_psi
     _tmp178 = ca.sin(_tmp36)
     _tmp179 = ca.cos(_tmp36)
     _tmp37 = ca.atan2(-_tmp178, _tmp179)
     _tmp38 = _tmp24*_tmp37
     _tmp39 = P_x_y*_tmp15
-    _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39
+    _tmp182 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39
+    _tmp40 = _tmp182
     _tmp41 = P_y_psi*_tmp27
     _tmp42 = P_y_y*_tmp28
     _tmp43 = _tmp41 - _tmp42 + _tmp8
     _tmp44 = P_y_psi*_tmp33
-    _tmp45 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+    _tmp183 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+    _tmp45 = _tmp183
     _tmp46 = P_x_psi*_tmp15
-    _tmp47 = P_psi_psi*_tmp3 + P_y_psi*_tmp7 - _tmp46
+    _tmp184 = P_psi_psi*_tmp3 + P_y_psi*_tmp7 - _tmp46
+    _tmp47 = _tmp184
     _tmp48 = P_y_psi*_tmp28
-    _tmp49 = P_psi_psi*_tmp27 + P_x_psi*_tmp7 - _tmp48
+    _tmp185 = P_psi_psi*_tmp27 + P_x_psi*_tmp7 - _tmp48
+    _tmp49 = _tmp185
     _tmp50 = P_psi_psi*_tmp33
     _tmp51 = _tmp4 + _tmp41 - _tmp50
     _tmp52 = P_x_vx*_tmp15
-    _tmp53 = P_psi_vx*_tmp3 + P_y_vx*_tmp7 - _tmp52
+    _tmp186 = P_psi_vx*_tmp3 + P_y_vx*_tmp7 - _tmp52
+    _tmp53 = _tmp186
     _tmp54 = P_y_vx*_tmp28
-    _tmp55 = P_psi_vx*_tmp27 + P_x_vx*_tmp7 - _tmp54
+    _tmp187 = P_psi_vx*_tmp27 + P_x_vx*_tmp7 - _tmp54
+    _tmp55 = _tmp187
     _tmp56 = P_psi_vx*_tmp33
-    _tmp57 = P_x_vx*_tmp3 + P_y_vx*_tmp27 - _tmp56
+    _tmp188 = P_x_vx*_tmp3 + P_y_vx*_tmp27 - _tmp56
+    _tmp57 = _tmp188
     _tmp58 = P_x_vy*_tmp15
-    _tmp59 = P_psi_vy*_tmp3 + P_y_vy*_tmp7 - _tmp58
+    _tmp189 = P_psi_vy*_tmp3 + P_y_vy*_tmp7 - _tmp58
+    _tmp59 = _tmp189
     _tmp60 = P_y_vy*_tmp28
-    _tmp61 = P_psi_vy*_tmp27 + P_x_vy*_tmp7 - _tmp60
+    _tmp190 = P_psi_vy*_tmp27 + P_x_vy*_tmp7 - _tmp60
+    _tmp61 = _tmp190
     _tmp62 = P_psi_vy*_tmp33
-    _tmp63 = P_x_vy*_tmp3 + P_y_vy*_tmp27 - _tmp62
+    _tmp191 = P_x_vy*_tmp3 + P_y_vy*_tmp27 - _tmp62
+    _tmp63 = _tmp191
     _tmp64 = P_x_omega*_tmp15
-    _tmp65 = P_psi_omega*_tmp3 + P_y_omega*_tmp7 - _tmp64
+    _tmp192 = P_psi_omega*_tmp3 + P_y_omega*_tmp7 - _tmp64
+    _tmp65 = _tmp192
     _tmp66 = P_y_omega*_tmp28
-    _tmp67 = P_psi_omega*_tmp27 + P_x_omega*_tmp7 - _tmp66
+    _tmp193 = P_psi_omega*_tmp27 + P_x_omega*_tmp7 - _tmp66
+    _tmp67 = _tmp193
     _tmp68 = P_psi_omega*_tmp33
-    _tmp69 = P_x_omega*_tmp3 + P_y_omega*_tmp27 - _tmp68
+    _tmp194 = P_x_omega*_tmp3 + P_y_omega*_tmp27 - _tmp68
+    _tmp69 = _tmp194
     _tmp70 = (_tmp24*_tmp24)
     _tmp71 = _tmp5*_tmp70
     _tmp72 = _tmp22*_tmp70
     _tmp73 = _tmp1*_tmp70
-    _tmp74 = -_tmp30
-    _tmp75 = -_tmp3
-    _tmp76 = -_tmp27
-    _tmp77 = P_x_x*_tmp75 + P_x_y*_tmp76 + _tmp34
+    _tmp77 = -_tmp181
     _tmp78 = _tmp24*_tmp77
-    _tmp79 = -_tmp7
-    _tmp80 = P_x_psi*_tmp76 + P_x_x*_tmp79 + _tmp29
+    _tmp80 = -_tmp180
     _tmp81 = _tmp24*_tmp80
     _tmp82 = P_x_psi*_tmp24
-    _tmp83 = _tmp75*_tmp82
+    _tmp83 = -_tmp3*_tmp82
     _tmp84 = P_x_y*_tmp24
-    _tmp85 = _tmp79*_tmp84 - 1.0
+    _tmp85 = -_tmp7*_tmp84 - 1.0
     _tmp86 = _tmp17*_tmp24 + _tmp83 + _tmp85
     _tmp87 = P_x_y*_tmp86 + P_y_psi*_tmp78 + P_y_y*_tmp81
     _tmp88 = _tmp24*_tmp87
-    _tmp89 = -_tmp35
     _tmp90 = P_psi_psi*_tmp78 + P_x_psi*_tmp86 + P_y_psi*_tmp81
     _tmp91 = _tmp24*_tmp90
     _tmp92 = _tmp24*_tmp4
     _tmp93 = _tmp24*_tmp8 + 1.0
     _tmp94 = P_x_x*_tmp86 + _tmp77*_tmp82 + _tmp80*_tmp84
-    _tmp95 = _tmp35*_tmp71
+    _tmp195 = _tmp35*_tmp71
+    _tmp95 = _tmp195
     _tmp96 = _tmp18*_tmp72
     _tmp97 = _tmp96
-    _tmp98 = _tmp30*_tmp73
-    _tmp99 = -_tmp45
-    _tmp100 = -_tmp40
+    _tmp196 = _tmp30*_tmp73
+    _tmp98 = _tmp196
     _tmp101 = _tmp24*_tmp94
     _tmp102 = _tmp24*_tmp41
     _tmp103 = P_y_y*_tmp24*_tmp28 - _tmp102 - _tmp93
-    _tmp104 = -_tmp49
-    _tmp105 = -_tmp47
     _tmp106 = P_psi_psi*_tmp24*_tmp33 - _tmp102 - _tmp92 - 1.0
-    _tmp107 = -_tmp57
-    _tmp108 = _tmp71*_tmp89
-    _tmp109 = -_tmp53
-    _tmp110 = -_tmp96
-    _tmp111 = -_tmp55
-    _tmp112 = _tmp73*_tmp74
-    _tmp113 = P_psi_vx*_tmp76 + P_x_vx*_tmp79 + _tmp54
-    _tmp114 = P_psi_vx*_tmp75 + P_y_vx*_tmp79 + _tmp52
-    _tmp115 = P_x_vx*_tmp75 + P_y_vx*_tmp76 + _tmp56
-    _tmp116 = -_tmp63
-    _tmp117 = -_tmp59
-    _tmp118 = -_tmp61
-    _tmp119 = P_psi_vy*_tmp76 + P_x_vy*_tmp79 + _tmp60
-    _tmp120 = P_psi_vy*_tmp75 + P_y_vy*_tmp79 + _tmp58
-    _tmp121 = P_x_vy*_tmp75 + P_y_vy*_tmp76 + _tmp62
-    _tmp122 = -_tmp69
-    _tmp123 = -_tmp65
-    _tmp124 = -_tmp67
-    _tmp125 = P_psi_omega*_tmp76 + P_x_omega*_tmp79 + _tmp66
-    _tmp126 = P_psi_omega*_tmp75 + P_y_omega*_tmp79 + _tmp64
-    _tmp127 = P_x_omega*_tmp75 + P_y_omega*_tmp76 + _tmp68
-    _tmp128 = P_x_y*_tmp75 + P_y_y*_tmp76 + _tmp44
+    _tmp108 = -_tmp195
+    _tmp112 = -_tmp196
+    _tmp113 = -_tmp187
+    _tmp114 = -_tmp186
+    _tmp115 = -_tmp188
+    _tmp119 = -_tmp190
+    _tmp120 = -_tmp189
+    _tmp121 = -_tmp191
+    _tmp125 = -_tmp193
+    _tmp126 = -_tmp192
+    _tmp127 = -_tmp194
+    _tmp128 = -_tmp183
     _tmp129 = _tmp128*_tmp24
-    _tmp130 = P_y_psi*_tmp75 + P_y_y*_tmp79 + _tmp39
+    _tmp130 = -_tmp182
     _tmp131 = P_y_psi*_tmp24
-    _tmp132 = _tmp131*_tmp76
+    _tmp132 = -_tmp131*_tmp27
     _tmp133 = _tmp132 + _tmp24*_tmp42 + _tmp85
     _tmp134 = P_psi_psi*_tmp129 + P_y_psi*_tmp133 + _tmp130*_tmp82
     _tmp135 = _tmp134*_tmp24
@@ -422,12 +419,12 @@ def build_ekf_camera_update():
     _tmp137 = _tmp24*(P_x_x*_tmp136 + P_x_y*_tmp133 + _tmp128*_tmp82)
     _tmp138 = P_y_y*_tmp133 + _tmp128*_tmp131 + _tmp130*_tmp84
     _tmp139 = _tmp138*_tmp24
-    _tmp140 = _tmp71*_tmp99
-    _tmp141 = _tmp100*_tmp72
+    _tmp140 = -_tmp45*_tmp71
+    _tmp197 = _tmp40*_tmp72
+    _tmp141 = -_tmp197
     _tmp142 = _tmp43*_tmp73
-    _tmp143 = -_tmp142
-    _tmp144 = P_psi_psi*_tmp75 + P_y_psi*_tmp79 + _tmp46
-    _tmp145 = P_psi_psi*_tmp76 + P_x_psi*_tmp79 + _tmp48
+    _tmp144 = -_tmp184
+    _tmp145 = -_tmp185
     _tmp146 = _tmp145*_tmp24
     _tmp147 = _tmp132 + _tmp24*_tmp50 + _tmp83 - 1.0
     _tmp148 = _tmp24*(P_y_psi*_tmp147 + P_y_y*_tmp146 + _tmp144*_tmp84)
@@ -435,9 +432,8 @@ def build_ekf_camera_update():
     _tmp150 = _tmp24*(P_x_psi*_tmp147 + P_x_x*_tmp149 + _tmp145*_tmp84)
     _tmp151 = P_psi_psi*_tmp147 + _tmp131*_tmp145 + _tmp144*_tmp82
     _tmp152 = _tmp51*_tmp71
-    _tmp153 = -_tmp152
-    _tmp154 = _tmp105*_tmp72
-    _tmp155 = _tmp104*_tmp73
+    _tmp154 = -_tmp47*_tmp72
+    _tmp155 = -_tmp49*_tmp73
     _tmp156 = _tmp151*_tmp24
     _tmp157 = _tmp115*_tmp24
     _tmp158 = _tmp114*_tmp24
@@ -457,11 +453,11 @@ def build_ekf_camera_update():
     _tmp172 = _tmp125*_tmp24
     _tmp173 = _tmp126*_tmp24
     _tmp174 = _tmp127*_tmp24
-    _tmp175 = _tmp1*_tmp111
-    _tmp176 = _tmp107*_tmp5
-    _tmp177 = _tmp109*_tmp22
+    _tmp175 = -_tmp1*_tmp55
+    _tmp176 = -_tmp5*_tmp57
+    _tmp177 = -_tmp22*_tmp53
     _o0 = ca.vertcat(_tmp18*_tmp25 + _tmp30*_tmp32 - _tmp35*_tmp38 + x, _tmp25*_tmp40 + _tmp32*_tmp43 - _tmp38*_tmp45 + y, _tmp25*_tmp47 + _tmp32*_tmp49 - _tmp38*_tmp51 + psi, _tmp25*_tmp53 + _tmp32*_tmp55 - _tmp38*_tmp57 + vx, _tmp25*_tmp59 + _tmp32*_tmp61 - _tmp38*_tmp63 + vy, _tmp25*_tmp65 + _tmp32*_tmp67 - _tmp38*_tmp69 + omega)
-    _o1 = ca.vertcat((_tmp18*_tmp18)*_tmp72 + (_tmp30*_tmp30)*_tmp73 + (_tmp35*_tmp35)*_tmp71 + _tmp74*_tmp88 + _tmp89*_tmp91 - _tmp94*(-_tmp16*_tmp24 + _tmp92 + _tmp93), _tmp100*_tmp101 + _tmp103*_tmp87 + _tmp40*_tmp97 + _tmp43*_tmp98 + _tmp45*_tmp95 + _tmp91*_tmp99, _tmp101*_tmp105 + _tmp104*_tmp88 + _tmp106*_tmp90 + _tmp47*_tmp97 + _tmp49*_tmp98 + _tmp51*_tmp95, -P_psi_vx*_tmp78 - P_x_vx*_tmp86 - P_y_vx*_tmp81 + _tmp101*_tmp114 + _tmp107*_tmp108 + _tmp109*_tmp110 + _tmp111*_tmp112 + _tmp113*_tmp88 + _tmp115*_tmp91, -P_psi_vy*_tmp78 - P_x_vy*_tmp86 - P_y_vy*_tmp81 + _tmp101*_tmp120 + _tmp108*_tmp116 + _tmp110*_tmp117 + _tmp112*_tmp118 + _tmp119*_tmp88 + _tmp121*_tmp91, -P_psi_omega*_tmp78 - P_x_omega*_tmp86 - P_y_omega*_tmp81 + _tmp101*_tmp126 + _tmp108*_tmp122 + _tmp110*_tmp123 + _tmp112*_tmp124 + _tmp125*_tmp88 + _tmp127*_tmp91, _tmp100*_tmp137 + _tmp103*_tmp138 + _tmp135*_tmp99 + (_tmp40*_tmp40)*_tmp72 + (_tmp43*_tmp43)*_tmp73 + (_tmp45*_tmp45)*_tmp71, _tmp104*_tmp139 + _tmp105*_tmp137 + _tmp106*_tmp134 + _tmp142*_tmp49 + _tmp152*_tmp45 + _tmp40*_tmp47*_tmp72, -P_psi_vx*_tmp129 - P_x_vx*_tmp136 - P_y_vx*_tmp133 + _tmp107*_tmp140 + _tmp109*_tmp141 + _tmp111*_tmp143 + _tmp113*_tmp139 + _tmp114*_tmp137 + _tmp115*_tmp135, -P_psi_vy*_tmp129 - P_x_vy*_tmp136 - P_y_vy*_tmp133 + _tmp116*_tmp140 + _tmp117*_tmp141 + _tmp118*_tmp143 + _tmp119*_tmp139 + _tmp120*_tmp137 + _tmp121*_tmp135, -P_psi_omega*_tmp129 - P_x_omega*_tmp136 - P_y_omega*_tmp133 + _tmp122*_tmp140 + _tmp123*_tmp141 + _tmp124*_tmp143 + _tmp125*_tmp139 + _tmp126*_tmp137 + _tmp127*_tmp135, _tmp104*_tmp148 + _tmp105*_tmp150 + _tmp106*_tmp151 + (_tmp47*_tmp47)*_tmp72 + (_tmp49*_tmp49)*_tmp73 + (_tmp51*_tmp51)*_tmp71, -P_psi_vx*_tmp147 - P_x_vx*_tmp149 - P_y_vx*_tmp146 + _tmp107*_tmp153 + _tmp109*_tmp154 + _tmp111*_tmp155 + _tmp113*_tmp148 + _tmp114*_tmp150 + _tmp115*_tmp156, -P_psi_vy*_tmp147 - P_x_vy*_tmp149 - P_y_vy*_tmp146 + _tmp116*_tmp153 + _tmp117*_tmp154 + _tmp118*_tmp155 + _tmp119*_tmp148 + _tmp120*_tmp150 + _tmp121*_tmp156, -P_psi_omega*_tmp147 - P_x_omega*_tmp149 - P_y_omega*_tmp146 + _tmp122*_tmp153 + _tmp123*_tmp154 + _tmp124*_tmp155 + _tmp125*_tmp148 + _tmp126*_tmp150 + _tmp127*_tmp156, P_vx_vx - _tmp157*(P_psi_vx + _tmp162) - _tmp158*(P_x_vx + _tmp161) - _tmp159*(P_y_vx + _tmp160) + _tmp70*(_tmp1*(_tmp111*_tmp111) + (_tmp107*_tmp107)*_tmp5 + (_tmp109*_tmp109)*_tmp22), -P_psi_vy*_tmp157 + P_vx_vy - P_x_vy*_tmp158 - P_y_vy*_tmp159 - _tmp119*_tmp163 - _tmp120*_tmp164 - _tmp121*_tmp165 + _tmp70*(_tmp116*_tmp176 + _tmp117*_tmp177 + _tmp118*_tmp175), -P_psi_omega*_tmp157 + P_vx_omega - P_x_omega*_tmp158 - P_y_omega*_tmp159 - _tmp125*_tmp163 - _tmp126*_tmp164 - _tmp127*_tmp165 + _tmp70*(_tmp122*_tmp176 + _tmp123*_tmp177 + _tmp124*_tmp175), P_vy_vy - _tmp166*(P_psi_vy + _tmp171) - _tmp167*(P_x_vy + _tmp170) - _tmp168*(P_y_vy + _tmp169) + _tmp70*(_tmp1*(_tmp118*_tmp118) + (_tmp116*_tmp116)*_tmp5 + (_tmp117*_tmp117)*_tmp22), -P_psi_omega*_tmp166 + P_vy_omega - P_x_omega*_tmp167 - P_y_omega*_tmp168 - _tmp169*_tmp172 - _tmp170*_tmp173 - _tmp171*_tmp174 + _tmp70*(_tmp1*_tmp118*_tmp124 + _tmp116*_tmp122*_tmp5 + _tmp117*_tmp123*_tmp22), P_omega_omega + _tmp172*(-2.0*P_y_omega + P_y_y*_tmp172 + _tmp126*_tmp84 + _tmp127*_tmp131) + _tmp173*(-2.0*P_x_omega + P_x_x*_tmp173 + _tmp125*_tmp84 + _tmp127*_tmp82) + _tmp174*(-2.0*P_psi_omega + P_psi_psi*_tmp174 + _tmp125*_tmp131 + _tmp126*_tmp82) + _tmp70*(_tmp1*(_tmp124*_tmp124) + (_tmp122*_tmp122)*_tmp5 + (_tmp123*_tmp123)*_tmp22))
+    _o1 = ca.vertcat((_tmp18*_tmp18)*_tmp72 + (_tmp30*_tmp30)*_tmp73 - _tmp30*_tmp88 + (_tmp35*_tmp35)*_tmp71 - _tmp35*_tmp91 - _tmp94*(-_tmp16*_tmp24 + _tmp92 + _tmp93), -_tmp101*_tmp40 + _tmp103*_tmp87 + _tmp40*_tmp97 + _tmp43*_tmp98 - _tmp45*_tmp91 + _tmp45*_tmp95, -_tmp101*_tmp47 + _tmp106*_tmp90 + _tmp47*_tmp97 - _tmp49*_tmp88 + _tmp49*_tmp98 + _tmp51*_tmp95, -P_psi_vx*_tmp78 - P_x_vx*_tmp86 - P_y_vx*_tmp81 + _tmp101*_tmp114 - _tmp108*_tmp57 - _tmp112*_tmp55 + _tmp113*_tmp88 + _tmp115*_tmp91 + _tmp53*_tmp96, -P_psi_vy*_tmp78 - P_x_vy*_tmp86 - P_y_vy*_tmp81 + _tmp101*_tmp120 - _tmp108*_tmp63 - _tmp112*_tmp61 + _tmp119*_tmp88 + _tmp121*_tmp91 + _tmp59*_tmp96, -P_psi_omega*_tmp78 - P_x_omega*_tmp86 - P_y_omega*_tmp81 + _tmp101*_tmp126 - _tmp108*_tmp69 - _tmp112*_tmp67 + _tmp125*_tmp88 + _tmp127*_tmp91 + _tmp65*_tmp96, _tmp103*_tmp138 - _tmp135*_tmp45 - _tmp137*_tmp40 + (_tmp40*_tmp40)*_tmp72 + (_tmp43*_tmp43)*_tmp73 + (_tmp45*_tmp45)*_tmp71, _tmp106*_tmp134 - _tmp137*_tmp47 - _tmp139*_tmp49 + _tmp142*_tmp49 + _tmp152*_tmp45 + _tmp197*_tmp47, -P_psi_vx*_tmp129 - P_x_vx*_tmp136 - P_y_vx*_tmp133 + _tmp113*_tmp139 + _tmp114*_tmp137 + _tmp115*_tmp135 - _tmp140*_tmp57 - _tmp141*_tmp53 + _tmp142*_tmp55, -P_psi_vy*_tmp129 - P_x_vy*_tmp136 - P_y_vy*_tmp133 + _tmp119*_tmp139 + _tmp120*_tmp137 + _tmp121*_tmp135 - _tmp140*_tmp63 - _tmp141*_tmp59 + _tmp142*_tmp61, -P_psi_omega*_tmp129 - P_x_omega*_tmp136 - P_y_omega*_tmp133 + _tmp125*_tmp139 + _tmp126*_tmp137 + _tmp127*_tmp135 - _tmp140*_tmp69 - _tmp141*_tmp65 + _tmp142*_tmp67, _tmp106*_tmp151 - _tmp148*_tmp49 - _tmp150*_tmp47 + (_tmp47*_tmp47)*_tmp72 + (_tmp49*_tmp49)*_tmp73 + (_tmp51*_tmp51)*_tmp71, -P_psi_vx*_tmp147 - P_x_vx*_tmp149 - P_y_vx*_tmp146 + _tmp113*_tmp148 + _tmp114*_tmp150 + _tmp115*_tmp156 + _tmp152*_tmp57 - _tmp154*_tmp53 - _tmp155*_tmp55, -P_psi_vy*_tmp147 - P_x_vy*_tmp149 - P_y_vy*_tmp146 + _tmp119*_tmp148 + _tmp120*_tmp150 + _tmp121*_tmp156 + _tmp152*_tmp63 - _tmp154*_tmp59 - _tmp155*_tmp61, -P_psi_omega*_tmp147 - P_x_omega*_tmp149 - P_y_omega*_tmp146 + _tmp125*_tmp148 + _tmp126*_tmp150 + _tmp127*_tmp156 + _tmp152*_tmp69 - _tmp154*_tmp65 - _tmp155*_tmp67, P_vx_vx - _tmp157*(P_psi_vx + _tmp162) - _tmp158*(P_x_vx + _tmp161) - _tmp159*(P_y_vx + _tmp160) + _tmp70*(_tmp1*(_tmp55*_tmp55) + _tmp22*(_tmp53*_tmp53) + _tmp5*(_tmp57*_tmp57)), -P_psi_vy*_tmp157 + P_vx_vy - P_x_vy*_tmp158 - P_y_vy*_tmp159 - _tmp119*_tmp163 - _tmp120*_tmp164 - _tmp121*_tmp165 - _tmp70*(_tmp175*_tmp61 + _tmp176*_tmp63 + _tmp177*_tmp59), -P_psi_omega*_tmp157 + P_vx_omega - P_x_omega*_tmp158 - P_y_omega*_tmp159 - _tmp125*_tmp163 - _tmp126*_tmp164 - _tmp127*_tmp165 - _tmp70*(_tmp175*_tmp67 + _tmp176*_tmp69 + _tmp177*_tmp65), P_vy_vy - _tmp166*(P_psi_vy + _tmp171) - _tmp167*(P_x_vy + _tmp170) - _tmp168*(P_y_vy + _tmp169) + _tmp70*(_tmp1*(_tmp61*_tmp61) + _tmp22*(_tmp59*_tmp59) + _tmp5*(_tmp63*_tmp63)), -P_psi_omega*_tmp166 + P_vy_omega - P_x_omega*_tmp167 - P_y_omega*_tmp168 - _tmp169*_tmp172 - _tmp170*_tmp173 - _tmp171*_tmp174 + _tmp70*(_tmp1*_tmp61*_tmp67 + _tmp22*_tmp59*_tmp65 + _tmp5*_tmp63*_tmp69), P_omega_omega + _tmp172*(-2.0*P_y_omega + P_y_y*_tmp172 + _tmp126*_tmp84 + _tmp127*_tmp131) + _tmp173*(-2.0*P_x_omega + P_x_x*_tmp173 + _tmp125*_tmp84 + _tmp127*_tmp82) + _tmp174*(-2.0*P_psi_omega + P_psi_psi*_tmp174 + _tmp125*_tmp131 + _tmp126*_tmp82) + _tmp70*(_tmp1*(_tmp67*_tmp67) + _tmp22*(_tmp65*_tmp65) + _tmp5*(_tmp69*_tmp69)))
     _o2 = ca.vertcat(-_tmp19, -_tmp31, _tmp37)
     _o3 = ca.vertcat(_tmp24*(_tmp19*(_tmp15*_tmp19 + _tmp3*_tmp37 - _tmp31*_tmp7) + _tmp31*(-_tmp19*_tmp7 + _tmp27*_tmp37 + _tmp28*_tmp31) + _tmp37*(_tmp19*_tmp3 + _tmp27*_tmp31 + _tmp33*_tmp37)))
     _ok = _all([_a0, _a1, _a2, _a3, _o0, _o1, _o2, _o3, ])

@@ -24,8 +24,8 @@ FUNCTIONS = ("tracking_law", )
 
 #: This bundle's manifest (nhgen.spec.manifest): the core of
 #: usv/tracking_smc.manifest.json and its SHA-256.
-MANIFEST_SHA256 = "ab77c62280e6c6c55100940099fc92bf7dc8ff98b383cd3e7ea7401dcea00d12"
-MANIFEST_JSON = '{"bundle":"tracking_smc","data":{"controller":{"gains":{"Phi1":0.05,"Phi2":0.1,"T_lim":1000.0,"eps_b":0.005,"eta1":0.05,"eta2":0.05,"f_lim":1000.0,"kr":0.8,"lambda1":1.0,"lambda2":1.0},"name":"tracking_smc"},"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"power"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"USV trajectory-tracking sliding-mode control, Section 3.4","format":"nhgen-bundle/1","functions":[{"doc":"USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)","guards":[{"denominator":"-m11*vx + m22*((-kr*(x - xt) + xt_d1)*cos(psi) + (-kr*(y - yt) + yt_d1)*sin(psi))","eps":"eps_b"},{"denominator":"-0.0095*Abs(vx) + Abs(0.019*Abs(vx) + 0.12*Abs(-kr*x*cos(psi) + kr*xt*cos(psi) - kr*y*sin(psi) + kr*yt*sin(psi) + xt_d1*cos(psi) + yt_d1*sin(psi)) - Abs(-kr*m22*x*cos(psi) + kr*m22*xt*cos(psi) - kr*m22*y*sin(psi) + kr*m22*yt*sin(psi) - m11*vx + m22*xt_d1*cos(psi) + m22*yt_d1*sin(psi)))/2 - 0.06*Abs(-kr*x*cos(psi) + kr*xt*cos(psi) - kr*y*sin(psi) + kr*yt*sin(psi) + xt_d1*cos(psi) + yt_d1*sin(psi)) + Abs(-kr*m22*x*cos(psi) + kr*m22*xt*cos(psi) - kr*m22*y*sin(psi) + kr*m22*yt*sin(psi) - m11*vx + m22*xt_d1*cos(psi) + m22*yt_d1*sin(psi))/2","eps":"eps_b"}],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"I1 = int e_vx dt (3.35), I2 = int e_vy dt (3.44)","is_parameters":false,"name":"integrals","symbols":["I1","I2"]},{"doc":"target position (xt, yt) and its first three time derivatives","is_parameters":false,"name":"target","symbols":["xt","xt_d1","xt_d2","xt_d3","yt","yt_d1","yt_d2","yt_d3"]},{"doc":"model parameters (nominal) and controller gains","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","lambda1","lambda2","Phi1","Phi2","eta1","eta2","kr","eps_b","f_lim","T_lim"]}],"name":"tracking_law","ops":329,"outputs":[{"doc":"surge force (3.38) and yaw moment (3.52), saturated at f_lim, T_lim; the non-finite fallback is clamped to the model\'s f_max, T_max","lower":[-1.18,-0.06],"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":[1.18,0.06]},{"doc":"surge (3.35) and lateral (3.44) surfaces","lower":null,"name":"surfaces","names":["s1","s2"],"safe":[0.0,0.0],"upper":null},{"doc":"derivatives of I1, I2","lower":null,"name":"integrands","names":["e_vx","e_vy"],"safe":[0.0,0.0],"upper":null},{"doc":"b (3.50), k1 (3.42), k2 (3.55), reference body velocities (3.33)-(3.34)","lower":null,"name":"diagnostics","names":["b","k1","k2","vrx","vry"],"safe":[0.0,0.0,0.0,0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","a1","a2","a3","lambda1","lambda2","Phi1","Phi2","eta1","eta2","kr","eps_b","f_lim","T_lim"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.51,1.75,1.59,1.0,1.0,0.05,0.1,0.05,0.05,0.8,0.005,1000.0,1000.0]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"I1":{"range":[-0.2,0.2]},"I2":{"range":[-0.2,0.2]},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"Phi1":{"doc":"surge boundary layer (3.38)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.05,"range":[0.045000000000000005,0.05500000000000001],"unit":"m/s"},"Phi2":{"doc":"lateral boundary layer (3.52)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.1,"range":[0.09000000000000001,0.11000000000000001],"unit":"m/s^2"},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_lim":{"doc":"yaw moment limit inside the law","interval":[0.0,null,false,false],"kind":"gain","nominal":1000.0,"range":[900.0,1100.0],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"eps_b":{"doc":"guard width of b = m22 vrx - m11 vx (3.50)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.005,"range":[0.0045000000000000005,0.0055000000000000005],"unit":"kg m/s"},"eta1":{"doc":"surge reaching margin (3.41)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.05,"range":[0.045000000000000005,0.05500000000000001]},"eta2":{"doc":"lateral reaching margin (3.54)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.05,"range":[0.045000000000000005,0.05500000000000001]},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f_lim":{"doc":"surge force limit inside the law; the yaw law uses the applied force","interval":[0.0,null,false,false],"kind":"gain","nominal":1000.0,"range":[900.0,1100.0],"unit":"N"},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"kr":{"doc":"reference ODE gain (2.12)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.8,"range":[0.7200000000000001,0.8800000000000001],"unit":"1/s"},"lambda1":{"doc":"surge surface integral gain (3.35)","interval":[0.0,null,false,false],"kind":"gain","nominal":1.0,"range":[0.9,1.1],"unit":"1/s"},"lambda2":{"doc":"lateral surface bandwidth (3.44)","interval":[0.0,null,false,false],"kind":"gain","nominal":1.0,"range":[0.9,1.1],"unit":"1/s"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"xt":{"range":[-2.0,2.0]},"xt_d1":{"range":[-0.3,0.3]},"xt_d2":{"range":[-0.3,0.3]},"xt_d3":{"range":[-0.3,0.3]},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"},"yt":{"range":[-2.0,2.0]},"yt_d1":{"range":[-0.3,0.3]},"yt_d2":{"range":[-0.3,0.3]},"yt_d3":{"range":[-0.3,0.3]}}}'
+MANIFEST_SHA256 = "6fa0ed6f0ed25eb9b6baf350f501f999ff35eb3352022ecf2efc18846f934822"
+MANIFEST_JSON = '{"bundle":"tracking_smc","data":{"controller":{"gains":{"Phi1":0.05,"Phi2":0.1,"T_lim":1000.0,"eps_b":0.005,"eta1":0.05,"eta2":0.05,"f_lim":1000.0,"kr":0.8,"lambda1":1.0,"lambda2":1.0},"name":"tracking_smc"},"limits":{"T_max":0.06,"f_max":1.18,"f_prop_max":0.9},"model":{"angles":["psi"],"inputs":["f","T"],"name":"usv","states":["x","y","psi","vx","vy","omega"],"title":"3-DOF surface vessel with two fixed propellers","variant":"power"},"thrust_table":{"pwm":[-100.0,-80.0,-60.0,-40.0,-20.0,0.0,20.0,40.0,60.0,80.0,100.0],"thrust":[-0.236,-0.151,-0.085,-0.038,-0.009,0.0,0.0236,0.0944,0.2124,0.3776,0.59]}},"doc":"USV trajectory-tracking sliding-mode control, Section 3.4","format":"nhgen-bundle/1","functions":[{"doc":"USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12) evaluated at the vessel position; T divides by guard(b, eps_b), b = m22 vrx - m11 vx (3.50)","guards":[{"denominator":"-m11*vx + m22*((-kr*(x - xt) + xt_d1)*cos(psi) + (-kr*(y - yt) + yt_d1)*sin(psi))","eps":"eps_b"},{"denominator":"-0.0095*Abs(vx) + Abs(0.019*Abs(vx) + 0.12*Abs(-kr*x*cos(psi) + kr*xt*cos(psi) - kr*y*sin(psi) + kr*yt*sin(psi) + xt_d1*cos(psi) + yt_d1*sin(psi)) - Abs(-kr*m22*x*cos(psi) + kr*m22*xt*cos(psi) - kr*m22*y*sin(psi) + kr*m22*yt*sin(psi) - m11*vx + m22*xt_d1*cos(psi) + m22*yt_d1*sin(psi)))/2 - 0.06*Abs(-kr*x*cos(psi) + kr*xt*cos(psi) - kr*y*sin(psi) + kr*yt*sin(psi) + xt_d1*cos(psi) + yt_d1*sin(psi)) + Abs(-kr*m22*x*cos(psi) + kr*m22*xt*cos(psi) - kr*m22*y*sin(psi) + kr*m22*yt*sin(psi) - m11*vx + m22*xt_d1*cos(psi) + m22*yt_d1*sin(psi))/2","eps":"eps_b"}],"inputs":[{"doc":"x, y, psi, vx, vy, omega","is_parameters":false,"name":"state","symbols":["x","y","psi","vx","vy","omega"]},{"doc":"I1 = int e_vx dt (3.35), I2 = int e_vy dt (3.44)","is_parameters":false,"name":"integrals","symbols":["I1","I2"]},{"doc":"target position (xt, yt) and its first three time derivatives","is_parameters":false,"name":"target","symbols":["xt","xt_d1","xt_d2","xt_d3","yt","yt_d1","yt_d2","yt_d3"]},{"doc":"model parameters (nominal) and controller gains","is_parameters":true,"name":"params","symbols":["m11","m22","m33","d1","d2","d3","a1","a2","a3","lambda1","lambda2","Phi1","Phi2","eta1","eta2","kr","eps_b","f_lim","T_lim"]}],"name":"tracking_law","ops":294,"outputs":[{"doc":"surge force (3.38) and yaw moment (3.52), saturated at f_lim, T_lim; the non-finite fallback is clamped to the model\'s f_max, T_max","lower":[-1.18,-0.06],"name":"input","names":["f","T"],"safe":[0.0,0.0],"upper":[1.18,0.06]},{"doc":"surge (3.35) and lateral (3.44) surfaces","lower":null,"name":"surfaces","names":["s1","s2"],"safe":[0.0,0.0],"upper":null},{"doc":"derivatives of I1, I2","lower":null,"name":"integrands","names":["e_vx","e_vy"],"safe":[0.0,0.0],"upper":null},{"doc":"b (3.50), k1 (3.42), k2 (3.55), reference body velocities (3.33)-(3.34)","lower":null,"name":"diagnostics","names":["b","k1","k2","vrx","vry"],"safe":[0.0,0.0,0.0,0.0,0.0],"upper":null}]}],"model":"usv","parameters":{"argument":"params","names":["m11","m22","m33","d1","d2","d3","a1","a2","a3","lambda1","lambda2","Phi1","Phi2","eta1","eta2","kr","eps_b","f_lim","T_lim"],"nominal":[1.96,2.4,0.043,2.44,13.0,0.0564,1.51,1.75,1.59,1.0,1.0,0.05,0.1,0.05,0.05,0.8,0.005,1000.0,1000.0]},"status":{"0":"ok","1":"singular: a guard fired (|d| < eps, the value used was +-eps)","2":"non-finite input or output: every output is its safe value, clamped to its limits"},"symbols":{"B":{"doc":"propeller separation","kind":"parameter","nominal":0.07,"range":[0.0693,0.07070000000000001],"source":"Table 3.1","unit":"m"},"D":{"doc":"draught","kind":"parameter","nominal":0.02,"range":[0.0198,0.0202],"source":"Table 3.1","unit":"m"},"I1":{"range":[-0.2,0.2]},"I2":{"range":[-0.2,0.2]},"L":{"doc":"hull length","kind":"parameter","nominal":0.4,"range":[0.396,0.404],"source":"Table 3.1","unit":"m"},"Phi1":{"doc":"surge boundary layer (3.38)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.05,"range":[0.045000000000000005,0.05500000000000001],"unit":"m/s"},"Phi2":{"doc":"lateral boundary layer (3.52)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.1,"range":[0.09000000000000001,0.11000000000000001],"unit":"m/s^2"},"T":{"doc":"yaw moment, T = B (f2 - f1) / 2 (3.7)","kind":"input","range":[-0.06,0.06],"unit":"N m"},"T_lim":{"doc":"yaw moment limit inside the law","interval":[0.0,null,false,false],"kind":"gain","nominal":1000.0,"range":[900.0,1100.0],"unit":"N m"},"T_max":{"kind":"limit","nominal":0.06,"source":"Section 3.3 experiments","unit":"N m"},"W":{"doc":"hull width","kind":"parameter","nominal":0.14,"range":[0.1386,0.14140000000000003],"source":"Table 3.1","unit":"m"},"a1":{"doc":"surge drag exponent","kind":"parameter","nominal":1.51,"range":[1.5025,1.5175],"source":"Table 3.2","uncertainty":0.0075,"unit":"1"},"a2":{"doc":"sway drag exponent","kind":"parameter","nominal":1.75,"range":[1.737,1.763],"source":"Table 3.2","uncertainty":0.013,"unit":"1"},"a3":{"doc":"yaw drag exponent","kind":"parameter","nominal":1.59,"range":[1.5615,1.6185],"source":"Table 3.2","uncertainty":0.0285,"unit":"1"},"d1":{"doc":"surge drag coefficient","kind":"parameter","nominal":2.44,"range":[2.417,2.463],"source":"Table 3.2","uncertainty":0.023,"unit":"N (s/m)^a1"},"d2":{"doc":"sway drag coefficient","kind":"parameter","nominal":13.0,"range":[12.7,13.3],"source":"Table 3.2","uncertainty":0.3,"unit":"N (s/m)^a2"},"d3":{"doc":"yaw drag coefficient","kind":"parameter","nominal":0.0564,"range":[0.05555,0.057249999999999995],"source":"Table 3.2","uncertainty":0.00085,"unit":"N m (s/rad)^a3"},"eps_b":{"doc":"guard width of b = m22 vrx - m11 vx (3.50)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.005,"range":[0.0045000000000000005,0.0055000000000000005],"unit":"kg m/s"},"eta1":{"doc":"surge reaching margin (3.41)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.05,"range":[0.045000000000000005,0.05500000000000001]},"eta2":{"doc":"lateral reaching margin (3.54)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.05,"range":[0.045000000000000005,0.05500000000000001]},"f":{"doc":"surge force, f = f1 + f2 (3.7)","kind":"input","range":[-1.8,1.8],"unit":"N"},"f_lim":{"doc":"surge force limit inside the law; the yaw law uses the applied force","interval":[0.0,null,false,false],"kind":"gain","nominal":1000.0,"range":[900.0,1100.0],"unit":"N"},"f_max":{"kind":"limit","nominal":1.18,"source":"Section 3.3 experiments (1.8 N for setpoint case 2)","unit":"N"},"f_prop_max":{"kind":"limit","nominal":0.9,"source":"one propeller, f_max / 2 rounded up","unit":"N"},"kr":{"doc":"reference ODE gain (2.12)","interval":[0.0,null,false,false],"kind":"gain","nominal":0.8,"range":[0.7200000000000001,0.8800000000000001],"unit":"1/s"},"lambda1":{"doc":"surge surface integral gain (3.35)","interval":[0.0,null,false,false],"kind":"gain","nominal":1.0,"range":[0.9,1.1],"unit":"1/s"},"lambda2":{"doc":"lateral surface bandwidth (3.44)","interval":[0.0,null,false,false],"kind":"gain","nominal":1.0,"range":[0.9,1.1],"unit":"1/s"},"m11":{"doc":"surge mass incl. added mass","kind":"parameter","nominal":1.96,"range":[1.941,1.9789999999999999],"source":"Table 3.2","uncertainty":0.019,"unit":"kg"},"m22":{"doc":"sway mass incl. added mass","kind":"parameter","nominal":2.4,"range":[2.28,2.52],"source":"Table 3.2","uncertainty":0.12,"unit":"kg"},"m33":{"doc":"yaw inertia incl. added inertia","kind":"parameter","nominal":0.043,"range":[0.036199999999999996,0.0498],"source":"Table 3.2","uncertainty":0.0068,"unit":"kg m^2"},"omega":{"doc":"yaw rate","kind":"state","range":[-1.5,1.5],"unit":"rad/s"},"psi":{"angle":true,"doc":"heading","kind":"state","range":[-3.14159,3.14159],"unit":"rad"},"vx":{"doc":"surge velocity (forward motion only, (3.8))","kind":"state","range":[0.0,0.6],"unit":"m/s"},"vy":{"doc":"sway velocity","kind":"state","range":[-0.3,0.3],"unit":"m/s"},"x":{"doc":"inertial position, east","kind":"state","range":[-3.0,3.0],"unit":"m"},"xt":{"range":[-2.0,2.0]},"xt_d1":{"range":[-0.3,0.3]},"xt_d2":{"range":[-0.3,0.3]},"xt_d3":{"range":[-0.3,0.3]},"y":{"doc":"inertial position, north","kind":"state","range":[-3.0,3.0],"unit":"m"},"yt":{"range":[-2.0,2.0]},"yt_d1":{"range":[-0.3,0.3]},"yt_d2":{"range":[-0.3,0.3]},"yt_d3":{"range":[-0.3,0.3]}}}'
 
 
 def _sign(z):
@@ -58,7 +58,7 @@ def tracking_law(state, integrals, target, params):
     returns: input (f, T), surfaces (s1, s2), integrands (e_vx, e_vy), diagnostics (b, k1, k2, vrx, vry), status
     guard: |-m11*vx + m22*((-kr*(x - xt) + xt_d1)*cos(psi) + (-kr*(y - yt) + yt_d1)*sin(psi))| >= eps_b
     guard: |-0.0095*Abs(vx) + Abs(0.019*Abs(vx) + 0.12*Abs(-kr*x*cos(psi) + kr*xt*cos(psi) - kr*y*sin(psi) + kr*yt*sin(psi) + xt_d1*cos(psi) + yt_d1*sin(psi)) - Abs(-kr*m22*x*cos(psi) + kr*m22*xt*cos(psi) - kr*m22*y*sin(psi) + kr*m22*yt*sin(psi) - m11*vx + m22*xt_d1*cos(psi) + m22*yt_d1*sin(psi)))/2 - 0.06*Abs(-kr*x*cos(psi) + kr*xt*cos(psi) - kr*y*sin(psi) + kr*yt*sin(psi) + xt_d1*cos(psi) + yt_d1*sin(psi)) + Abs(-kr*m22*x*cos(psi) + kr*m22*xt*cos(psi) - kr*m22*y*sin(psi) + kr*m22*yt*sin(psi) - m11*vx + m22*xt_d1*cos(psi) + m22*yt_d1*sin(psi))/2| >= eps_b
-    Total ops: 329
+    Total ops: 294
     """
     x, y, psi, vx, vy, omega = state
     I1, I2 = integrals
@@ -80,15 +80,15 @@ def tracking_law(state, integrals, target, params):
         _tmp5 = _tmp1*_tmp4
         _tmp6 = _tmp5
         _tmp8 = kr*(x - xt) - xt_d1
-        _tmp9 = -_tmp8
-        _tmp10 = _tmp7*_tmp9
+        _tmp107 = _tmp7*_tmp8
+        _tmp10 = -_tmp107
         _tmp12 = kr*(y - yt) - yt_d1
-        _tmp13 = -_tmp12
-        _tmp14 = _tmp11*_tmp13
+        _tmp108 = _tmp11*_tmp12
+        _tmp14 = -_tmp108
         _tmp15 = _tmp10 + _tmp14 - vx
         _tmp16 = _tmp11*_tmp8
-        _tmp17 = _tmp12*_tmp7 - _tmp16
-        _tmp18 = -_tmp17
+        _tmp109 = _tmp12*_tmp7
+        _tmp17 = _tmp109 - _tmp16
         _tmp19 = _tmp7*xt_d2
         _tmp20 = _tmp11*yt_d2
         _tmp21 = _tmp7*xt_d1
@@ -104,17 +104,17 @@ def tracking_law(state, integrals, target, params):
         _tmp31 = _tmp11*kr
         _tmp32 = _tmp30*_tmp31
         _tmp33 = -_tmp29 - _tmp32
-        _tmp34 = _tmp26 + _tmp33
         _tmp35 = _tmp15*lambda1
-        _tmp36 = _tmp18*omega
-        _tmp37 = _tmp34 + _tmp35 + _tmp36
+        _tmp110 = _tmp17*omega
+        _tmp36 = -_tmp110
         _tmp38 = (1.0/Phi1)
         _tmp39 = I1*lambda1
-        _tmp40 = _tmp7*_tmp8
-        _tmp41 = _tmp11*_tmp12 + _tmp40
+        _tmp40 = _tmp107
+        _tmp41 = _tmp108 + _tmp40
         _tmp42 = _tmp41 + vx
         _tmp43 = _tmp39 + _tmp42
-        _tmp44 = _sat(_tmp38*_tmp43)
+        _tmp111 = _sat(_tmp38*_tmp43)
+        _tmp44 = _tmp111
         _tmp45 = eta1*m11 + 0.023*abs(_tmp2) + 0.12*abs(_tmp3)
         _tmp46 = m11*vx
         _tmp47 = _tmp7*yt_d3
@@ -135,7 +135,7 @@ def tracking_law(state, integrals, target, params):
         _tmp63 = _tmp55*_tmp62
         _tmp64 = _tmp60*_tmp63
         _tmp65 = (lambda2*lambda2)
-        _tmp66 = _tmp13*_tmp7
+        _tmp66 = -_tmp109
         _tmp67 = _tmp16 + _tmp66 - vy
         _tmp68 = (1.0/m33)
         _tmp69 = _spow(omega, a3)
@@ -143,11 +143,9 @@ def tracking_law(state, integrals, target, params):
         _tmp71 = m11 - m22
         _tmp72 = vx*vy
         _tmp73 = _tmp46*_tmp55
-        _tmp74 = -_tmp14
-        _tmp75 = _tmp40 + _tmp74
+        _tmp75 = -_tmp14 + _tmp40
         _tmp76 = _tmp26 + _tmp36
-        _tmp77 = omega*(_tmp11*_tmp9 - _tmp66)
-        _tmp78 = -_tmp35
+        _tmp77 = _tmp110
         _tmp79 = _tmp55*omega
         _tmp80 = m22*m33
         _tmp81 = I2*_tmp65 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp67 - _tmp63 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega
@@ -159,7 +157,7 @@ def tracking_law(state, integrals, target, params):
         _tmp87 = -_tmp46 + _tmp86*m22
         _tmp88 = abs(_tmp87)
         _tmp89 = -_tmp88 + 0.12*abs(_tmp86) + 0.019*abs(vx)
-        _g0 = -0.5*_tmp89 + (0.5)*abs(_tmp89)
+        _g0 = (0.5)*(-_tmp89 + abs(_tmp89))
         if not (abs(_g0) >= eps_b):  # guard: |d| < eps
             _g0 = eps_b if _g0 >= 0.0 else -eps_b
             status = 1
@@ -167,24 +165,26 @@ def tracking_law(state, integrals, target, params):
         _tmp91 = _tmp70 - _tmp71*_tmp72
         _tmp92 = _tmp91
         _tmp93 = _tmp41 + _tmp73
-        _tmp94 = _tmp68*_tmp93
+        _tmp112 = _tmp68*_tmp93
+        _tmp94 = _tmp112
         _tmp95 = _tmp4*omega
         _tmp96 = _tmp17 + vy
         _tmp97 = _tmp33 - _tmp42*lambda1 + _tmp76
         _tmp98 = _tmp45 + 0.019*abs(_tmp97)
-        _tmp99 = f_lim*_sat(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)))
+        _tmp113 = f_lim*_sat(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)))
+        _tmp99 = _tmp113
         _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp64
         _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp65*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76)
         _tmp102 = _tmp101 + _tmp92*_tmp94
         _tmp103 = _tmp68*_tmp92
         _tmp104 = (_tmp55*_tmp55)
         _tmp105 = _tmp80*(_tmp90 - 1.0)*abs(_tmp102) + _tmp90*(_tmp80*(eta2 + 0.019*abs(vx*(-_tmp103*_tmp55 + _tmp60*_tmp79 + _tmp94*vy))) + m22*(0.0068*abs(_tmp101) + 0.00085*abs(_tmp69*_tmp93)) + m33*(0.023*abs(_tmp2*omega) + 0.12*abs(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp60*_tmp62 + _tmp95 - _tmp99*omega) + (_tmp55*_tmp55*_tmp55)*_tmp59*_tmp62 + _tmp55*(omega*omega)*vy - _tmp72*_tmp94)) + 0.3*abs(_tmp58*_tmp63 - _tmp60*_tmp61)))
-        _g1 = -_tmp41*m22 - _tmp46
+        _g1 = _tmp87
         if not (abs(_g1) >= eps_b):  # guard: |d| < eps
             _g1 = eps_b if _g1 >= 0.0 else -eps_b
             status = 1
-        _o0_0 = f_lim*_sat(-_tmp0*(_tmp44*(_tmp45 + 0.019*abs(_tmp37)) - m11*(_tmp37 + _tmp6)))
-        _o0_1 = T_lim*_sat((-_tmp105*_sat(_tmp81/Phi2) + _tmp80*(_tmp100 + _tmp65*_tmp67 - _tmp68*_tmp91*(_tmp73 + _tmp75) + _tmp79*f_lim*_sat(-_tmp0*(m11*(-_tmp25 + _tmp29 + _tmp32 - _tmp5 + _tmp77 + _tmp78) + (_tmp45 + 0.019*abs(-_tmp34 + _tmp77 + _tmp78))*_sat(_tmp38*(-_tmp10 + _tmp39 + _tmp74 + vx)))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1))
+        _o0_0 = _tmp113
+        _o0_1 = T_lim*_sat(-(_tmp105*_sat(_tmp81/Phi2) - _tmp80*(_tmp100 - _tmp112*_tmp91 + _tmp65*_tmp67 + _tmp79*f_lim*_sat(-_tmp0*(_tmp111*_tmp98 - m11*(_tmp25 - _tmp29 - _tmp32 + _tmp35 + _tmp5 - _tmp77))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1))
         _o1_0 = _tmp43
         _o1_1 = _tmp81
         _o2_0 = _tmp42
@@ -193,7 +193,7 @@ def tracking_law(state, integrals, target, params):
         _o3_1 = _tmp98
         _o3_2 = _tmp105
         _o3_3 = -_tmp41
-        _o3_4 = _tmp18
+        _o3_4 = -_tmp17
     except (ArithmeticError, ValueError):
         return ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0), 2)
     if 0.0*_o0_0 + 0.0*_o0_1 + 0.0*_o1_0 + 0.0*_o1_1 + 0.0*_o2_0 + 0.0*_o2_1 + 0.0*_o3_0 + 0.0*_o3_1 + 0.0*_o3_2 + 0.0*_o3_3 + 0.0*_o3_4 != 0.0:
