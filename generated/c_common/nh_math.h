@@ -57,6 +57,8 @@ NH_INLINE int nh_isfinitef(float x) { return (nh_bits(x) & 0x7f800000u) != 0x7f8
 NH_INLINE float nh_fabsf(float x) { return nh_from_bits(nh_bits(x) & 0x7fffffffu); }
 NH_INLINE float nh_nanf(void) { return nh_from_bits(0x7fc00000u); }
 NH_INLINE float nh_inff(void) { return nh_from_bits(0x7f800000u); }
+/* (a b) >> s in 64 bits, the fixed-point product of the integer sincos and pow */
+NH_INLINE int32_t nh_mulhi(int32_t a, int32_t b, int s) { return (int32_t)(((int64_t)a * b) >> s); }
 /* 2^k for -126 <= k <= 127 */
 NH_INLINE float nh_pow2i(int32_t k) { return nh_from_bits((uint32_t)(k + 127) << 23); }
 
@@ -102,12 +104,69 @@ NH_OUTLINE float nh_sqrtf(float x)
     return y * s;
 }
 
-/* x = n pi/2 + r, |r| <~ pi/4 (Cody-Waite, pi/2 in three parts); sin and cos of x. */
+/* Integer sincos for 2^-12 <= |x| < 2^7 (x = +-m 2^(e-23)): |x| = n pi/2 + r in Q55, pi/2 as
+ * a 64-bit and a 32-bit part (r exact to ~2^-80, also next to a multiple of pi/2);
+ * z = r^2 (Q31), sin r = r (1 + z S(z)), cos r = 1 + z C(z) (Q31, S of degree 3, C of degree
+ * 4 in z), each rounded once to 24 bits; the quadrant n mod 4 and the sign of x by
+ * sign bits.  Max error in docs/codegen.md.  Only integer operations: the mirror repeats
+ * them in int64. */
+NH_OUTLINE void nh_sincosf_fixed(uint32_t a, uint32_t neg, float *sn, float *cs)
+{
+    const int64_t xq = (int64_t)((a & 0x007fffffu) | 0x00800000u) << ((a >> 23) - 95u);  /* |x|, Q55 */
+    const int32_t n = (int32_t)(((int64_t)(int32_t)(xq >> 31) * 683565276 + ((int64_t)1 << 53)) >> 54);
+    const int64_t r = xq - (int64_t)n * 56593902016227522LL - (((int64_t)n * 885311074LL) >> 32);  /* Q55 */
+    const int32_t rs = (int32_t)(r >> 24);                                              /* Q31 */
+    const int32_t z = nh_mulhi(rs, rs, 31);
+    uint64_t u = (uint64_t)(r < 0 ? -r : r);
+    uint32_t sp, cp, mm, sb, cb, t;
+    int32_t acc, k = 0;
+    acc = 5852;
+    acc = -426063 + nh_mulhi(acc, z, 31);
+    acc = 17895694 + nh_mulhi(acc, z, 31);
+    acc = -357913941 + nh_mulhi(acc, z, 31);
+    sp = 2147483648u + (uint32_t)nh_mulhi(acc, z, 31);                            /* 1 + z S, Q31 */
+    acc = -585;
+    acc = 53257 + nh_mulhi(acc, z, 31);
+    acc = -2982615 + nh_mulhi(acc, z, 31);
+    acc = 89478485 + nh_mulhi(acc, z, 31);
+    acc = -1073741824 + nh_mulhi(acc, z, 31);
+    cp = 2147483648u + (uint32_t)nh_mulhi(acc, z, 31);                            /* cos r, Q31 */
+    /* |sin r| = |r| (1 + z S): |r| normalised to [2^62, 2^63) (no CLZ on ARMv4T) */
+    if (u < ((uint64_t)1 << 31)) { u <<= 32; k += 32; }
+    if (u < ((uint64_t)1 << 47)) { u <<= 16; k += 16; }
+    if (u < ((uint64_t)1 << 55)) { u <<= 8; k += 8; }
+    if (u < ((uint64_t)1 << 59)) { u <<= 4; k += 4; }
+    if (u < ((uint64_t)1 << 61)) { u <<= 2; k += 2; }
+    if (u < ((uint64_t)1 << 62)) { u <<= 1; k += 1; }
+    mm = (uint32_t)(((u >> 31) * sp) >> 31);
+    if (mm < 2147483648u) { mm <<= 1; k += 1; }
+    sb = (r == 0) ? 0u : ((uint32_t)(7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1u) - 0x00800000u;
+    sb |= (r < 0) ? 0x80000000u : 0u;
+    cb = (cp >= 2147483648u) ? 0x3f800000u : (126u << 23) + ((cp + 64u) >> 7) - 0x00800000u;
+    switch ((uint32_t)n & 3u) {
+    case 1u: t = sb; sb = cb; cb = t ^ 0x80000000u; break;
+    case 2u: sb ^= 0x80000000u; cb ^= 0x80000000u; break;
+    case 3u: t = sb; sb = cb ^ 0x80000000u; cb = t; break;
+    default: break;
+    }
+    *sn = nh_from_bits(sb ^ neg);
+    *cs = nh_from_bits(cb);
+}
+
+/* sin and cos of x: the integer path above for 2^-12 <= |x| < 128; sin x = x, cos x = 1 below
+ * (both correctly rounded there); else x = n pi/2 + r, |r| <~ pi/4 (Cody-Waite, pi/2 in three
+ * parts) in float.  NaN for |x| > 8388608, inf and NaN. */
 NH_OUTLINE void nh_sincosf(float x, float *sn, float *cs)
 {
     float t, fn, r, z, s, c;
     int32_t n;
     uint32_t q;
+    const uint32_t ux = nh_bits(x), a = ux & 0x7fffffffu;
+    if (a < 0x43000000u) {
+        if (a >= 0x39800000u) nh_sincosf_fixed(a, ux & 0x80000000u, sn, cs);
+        else { *sn = x; *cs = 1.0F; }
+        return;
+    }
     if (!(nh_fabsf(x) <= 8388608.0F)) { *sn = nh_nanf(); *cs = *sn; return; }
     t = x * 0x1.45f306p-1F;
     t = t + ((x >= 0.0F) ? 0.5F : -0.5F);
@@ -233,8 +292,6 @@ static const uint32_t NH_POW_EXP2T[16] = {
     3037000500u, 3171459999u, 3311872529u, 3458501653u,
     3611622603u, 3771522796u, 3938502376u, 4112874773u,
 };
-
-NH_INLINE int32_t nh_mulhi(int32_t a, int32_t b, int s) { return (int32_t)(((int64_t)a * b) >> s); }
 
 NH_OUTLINE int nh_powf_fixed(uint32_t ux, uint32_t uy, float *r)
 {

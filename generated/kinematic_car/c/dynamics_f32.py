@@ -112,8 +112,58 @@ def nh_sqrtf(x):
     return numpy.where(good, y, special).astype(numpy.float32)
 
 
+_SC_SINP = [-357913941, 17895694, -426063, 5852]
+_SC_COSP = [-1073741824, 89478485, -2982615, 53257, -585]
+
+
+def nh_sincosf_fixed(x):
+    """The integer sincos of nh_math.h (2^-12 <= |x| < 128), every integer operation repeated
+    exactly in int64: (sin, cos) as float32 arrays (meaningful where it applies)."""
+    x = _arr(x)
+    ux = _bits(x).astype(numpy.int64)
+    a = ux & 0x7FFFFFFF
+    a = numpy.where((a >= 0x39800000) & (a < 0x43000000), a, 0x3F800000)
+    xq = ((a & 0x007FFFFF) | 0x00800000) << ((a >> 23) - 95)
+    n = ((xq >> 31) * 683565276 + (1 << 53)) >> 54
+    r = xq - n * 56593902016227522 - ((n * 885311074) >> 32)
+    rs = r >> 24
+    z = (rs * rs) >> 31
+    acc = numpy.full(z.shape, _SC_SINP[-1], dtype=numpy.int64)
+    for c in _SC_SINP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    sp = 2147483648 + ((acc * z) >> 31)
+    acc = numpy.full(z.shape, _SC_COSP[-1], dtype=numpy.int64)
+    for c in _SC_COSP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    cp = 2147483648 + ((acc * z) >> 31)
+    u = numpy.abs(r)
+    k = numpy.zeros(u.shape, dtype=numpy.int64)
+    for s, lim in ((32, 31), (16, 47), (8, 55), (4, 59), (2, 61), (1, 62)):
+        lt = u < (1 << lim)
+        u = numpy.where(lt, u << s, u)
+        k = numpy.where(lt, k + s, k)
+    mm = ((u >> 31) * sp) >> 31
+    lo = mm < 2147483648
+    mm = numpy.where(lo, mm << 1, mm)
+    k = k + lo
+    sb = numpy.where(r == 0, 0, ((7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1) - 0x00800000)
+    sb = sb | numpy.where(r < 0, 0x80000000, 0)
+    cb = numpy.where(cp >= 2147483648, 0x3F800000, (126 << 23) + ((cp + 64) >> 7) - 0x00800000)
+    q = n & 3
+    sgn = 0x80000000
+    sb, cb = (numpy.select([q == 1, q == 2, q == 3], [cb, sb ^ sgn, cb ^ sgn], sb),
+              numpy.select([q == 1, q == 2, q == 3], [sb ^ sgn, cb ^ sgn, sb], cb))
+    sb = sb ^ (ux & sgn)
+    return _from_bits((sb & 0xFFFFFFFF).astype(numpy.uint32)), _from_bits((cb & 0xFFFFFFFF).astype(numpy.uint32))
+
+
 def nh_sincosf(x):
     x = _arr(x)
+    a = _bits(x) & numpy.uint32(0x7FFFFFFF)
+    fixed = (a >= numpy.uint32(0x39800000)) & (a < numpy.uint32(0x43000000))
+    tiny = a < numpy.uint32(0x39800000)
+    sn_fixed, cs_fixed = nh_sincosf_fixed(x)
+    x_in = x
     inside = nh_fabsf(x) <= _f32(8388608.0)
     x = numpy.where(inside, x, _ZERO).astype(numpy.float32)
     t = x * _h("0x1.45f306p-1")
@@ -130,6 +180,8 @@ def nh_sincosf(x):
     cs = numpy.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(numpy.float32)
     sn = numpy.where(inside, sn, _NAN).astype(numpy.float32)
     cs = numpy.where(inside, cs, _NAN).astype(numpy.float32)
+    sn = numpy.select([fixed, tiny], [sn_fixed, x_in], sn).astype(numpy.float32)
+    cs = numpy.select([fixed, tiny], [cs_fixed, _ONE], cs).astype(numpy.float32)
     return sn, cs
 
 

@@ -59,3 +59,40 @@ def tables() -> dict:
         expp = [int(mpmath.nint(c * 2**30)) for c in _fit(q, mpmath.mpf(0), mpmath.mpf(1) / 16, EXP_DEGREE)]
     return dict(off=OFF, invc=invc, logc=logc, logp=logp, exp2t=exp2t, expp=expp,
                 t_range=(float(tlo), float(thi)))
+
+
+#: sin/cos: polynomial degrees in z = r^2, r in [-pi/4, pi/4] (Q31 coefficients)
+SIN_DEGREE = 3
+COS_DEGREE = 4
+#: the integer sincos applies for 2^-12 <= |x| < 2^7
+SINCOS_MAX = 128.0
+
+
+@lru_cache(maxsize=1)
+def sincos_tables() -> dict:
+    """Constants of the integer sincos of nh_math.h.
+
+    x = n pi/2 + r with r exact to ~2^-87 (pi/2 in Q55 as a 64-bit high part and a 32-bit low
+    part); sin r = r (1 + z S(z)), cos r = 1 + z C(z), z = r^2, S and C fitted on
+    [0, (pi/4 + 2^-20)^2] (Chebyshev, mpmath), coefficients in Q31."""
+    with mpmath.workdps(60):
+        pio2 = mpmath.pi / 2 * mpmath.mpf(2) ** 55
+        p_hi = int(mpmath.floor(pio2))
+        p_lo = int(mpmath.floor((pio2 - p_hi) * mpmath.mpf(2) ** 32))
+        two_over_pi = int(mpmath.nint(2 / mpmath.pi * mpmath.mpf(2) ** 30))
+        zmax = (mpmath.pi / 4 + mpmath.mpf(2) ** -20) ** 2
+
+        def s(z):
+            if z == 0:
+                return mpmath.mpf(-1) / 6
+            r = mpmath.sqrt(z)
+            return (mpmath.sin(r) / r - 1) / z
+
+        def c(z):
+            if z == 0:
+                return mpmath.mpf(-1) / 2
+            return (mpmath.cos(mpmath.sqrt(z)) - 1) / z
+
+        sinp = [int(mpmath.nint(v * 2**31)) for v in _fit(s, mpmath.mpf(0), zmax, SIN_DEGREE)]
+        cosp = [int(mpmath.nint(v * 2**31)) for v in _fit(c, mpmath.mpf(0), zmax, COS_DEGREE)]
+    return dict(p_hi=p_hi, p_lo=p_lo, two_over_pi=two_over_pi, sinp=sinp, cosp=cosp)
