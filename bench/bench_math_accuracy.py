@@ -33,7 +33,7 @@ def _sweeps(n: int, rng):
     out = [
         ("sin", "[-pi/4, pi/4]", "nh_sinf", (uni(-np.pi / 4, np.pi / 4),), np.sin),
         ("sin", "[-100, 100]", "nh_sinf", (uni(-100, 100),), np.sin),
-        ("sin", "[-1e4, 1e4]", "nh_sinf", (uni(-1e4, 1e4),), np.sin),
+        ("sin", "[-1e4, 1e4] (float path beyond 128)", "nh_sinf", (uni(-1e4, 1e4),), np.sin),
         ("cos", "[-100, 100]", "nh_cosf", (uni(-100, 100),), np.cos),
         ("tan", "[-1.5, 1.5]", "nh_tanf", (uni(-1.5, 1.5),), np.tan),
         ("atan", "[-100, 100]", "nh_atanf", (uni(-100, 100),), np.arctan),
@@ -50,6 +50,8 @@ def _sweeps(n: int, rng):
          (logu(1e-6, 1e6), uni(-3, 3)), np.power),
         ("pow (integer path)", "x in [0.5, 2], y in [-31.9, 31.9]", "nh_powf",
          (uni(0.5, 2), rng.permutation(uni(-31.9, 31.9))), np.power),
+        ("pow (exp/log path, the fallback)", "x in [1e-6, 1e6] log-uniform, y in [-3, 3]", "exp_log",
+         (logu(1e-6, 1e6), uni(-3, 3)), np.power),
         ("pow (exp/log path)", "x in [0.5, 2], 32 <= |y| < 100", "nh_powf",
          (uni(0.5, 2), (rng.choice([-1, 1], n) * uni(32, 100)).astype(f)), np.power),
         ("spow", "z in [-10, 10], p in [0.1, 2]", "nh_spowf", (uni(-10, 10), rng.permutation(uni(0.1, 2))),
@@ -69,6 +71,7 @@ def main(argv=None) -> int:
     from nhgen.codegen.backends.c.render import math_mirror_module
 
     m = math_mirror_module()
+    m["exp_log"] = lambda x, y: m["nh_expf"](y * m["nh_logf"](x))  # nh_powf's path outside the integer one
     rng = np.random.default_rng(a.seed)
     for name, domain, fname, args, ref in _sweeps(a.points, rng):
         with np.errstate(all="ignore"):

@@ -176,15 +176,23 @@ def test_wrong_binding_is_caught(tmp_path):
 
 @pytest.mark.arm
 def test_period_too_short_for_the_cycle_count(tmp_path, capsys):
-    """The USV pose step (about 39k ARM7TDMI cycles, 0.8 ms at 48 MHz) is over the 50 % budget
-    of a 1 ms period and is refused; at its 20 ms period it takes about 4 %."""
+    """The USV pose step (about 11k ARM7TDMI cycles, 0.23 ms at 48 MHz, with the integer pow and
+    sincos of nh_math.h) is over a 10 % budget of a 1 ms period and is refused; at its 20 ms
+    period it takes about 1 %."""
     require_tool("arm-none-eabi-gcc")
     require_tool("py:unicorn")
+    from nhgen import project
+
+    app = tmp_path / "usv.toml"
+    text = (project.current().root / "models" / "nxt" / "usv.toml").read_text()
+    assert "max_utilisation = 0.5" in text
+    app.write_text(text.replace("max_utilisation = 0.5", "max_utilisation = 0.1"))
     out = tmp_path / "app"
-    err = _err(capsys, ["deploy", "nxt", "--app", "usv", "--out", str(out), "--dry-run", "--period", "1"])
+    err = _err(capsys, ["deploy", "nxt", "--app", str(app), "--out", str(out), "--dry-run", "--period", "1"])
     assert "too short" in err and "instructions" in err and "ARM7TDMI cycles" in err and "mode pose" in err
+    assert "over the 100 us budget (10% of the period)" in err
     cycles = int(re.search(r"(\d+) ARM7TDMI cycles", err).group(1))
-    assert 500e-6 * 48e6 < cycles < 2000e-6 * 48e6
+    assert 100e-6 * 48e6 < cycles < 500e-6 * 48e6
     assert not out.exists()
 
 
