@@ -382,12 +382,18 @@ def share_expanded(replacements: list, reduced: list) -> tuple[list, list]:
     avail: dict = {}
     cache: dict = {}
 
+    size: dict = {}  # statement -> operations of its expression in the inputs
+
     def canon(e):
         if e in cache:
             return cache[e]
-        fe = e.xreplace(full)
-        k = sp.expand(fe, power_base=False, power_exp=False, log=False, multinomial=True) \
-            if sp.count_ops(fe) <= EXPAND_MAX_OPS else None
+        k = None
+        # a lower bound of the substituted size first (each temporary counted once): the
+        # large sums are skipped without building them
+        if sp.count_ops(e) + sum(size.get(d, 0) for d in e.free_symbols) <= EXPAND_MAX_OPS:
+            fe = e.xreplace(full)
+            if sp.count_ops(fe) <= EXPAND_MAX_OPS:
+                k = sp.expand(fe, power_base=False, power_exp=False, log=False, multinomial=True)
         cache[e] = k = (k if k != 0 else None)
         return k
 
@@ -418,6 +424,7 @@ def share_expanded(replacements: list, reduced: list) -> tuple[list, list]:
         e2 = visit(e, top=True)
         out.append((sym, e2))
         full[sym] = e2.xreplace(full)
+        size[sym] = sp.count_ops(e2) + sum(size.get(d, 0) for d in e2.free_symbols)
         if isinstance(e2, sp.Add):
             k = canon(e2)
             if k is not None and k not in avail and -k not in avail:

@@ -38,7 +38,7 @@ static const nh_reference_limit_cycle_params_t nh_reference_limit_cycle_params_d
 };
 
 /* SHA-256 of the core of this bundle's manifest (reference/limit_cycle.manifest.json). */
-#define NH_REFERENCE_LIMIT_CYCLE_MANIFEST_SHA256 "7603c52fdd4885297801090e21372ed2dd6d4792fa4f790e807646dba21fe193"
+#define NH_REFERENCE_LIMIT_CYCLE_MANIFEST_SHA256 "2624733cfb476be2b3a2a8cb963c34959d82aca66904cf1d96e623c1477013ea"
 
 /* elliptical limit cycle (2.16)-(2.22): right-hand side (2.8)
  *   in  state: x_r, y_r
