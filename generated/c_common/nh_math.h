@@ -35,12 +35,30 @@
 #define NH_OUTLINE static inline
 #endif
 
+/* ARM state for the arithmetic.  On an ARM core without Thumb-2 (the NXT's ARMv4T) the
+ * ARM instruction set is the faster one for this code: conditional execution, shifts folded
+ * into every data instruction, the 32x32->64 multiplies (UMULL/SMULL) that Thumb-1 lacks.
+ * The elementary functions below and every generated law are compiled in ARM state whatever
+ * -mthumb says (nxtOSEK builds everything -mthumb), so the instruction counts nhgen reports
+ * (nhgen verify, under Unicorn) describe the code a Thumb build links; Thumb callers reach it
+ * through the linker's interworking veneers (-mthumb-interwork).  The one-line helpers stay
+ * in the caller's state (they are inlined). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__arm__) && !defined(__thumb2__)
+#define NH_ARM_CODE_BEGIN _Pragma("GCC push_options") _Pragma("GCC target(\"arm\")")
+#define NH_ARM_CODE_END _Pragma("GCC pop_options")
+#else
+#define NH_ARM_CODE_BEGIN
+#define NH_ARM_CODE_END
+#endif
+
 NH_INLINE uint32_t nh_bits(float x) { uint32_t u; memcpy(&u, &x, sizeof u); return u; }
 NH_INLINE float nh_from_bits(uint32_t u) { float x; memcpy(&x, &u, sizeof x); return x; }
 NH_INLINE int nh_isfinitef(float x) { return (nh_bits(x) & 0x7f800000u) != 0x7f800000u; }
 NH_INLINE float nh_fabsf(float x) { return nh_from_bits(nh_bits(x) & 0x7fffffffu); }
 NH_INLINE float nh_nanf(void) { return nh_from_bits(0x7fc00000u); }
 NH_INLINE float nh_inff(void) { return nh_from_bits(0x7f800000u); }
+/* (a b) >> s in 64 bits, the fixed-point product of the integer sincos and pow */
+NH_INLINE int32_t nh_mulhi(int32_t a, int32_t b, int s) { return (int32_t)(((int64_t)a * b) >> s); }
 /* 2^k for -126 <= k <= 127 */
 NH_INLINE float nh_pow2i(int32_t k) { return nh_from_bits((uint32_t)(k + 127) << 23); }
 
@@ -52,10 +70,25 @@ NH_INLINE float nh_guardf(float d, float eps, int *status)
     return (d >= 0.0F) ? eps : -eps;
 }
 
-NH_INLINE float nh_satf(float z) { return (z > 1.0F) ? 1.0F : ((z < -1.0F) ? -1.0F : z); }
-NH_INLINE float nh_signf(float z) { return (z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z); }
+/* sat and sign by integer tests on the bits (a comparison with a constant is a library call
+ * without an FPU); the same values as (z > 1) ? 1 : ((z < -1) ? -1 : z), resp.
+ * (z > 0) ? 1 : ((z < 0) ? -1 : z), NaN and +-0 included: NaN is returned as it is. */
+NH_INLINE float nh_satf(float z)
+{
+    const uint32_t u = nh_bits(z), a = u & 0x7fffffffu;
+    if (a <= 0x3f800000u || a > 0x7f800000u) return z;
+    return (u >> 31) ? -1.0F : 1.0F;
+}
+NH_INLINE float nh_signf(float z)
+{
+    const uint32_t u = nh_bits(z), a = u & 0x7fffffffu;
+    if (a == 0u || a > 0x7f800000u) return z;
+    return (u >> 31) ? -1.0F : 1.0F;
+}
 NH_INLINE float nh_minf(float a, float b) { return (a < b) ? a : b; }
 NH_INLINE float nh_maxf(float a, float b) { return (a > b) ? a : b; }
+
+NH_ARM_CODE_BEGIN
 
 /* Square root: bit-level first guess, three Newton steps. */
 NH_OUTLINE float nh_sqrtf(float x)
@@ -71,12 +104,69 @@ NH_OUTLINE float nh_sqrtf(float x)
     return y * s;
 }
 
-/* x = n pi/2 + r, |r| <~ pi/4 (Cody-Waite, pi/2 in three parts); sin and cos of x. */
+/* Integer sincos for 2^-12 <= |x| < 2^7 (x = +-m 2^(e-23)): |x| = n pi/2 + r in Q55, pi/2 as
+ * a 64-bit and a 32-bit part (r exact to ~2^-80, also next to a multiple of pi/2);
+ * z = r^2 (Q31), sin r = r (1 + z S(z)), cos r = 1 + z C(z) (Q31, S of degree 3, C of degree
+ * 4 in z), each rounded once to 24 bits; the quadrant n mod 4 and the sign of x by
+ * sign bits.  Max error in docs/codegen.md.  Only integer operations: the mirror repeats
+ * them in int64. */
+NH_OUTLINE void nh_sincosf_fixed(uint32_t a, uint32_t neg, float *sn, float *cs)
+{
+    const int64_t xq = (int64_t)((a & 0x007fffffu) | 0x00800000u) << ((a >> 23) - 95u);  /* |x|, Q55 */
+    const int32_t n = (int32_t)(((int64_t)(int32_t)(xq >> 31) * 683565276 + ((int64_t)1 << 53)) >> 54);
+    const int64_t r = xq - (int64_t)n * 56593902016227522LL - (((int64_t)n * 885311074LL) >> 32);  /* Q55 */
+    const int32_t rs = (int32_t)(r >> 24);                                              /* Q31 */
+    const int32_t z = nh_mulhi(rs, rs, 31);
+    uint64_t u = (uint64_t)(r < 0 ? -r : r);
+    uint32_t sp, cp, mm, sb, cb, t;
+    int32_t acc, k = 0;
+    acc = 5852;
+    acc = -426063 + nh_mulhi(acc, z, 31);
+    acc = 17895694 + nh_mulhi(acc, z, 31);
+    acc = -357913941 + nh_mulhi(acc, z, 31);
+    sp = 2147483648u + (uint32_t)nh_mulhi(acc, z, 31);                            /* 1 + z S, Q31 */
+    acc = -585;
+    acc = 53257 + nh_mulhi(acc, z, 31);
+    acc = -2982615 + nh_mulhi(acc, z, 31);
+    acc = 89478485 + nh_mulhi(acc, z, 31);
+    acc = -1073741824 + nh_mulhi(acc, z, 31);
+    cp = 2147483648u + (uint32_t)nh_mulhi(acc, z, 31);                            /* cos r, Q31 */
+    /* |sin r| = |r| (1 + z S): |r| normalised to [2^62, 2^63) (no CLZ on ARMv4T) */
+    if (u < ((uint64_t)1 << 31)) { u <<= 32; k += 32; }
+    if (u < ((uint64_t)1 << 47)) { u <<= 16; k += 16; }
+    if (u < ((uint64_t)1 << 55)) { u <<= 8; k += 8; }
+    if (u < ((uint64_t)1 << 59)) { u <<= 4; k += 4; }
+    if (u < ((uint64_t)1 << 61)) { u <<= 2; k += 2; }
+    if (u < ((uint64_t)1 << 62)) { u <<= 1; k += 1; }
+    mm = (uint32_t)(((u >> 31) * sp) >> 31);
+    if (mm < 2147483648u) { mm <<= 1; k += 1; }
+    sb = (r == 0) ? 0u : ((uint32_t)(7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1u) - 0x00800000u;
+    sb |= (r < 0) ? 0x80000000u : 0u;
+    cb = (cp >= 2147483648u) ? 0x3f800000u : (126u << 23) + ((cp + 64u) >> 7) - 0x00800000u;
+    switch ((uint32_t)n & 3u) {
+    case 1u: t = sb; sb = cb; cb = t ^ 0x80000000u; break;
+    case 2u: sb ^= 0x80000000u; cb ^= 0x80000000u; break;
+    case 3u: t = sb; sb = cb ^ 0x80000000u; cb = t; break;
+    default: break;
+    }
+    *sn = nh_from_bits(sb ^ neg);
+    *cs = nh_from_bits(cb);
+}
+
+/* sin and cos of x: the integer path above for 2^-12 <= |x| < 128; sin x = x, cos x = 1 below
+ * (both correctly rounded there); else x = n pi/2 + r, |r| <~ pi/4 (Cody-Waite, pi/2 in three
+ * parts) in float.  NaN for |x| > 8388608, inf and NaN. */
 NH_OUTLINE void nh_sincosf(float x, float *sn, float *cs)
 {
     float t, fn, r, z, s, c;
     int32_t n;
     uint32_t q;
+    const uint32_t ux = nh_bits(x), a = ux & 0x7fffffffu;
+    if (a < 0x43000000u) {
+        if (a >= 0x39800000u) nh_sincosf_fixed(a, ux & 0x80000000u, sn, cs);
+        else { *sn = x; *cs = 1.0F; }
+        return;
+    }
     if (!(nh_fabsf(x) <= 8388608.0F)) { *sn = nh_nanf(); *cs = *sn; return; }
     t = x * 0x1.45f306p-1F;
     t = t + ((x >= 0.0F) ? 0.5F : -0.5F);
@@ -176,11 +266,76 @@ NH_OUTLINE float nh_logf(float x)
     return r;
 }
 
-/* x^y = exp(y log x); 0^y by cases; negative x only for integer y. */
+/* Integer pow for 2^-126 <= x < inf, 2^-126 <= |y| < 32: x^y = 2^(y log2 x) in fixed point
+ * (only integer + - * >> on 32- and 64-bit values, so the mirror repeats it exactly in int64).
+ * log2: x = 2^k z, z in [OFF, 2 OFF) split in 16 by its bits, t = z/c - 1 = z NH_POW_INVC[i] - 1
+ * exact in Q60, log2 z = NH_POW_LOGC[i] + t p(t) (Q31, p of degree 4);
+ * P = y log2 x in Q32 (rounded); 2^P = 2^n 2^(j/16) (1 + h q(h)) (Q30/Q31, q of degree
+ * 2), rounded once to 24 bits (max error in docs/codegen.md).  Returns 0 and
+ * leaves *r alone when 2^P would not be a normal float (n outside [-126, 126]): the caller then
+ * takes the exp/log path. */
+static const uint32_t NH_POW_INVC[16] = {
+    1502065065u, 1439151345u, 1381296015u, 1327912594u,
+    1278501893u, 1232636354u, 1189947649u, 1150116765u,
+    1112866020u, 1071648760u, 1018066322u, 961111563u,
+    910191745u, 864395934u, 822987745u, 785365448u,
+};
+static const int32_t NH_POW_LOGC[16] = {
+    -1040026677, -907464681, -780342686, -658231747,
+    -540751739, -427564209, -318366509, -212886908,
+    -110880526, 6045200, 164960239, 343321081,
+    511970279, 671911029, 823998695, 968968486,
+};
+static const uint32_t NH_POW_EXP2T[16] = {
+    2147483648u, 2242560872u, 2341847524u, 2445529972u,
+    2553802834u, 2666869345u, 2784941738u, 2908241642u,
+    3037000500u, 3171459999u, 3311872529u, 3458501653u,
+    3611622603u, 3771522796u, 3938502376u, 4112874773u,
+};
+
+NH_OUTLINE int nh_powf_fixed(uint32_t ux, uint32_t uy, float *r)
+{
+    const uint32_t tmp = ux - 0x3f330000u;
+    const uint32_t i = (tmp >> 19) & 15u;
+    const int32_t k = (int32_t)tmp >> 23;
+    const uint32_t iz = ux - (tmp & 0xff800000u);
+    const uint32_t zq = ((iz & 0x007fffffu) | 0x00800000u) << ((iz >> 23) - 120u);  /* z, Q30 */
+    const int32_t t = (int32_t)(((int64_t)((uint64_t)zq * NH_POW_INVC[i]) - ((int64_t)1 << 60)) >> 25);  /* Q35 */
+    const int32_t ey = (int32_t)((uy >> 23) & 0xffu) - 127;
+    const int32_t my = (int32_t)((uy & 0x007fffffu) | 0x00800000u);
+    int32_t acc, n, s;
+    int64_t a, p;
+    uint32_t g, m;
+    acc = 310059417;
+    acc = -387554013 + nh_mulhi(acc, t, 35);
+    acc = 516360615 + nh_mulhi(acc, t, 35);
+    acc = -774540940 + nh_mulhi(acc, t, 35);
+    acc = 1549082005 + nh_mulhi(acc, t, 35);
+    a = (int64_t)k * 2147483648 + (NH_POW_LOGC[i] + nh_mulhi(acc, t, 34));  /* log2 x, Q31 */
+    p = a * ((uy >> 31) ? -my : my);                                      /* Q(54 - ey) */
+    s = 22 - ey;                                                          /* to Q32 */
+    p = (s > 62) ? 0 : ((p + ((int64_t)1 << (s - 1))) >> s);
+    n = (int32_t)(p >> 32);
+    if (n < -126 || n > 126) return 0;
+    g = (uint32_t)p;
+    acc = 60574783;
+    acc = 257918269 + nh_mulhi(acc, (int32_t)(g & 0x0fffffffu), 32);
+    acc = 744261198 + nh_mulhi(acc, (int32_t)(g & 0x0fffffffu), 32);
+    acc = 1073741824 + nh_mulhi(acc, (int32_t)(g & 0x0fffffffu), 32);     /* 2^h, Q30 */
+    m = (uint32_t)(((uint64_t)NH_POW_EXP2T[g >> 28] * (uint32_t)acc) >> 31);
+    *r = nh_from_bits(((uint32_t)(n + 127) << 23) + ((m + 64u) >> 7) - 0x00800000u);
+    return 1;
+}
+
+/* x^y: the integer path above where it applies; otherwise exp(y log x), 0^y by cases,
+ * negative x only for integer y. */
 NH_OUTLINE float nh_powf(float x, float y)
 {
     float r;
     int32_t k;
+    const uint32_t ux = nh_bits(x), uy = nh_bits(y);
+    if (ux - 0x00800000u < 0x7f000000u && ((uy >> 23) & 0xffu) - 1u < 131u && nh_powf_fixed(ux, uy, &r))
+        return r;
     if (x > 0.0F) return nh_expf(y * nh_logf(x));
     if (x == 0.0F) return (y > 0.0F) ? 0.0F : ((y == 0.0F) ? 1.0F : nh_inff());
     if (x < 0.0F && nh_fabsf(y) < 16777216.0F) {
@@ -196,7 +351,12 @@ NH_OUTLINE float nh_powf(float x, float y)
 /* Signed power sgn(z)|z|^p (finite-time reaching laws (3.21), (3.26)). */
 NH_OUTLINE float nh_spowf(float z, float p)
 {
-    return (z > 0.0F) ? nh_powf(z, p) : ((z < 0.0F) ? -nh_powf(-z, p) : z);
+    /* (z > 0) ? z^p : ((z < 0) ? -(-z)^p : z), the sign tested on the bits */
+    const uint32_t u = nh_bits(z), a = u & 0x7fffffffu;
+    float r;
+    if (a == 0u || a > 0x7f800000u) return z;
+    r = nh_powf(nh_from_bits(a), p);
+    return (u >> 31) ? -r : r;
 }
 
 NH_OUTLINE float nh_tanhf(float x)
@@ -215,6 +375,8 @@ NH_OUTLINE float nh_tanhf(float x)
 
 NH_OUTLINE float nh_sinhf(float x) { float e = nh_expf(x); return 0.5F * (e - 1.0F / e); }
 NH_OUTLINE float nh_coshf(float x) { float e = nh_expf(x); return 0.5F * (e + 1.0F / e); }
+
+NH_ARM_CODE_END
 
 /* ---- host-only option NH_MATH_LIBM (off by default) ----------------------------------
  * With -DNH_MATH_LIBM, code compiled after this header calls the system libm instead of

@@ -143,7 +143,35 @@ def _prepare(expr: sp.Expr) -> sp.Expr:
             reps[a] = sp.Integer(int(a))
     if reps:
         expr = expr.xreplace(reps)
-    return expr
+    return expr.replace(lambda e: isinstance(e, sp.Add), _pythagoras)
+
+
+def _pythagoras(add: sp.Expr) -> sp.Expr:
+    """``c sin(a)^2 + c cos(a)^2 = c`` inside a sum (a rotation's columns have unit norm,
+    e.g. the heading rotation (3.1) differentiated in (3.50)); a targeted rule, not
+    ``trigsimp``.  Every pair with the same argument and the same cofactor is replaced."""
+    terms = list(sp.Add.make_args(add))
+    squares = []
+    for k, t in enumerate(terms):
+        for f in sp.Mul.make_args(t):
+            if isinstance(f, sp.Pow) and f.exp == 2 and isinstance(f.base, (sp.sin, sp.cos)):
+                squares.append((k, f))
+    used: set = set()
+    out = []
+    for k, f in squares:
+        if k in used or not isinstance(f.base, sp.sin):
+            continue
+        a = f.base.args[0]
+        cof = terms[k] / f
+        for k2, f2 in squares:
+            if k2 not in used and k2 != k and isinstance(f2.base, sp.cos) and f2.base.args[0] == a \
+                    and terms[k2] / f2 == cof:
+                used.update((k, k2))
+                out.append(cof)
+                break
+    if not used:
+        return add
+    return sp.Add(*([t for k, t in enumerate(terms) if k not in used] + out))
 
 
 def _repeats_base(exp) -> bool:
@@ -296,6 +324,208 @@ def share_spow(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
     return replacements, reduced
 
 
+def share_reciprocals(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """One division per denominator: where a base ``b`` is divided by more than once
+    (``b^-n``, n a positive integer, e.g. the mass ``m22`` in (3.50)-(3.56) as 1/m22, 1/m22^2
+    and 1/m22^3), ``r = 1/b`` is computed once and every ``b^-n`` becomes ``r^n``
+    (multiplications: a soft-float division costs about four multiplications on the NXT).
+    A statement that is exactly ``1/b`` keeps its name.  Same values up to rounding, and the
+    same where ``b = 0`` (infinite either way); a guarded denominator stays guarded."""
+    exprs = [e for _, e in replacements] + list(reduced)
+    uses: dict = {}
+    order: list = []
+    for e in exprs:
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, sp.Pow) and node.exp.is_Integer and node.exp < 0 and not node.base.is_Number:
+                if node.base not in uses:
+                    uses[node.base] = 0
+                    order.append(node.base)
+                uses[node.base] += 1
+    bases = sorted((b for b in order if uses[b] >= 2), key=sp.default_sort_key)
+    if not bases:
+        return replacements, reduced
+    replacements = list(replacements)
+    for b in bases:
+        inv = sp.Pow(b, -1)
+        own = [sym for sym, e in replacements if e == inv]
+        r = own[0] if own else next(tmp_gen)
+
+        def rep(node, r=r, b=b):
+            return sp.Pow(r, -node.exp)
+
+        def is_inv_pow(node, b=b):
+            return isinstance(node, sp.Pow) and node.base == b and node.exp.is_Integer and node.exp < 0
+
+        # r goes right after the statements b depends on (before its first use)
+        replacements = [(sym, e.replace(is_inv_pow, rep)) for sym, e in replacements if sym != r]
+        reduced = [e.replace(is_inv_pow, rep) for e in reduced]
+        defined = [sym for sym, _ in replacements]
+        deps = [defined.index(x) for x in b.free_symbols if x in defined]
+        pos = max(deps) + 1 if deps else 0
+        replacements.insert(pos, (r, inv))
+    return replacements, reduced
+
+
+#: sums are compared in expanded form only up to this many operations (time bound)
+EXPAND_MAX_OPS = 80
+
+
+def share_expanded(replacements: list, reduced: list) -> tuple[list, list]:
+    """Sums equal up to expansion: a sum whose expansion in the inputs equals, or is the
+    negative of, that of an earlier sum statement ``t`` becomes ``t`` (``-t``).  The derivation
+    writes the same rotated tracking error (3.50) once factored and once expanded, e.g.
+    ``c (kr (x - xt) - xt') + s (...)`` and ``c xt' + s yt' + kr c xt + ... - kr s y``; CSE
+    sees different trees.  sin/cos/abs/... are atoms of the expansion.  Exact identities only
+    (``expand`` is an identity; nothing is divided), so values and singular sets are unchanged
+    up to rounding.  Sums larger than ``EXPAND_MAX_OPS`` operations are not compared."""
+    full: dict = {}
+    avail: dict = {}
+    cache: dict = {}
+
+    size: dict = {}  # statement -> operations of its expression in the inputs
+
+    def canon(e):
+        if e in cache:
+            return cache[e]
+        k = None
+        # a lower bound of the substituted size first (each temporary counted once): the
+        # large sums are skipped without building them
+        if sp.count_ops(e) + sum(size.get(d, 0) for d in e.free_symbols) <= EXPAND_MAX_OPS:
+            fe = e.xreplace(full)
+            if sp.count_ops(fe) <= EXPAND_MAX_OPS:
+                k = sp.expand(fe, power_base=False, power_exp=False, log=False, multinomial=True)
+        cache[e] = k = (k if k != 0 else None)
+        return k
+
+    seen: dict = {}  # expansion -> the first sum written with it (made the same tree for CSE)
+
+    def visit(e, top=False):
+        if isinstance(e, sp.Add) and not top:
+            k = canon(e)
+            if k is not None:
+                if k in avail:
+                    return avail[k]
+                if -k in avail:
+                    return -avail[-k]
+                if k in seen:
+                    return seen[k]
+        if not e.args:
+            return e
+        args = [visit(a) for a in e.args]
+        e2 = e.func(*args) if any(a is not b for a, b in zip(args, e.args)) else e
+        if isinstance(e2, sp.Add) and not top:
+            k = canon(e)
+            if k is not None and k not in seen:
+                seen[k] = e2
+        return e2
+
+    out = []
+    for sym, e in replacements:
+        e2 = visit(e, top=True)
+        out.append((sym, e2))
+        full[sym] = e2.xreplace(full)
+        size[sym] = sp.count_ops(e2) + sum(size.get(d, 0) for d in e2.free_symbols)
+        if isinstance(e2, sp.Add):
+            k = canon(e2)
+            if k is not None and k not in avail and -k not in avail:
+                avail[k] = sym
+    return out, [visit(e) for e in reduced]
+
+
+def recse(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """A last CSE over the statements after the sharing passes: a temporary that is only a
+    negation (``t = -u``) is written as ``-u`` where it is used, so that ``c (-u)`` and ``c u``
+    become one product; sums made identical by :func:`share_expanded` become one temporary.
+    New temporaries go right before their first use (depth first, deterministic)."""
+    sub: dict = {}
+    kept = []
+    for sym, e in replacements:
+        e = e.xreplace(sub)
+        if isinstance(e, sp.Mul) and len(e.args) == 2 and e.args[0] == -1 and not isinstance(e.args[1], guard):
+            sub[sym] = e
+            continue
+        kept.append((sym, e))
+    reduced = [e.xreplace(sub) for e in reduced]
+    rep, red = sp.cse([e for _, e in kept] + reduced, symbols=tmp_gen, optimizations="basic", order="canonical")
+    defs = dict(rep)
+    emitted: set = set()
+    order: list = []
+
+    def emit(sym, expr):
+        for dep in sorted(expr.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+        if sym not in emitted:
+            emitted.add(sym)
+            order.append((sym, expr))
+
+    for (sym, _), e in zip(kept, red[:len(kept)]):
+        emit(sym, e)
+    outs = red[len(kept):]
+    for e in outs:
+        for dep in sorted(e.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+    return order, outs
+
+
+def drop_unused(replacements: list, reduced: list) -> list:
+    """The statements some output still depends on (after the sharing passes), in order."""
+    need = set()
+    for e in reduced:
+        need |= e.free_symbols
+    keep = []
+    for sym, e in reversed(replacements):
+        if sym in need:
+            keep.append((sym, e))
+            need |= e.free_symbols
+    return keep[::-1]
+
+
+def share_sincos(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
+    """``sin(a)`` and ``cos(a)`` of the same argument (the heading in the rotations (3.1),
+    (3.50)) become two adjacent statements ``s = sin(a)``, ``c = cos(a)``, placed right after
+    the statements ``a`` depends on; the C backend and its mirror print such a pair as one
+    ``nh_sincosf`` call (one argument reduction and both polynomials, bit-identical to the two
+    calls).  An existing statement that is exactly ``sin(a)`` or ``cos(a)`` keeps its name."""
+    exprs = [e for _, e in replacements] + list(reduced)
+    sins, coss = [], []
+    for e in exprs:
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, sp.sin) and node.args[0] not in sins:
+                sins.append(node.args[0])
+            elif isinstance(node, sp.cos) and node.args[0] not in coss:
+                coss.append(node.args[0])
+    args = sorted((a for a in sins if a in coss), key=sp.default_sort_key)
+    if not args:
+        return replacements, reduced
+    replacements = list(replacements)
+    for a in args:
+        pair = (sp.sin(a), sp.cos(a))
+        syms = []
+        for f in pair:
+            own = [sym for sym, e in replacements if e == f]
+            syms.append(own[0] if own else next(tmp_gen))
+        replacements = [(sym, e) for sym, e in replacements if sym not in syms]
+        sub = {pair[0]: syms[0], pair[1]: syms[1]}
+        replacements = [(sym, e.xreplace(sub)) for sym, e in replacements]
+        reduced = [e.xreplace(sub) for e in reduced]
+        defined = [sym for sym, _ in replacements]
+        deps = [defined.index(x) for x in a.free_symbols if x in defined]
+        pos = max(deps) + 1 if deps else 0
+        replacements[pos:pos] = [(syms[0], pair[0]), (syms[1], pair[1])]
+    return replacements, reduced
+
+
+def sincos_pair(statements, k: int) -> bool:
+    """Whether statements k and k+1 are ``sin(a)``, ``cos(a)`` of one argument (one sincos)."""
+    if k + 1 >= len(statements):
+        return False
+    s, c = statements[k], statements[k + 1]
+    return (not s.is_guard and not c.is_guard and isinstance(s.expr, sp.sin) and isinstance(c.expr, sp.cos)
+            and s.expr.args[0] == c.expr.args[0])
+
+
 def flatten(spec: FunctionSpec) -> FlatFunction:
     """CSE and guard extraction for one function; the only place expressions are optimised."""
     names = input_names(spec)
@@ -312,6 +542,11 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     replacements, reduced = _cse_factored(exprs, tmp_gen)
     tmp_gen = sp.numbered_symbols("_tmp", start=len(replacements))
     replacements, reduced = share_spow(replacements, reduced, tmp_gen)
+    replacements, reduced = share_sincos(replacements, reduced, tmp_gen)
+    replacements, reduced = share_reciprocals(replacements, reduced, tmp_gen)
+    replacements, reduced = share_expanded(replacements, reduced)
+    replacements, reduced = recse(replacements, reduced, tmp_gen)
+    replacements = drop_unused(replacements, reduced)
 
     statements: list[Statement] = []
     guard_syms: dict = {}

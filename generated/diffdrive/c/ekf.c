@@ -15,6 +15,8 @@
  */
 #include "ekf.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q
  * Total ops: 105
  */
@@ -48,14 +50,14 @@ int nh_diffdrive_ekf_predict(
     const float _tmp0 = (1.0F/l);
     const float _tmp1 = _tmp0*r;
     const float _tmp2 = _tmp1*(dphiL - dphiR);
-    const float _tmp3 = -theta;
-    const float _tmp4 = -0.5F*_tmp2 - _tmp3;
-    const float _tmp5 = nh_cosf(_tmp4);
+    const float _tmp35 = -theta;
+    const float _tmp4 = -0.5F*_tmp2 - _tmp35;
+    float _tmp10, _tmp5;
+    nh_sincosf(_tmp4, &_tmp10, &_tmp5);
     const float _tmp6 = dphiL + dphiR;
     const float _tmp7 = _tmp6*r;
     const float _tmp8 = (0.5F)*_tmp7;
     const float _tmp9 = _tmp5*_tmp8;
-    const float _tmp10 = nh_sinf(_tmp4);
     const float _tmp11 = _tmp10*_tmp8;
     const float _tmp12 = P_theta_theta*_tmp7;
     const float _tmp13 = (0.25F)*_tmp7;
@@ -79,10 +81,10 @@ int nh_diffdrive_ekf_predict(
     const float _tmp31 = _tmp28 + _tmp29;
     const float _tmp32 = (0.25F)*_tmp0*_tmp22;
     const float _tmp33 = _tmp21*_tmp32;
-    const float _tmp34 = _tmp22/(l*l);
+    const float _tmp34 = (_tmp0*_tmp0)*_tmp22;
     state_next[0] = _tmp9 + x;
     state_next[1] = _tmp11 + y;
-    state_next[2] = -_tmp2 - _tmp3;
+    state_next[2] = -_tmp2 - _tmp35;
     cov_next[0] = -P_x_theta*_tmp11 + P_x_x + _tmp10*_tmp14 + (_tmp18*_tmp18)*_tmp24 + (_tmp25*_tmp25)*_tmp27;
     cov_next[1] = P_x_y - P_y_theta*_tmp11 - _tmp14*_tmp5 + _tmp18*_tmp24*_tmp30 + _tmp25*_tmp27*_tmp31;
     cov_next[2] = -P_theta_theta*_tmp11 + P_x_theta + (0.25F)*_tmp0*_tmp22*_tmp25*_tmp26 - _tmp18*_tmp33;
@@ -113,7 +115,7 @@ int nh_diffdrive_ekf_predict(
 }
 
 /* EKF camera update, Joseph form; heading innovation wrapped; NIS = nu^T S^-1 nu
- * Total ops: 342
+ * Total ops: 320
  */
 int nh_diffdrive_ekf_camera_update(
     const float state[3],
@@ -176,43 +178,48 @@ int nh_diffdrive_ekf_camera_update(
     const float _tmp27 = -P_x_theta*P_x_y + P_y_theta*_tmp26;
     const float _tmp28 = P_theta_theta*_tmp26 - _tmp21 + _tmp26*_tmp5;
     const float _tmp29 = P_x_y*_tmp28;
-    const float _tmp30 = P_x_theta*_tmp27 + P_x_x*_tmp7 - _tmp29;
+    const float _tmp103 = P_x_theta*_tmp27 + P_x_x*_tmp7 - _tmp29;
+    const float _tmp30 = _tmp103;
     const float _tmp31 = y - z_y;
     const float _tmp32 = _tmp24*_tmp31;
     const float _tmp33 = P_x_x*_tmp2 + _tmp2*_tmp22 - _tmp20;
     const float _tmp34 = P_x_theta*_tmp33;
-    const float _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34;
+    const float _tmp104 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34;
+    const float _tmp35 = _tmp104;
     const float _tmp36 = theta - z_theta;
-    const float _tmp37 = nh_atan2f(-nh_sinf(_tmp36), nh_cosf(_tmp36));
+    float _tmp101, _tmp102;
+    nh_sincosf(_tmp36, &_tmp101, &_tmp102);
+    const float _tmp37 = nh_atan2f(-_tmp101, _tmp102);
     const float _tmp38 = _tmp24*_tmp37;
     const float _tmp39 = P_x_y*_tmp15;
-    const float _tmp40 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39;
+    const float _tmp105 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39;
+    const float _tmp40 = _tmp105;
     const float _tmp41 = P_y_theta*_tmp27;
     const float _tmp42 = P_y_y*_tmp28;
     const float _tmp43 = _tmp41 - _tmp42 + _tmp8;
     const float _tmp44 = P_y_theta*_tmp33;
-    const float _tmp45 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44;
+    const float _tmp106 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44;
+    const float _tmp45 = _tmp106;
     const float _tmp46 = P_x_theta*_tmp15;
-    const float _tmp47 = P_theta_theta*_tmp3 + P_y_theta*_tmp7 - _tmp46;
+    const float _tmp107 = P_theta_theta*_tmp3 + P_y_theta*_tmp7 - _tmp46;
+    const float _tmp47 = _tmp107;
     const float _tmp48 = P_y_theta*_tmp28;
-    const float _tmp49 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48;
+    const float _tmp108 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48;
+    const float _tmp49 = _tmp108;
     const float _tmp50 = P_theta_theta*_tmp33;
     const float _tmp51 = _tmp4 + _tmp41 - _tmp50;
-    const float _tmp52 = (1.0F/(_tmp23*_tmp23));
+    const float _tmp52 = (_tmp24*_tmp24);
     const float _tmp53 = _tmp5*_tmp52;
     const float _tmp54 = _tmp22*_tmp52;
     const float _tmp55 = _tmp1*_tmp52;
-    const float _tmp56 = -_tmp3;
-    const float _tmp57 = -_tmp27;
-    const float _tmp58 = P_x_x*_tmp56 + P_x_y*_tmp57 + _tmp34;
+    const float _tmp58 = -_tmp104;
     const float _tmp59 = _tmp24*_tmp58;
-    const float _tmp60 = -_tmp7;
-    const float _tmp61 = P_x_theta*_tmp57 + P_x_x*_tmp60 + _tmp29;
+    const float _tmp61 = -_tmp103;
     const float _tmp62 = _tmp24*_tmp61;
     const float _tmp63 = P_x_theta*_tmp24;
-    const float _tmp64 = _tmp56*_tmp63;
+    const float _tmp64 = -_tmp3*_tmp63;
     const float _tmp65 = P_x_y*_tmp24;
-    const float _tmp66 = _tmp60*_tmp65 - 1.0F;
+    const float _tmp66 = -_tmp65*_tmp7 - 1.0F;
     const float _tmp67 = _tmp17*_tmp24 + _tmp64 + _tmp66;
     const float _tmp68 = P_x_y*_tmp67 + P_y_theta*_tmp59 + P_y_y*_tmp62;
     const float _tmp69 = _tmp24*_tmp68;
@@ -226,36 +233,32 @@ int nh_diffdrive_ekf_camera_update(
     const float _tmp77 = _tmp18*_tmp54;
     const float _tmp78 = _tmp30*_tmp55;
     const float _tmp79 = _tmp78;
-    const float _tmp80 = -_tmp45;
-    const float _tmp81 = -_tmp40;
     const float _tmp82 = _tmp24*_tmp74;
     const float _tmp83 = _tmp24*_tmp41;
     const float _tmp84 = P_y_y*_tmp24*_tmp28 - _tmp73 - _tmp83;
-    const float _tmp85 = -_tmp49;
-    const float _tmp86 = -_tmp47;
     const float _tmp87 = P_theta_theta*_tmp24*_tmp33 - _tmp72 - _tmp83 - 1.0F;
-    const float _tmp88 = P_x_y*_tmp56 + P_y_y*_tmp57 + _tmp44;
-    const float _tmp89 = P_y_theta*_tmp56 + P_y_y*_tmp60 + _tmp39;
+    const float _tmp88 = -_tmp106;
+    const float _tmp89 = -_tmp105;
     const float _tmp90 = P_y_theta*_tmp24;
-    const float _tmp91 = _tmp57*_tmp90;
+    const float _tmp91 = -_tmp27*_tmp90;
     const float _tmp92 = _tmp24*_tmp42 + _tmp66 + _tmp91;
     const float _tmp93 = P_theta_theta*_tmp24*_tmp88 + P_y_theta*_tmp92 + _tmp63*_tmp89;
     const float _tmp94 = P_x_x*_tmp24;
     const float _tmp95 = _tmp24*(P_x_y*_tmp92 + _tmp63*_tmp88 + _tmp89*_tmp94);
     const float _tmp96 = P_y_y*_tmp92 + _tmp65*_tmp89 + _tmp88*_tmp90;
-    const float _tmp97 = _tmp24*_tmp85;
-    const float _tmp98 = P_theta_theta*_tmp56 + P_y_theta*_tmp60 + _tmp46;
-    const float _tmp99 = P_theta_theta*_tmp57 + P_x_theta*_tmp60 + _tmp48;
+    const float _tmp97 = -_tmp24*_tmp49;
+    const float _tmp98 = -_tmp107;
+    const float _tmp99 = -_tmp108;
     const float _tmp100 = _tmp24*_tmp50 + _tmp64 + _tmp91 - 1.0F;
     state_post[0] = _tmp18*_tmp25 + _tmp30*_tmp32 - _tmp35*_tmp38 + x;
     state_post[1] = _tmp25*_tmp40 + _tmp32*_tmp43 - _tmp38*_tmp45 + y;
     state_post[2] = _tmp25*_tmp47 + _tmp32*_tmp49 - _tmp38*_tmp51 + theta;
-    cov_post[0] = (_tmp18*_tmp18)*_tmp54 + _tmp30*(-_tmp69 + _tmp78) + _tmp35*(-_tmp71 + _tmp75) - _tmp74*(-_tmp16*_tmp24 + _tmp72 + _tmp73);
-    cov_post[1] = _tmp40*_tmp77 + _tmp43*_tmp79 + _tmp45*_tmp76 + _tmp68*_tmp84 + _tmp71*_tmp80 + _tmp81*_tmp82;
-    cov_post[2] = _tmp47*_tmp77 + _tmp49*_tmp79 + _tmp51*_tmp76 + _tmp69*_tmp85 + _tmp70*_tmp87 + _tmp82*_tmp86;
-    cov_post[3] = _tmp24*_tmp80*_tmp93 + (_tmp40*_tmp40)*_tmp54 + (_tmp43*_tmp43)*_tmp55 + (_tmp45*_tmp45)*_tmp53 + _tmp81*_tmp95 + _tmp84*_tmp96;
-    cov_post[4] = _tmp40*_tmp47*_tmp54 + _tmp43*_tmp49*_tmp55 + _tmp45*_tmp51*_tmp53 + _tmp86*_tmp95 + _tmp87*_tmp93 + _tmp96*_tmp97;
-    cov_post[5] = _tmp24*_tmp86*(P_x_theta*_tmp100 + _tmp65*_tmp99 + _tmp94*_tmp98) + (_tmp47*_tmp47)*_tmp54 + (_tmp49*_tmp49)*_tmp55 + (_tmp51*_tmp51)*_tmp53 + _tmp87*(P_theta_theta*_tmp100 + _tmp63*_tmp98 + _tmp90*_tmp99) + _tmp97*(P_y_theta*_tmp100 + P_y_y*_tmp24*_tmp99 + _tmp65*_tmp98);
+    cov_post[0] = (_tmp18*_tmp18)*_tmp54 - _tmp30*(_tmp69 - _tmp78) - _tmp35*(_tmp71 - _tmp75) - _tmp74*(-_tmp16*_tmp24 + _tmp72 + _tmp73);
+    cov_post[1] = _tmp40*_tmp77 - _tmp40*_tmp82 + _tmp43*_tmp79 - _tmp45*_tmp71 + _tmp45*_tmp76 + _tmp68*_tmp84;
+    cov_post[2] = _tmp47*_tmp77 - _tmp47*_tmp82 - _tmp49*_tmp69 + _tmp49*_tmp79 + _tmp51*_tmp76 + _tmp70*_tmp87;
+    cov_post[3] = -_tmp24*_tmp45*_tmp93 + (_tmp40*_tmp40)*_tmp54 - _tmp40*_tmp95 + (_tmp43*_tmp43)*_tmp55 + (_tmp45*_tmp45)*_tmp53 + _tmp84*_tmp96;
+    cov_post[4] = _tmp40*_tmp47*_tmp54 + _tmp43*_tmp49*_tmp55 + _tmp45*_tmp51*_tmp53 - _tmp47*_tmp95 + _tmp87*_tmp93 + _tmp96*_tmp97;
+    cov_post[5] = -_tmp24*_tmp47*(P_x_theta*_tmp100 + _tmp65*_tmp99 + _tmp94*_tmp98) + (_tmp47*_tmp47)*_tmp54 + (_tmp49*_tmp49)*_tmp55 + (_tmp51*_tmp51)*_tmp53 + _tmp87*(P_theta_theta*_tmp100 + _tmp63*_tmp98 + _tmp90*_tmp99) + _tmp97*(P_y_theta*_tmp100 + P_y_y*_tmp24*_tmp99 + _tmp65*_tmp98);
     innovation[0] = -_tmp19;
     innovation[1] = -_tmp31;
     innovation[2] = _tmp37;
@@ -314,11 +317,11 @@ int nh_diffdrive_ekf_jacobians(
     const float cam_sigma_theta = params->cam_sigma_theta;
     const float _tmp0 = r/l;
     const float _tmp1 = -0.5F*_tmp0*(dphiL - dphiR) + theta;
-    const float _tmp2 = nh_sinf(_tmp1);
+    float _tmp2, _tmp6;
+    nh_sincosf(_tmp1, &_tmp2, &_tmp6);
     const float _tmp3 = dphiL + dphiR;
     const float _tmp4 = _tmp2*_tmp3;
     const float _tmp5 = (0.5F)*r;
-    const float _tmp6 = nh_cosf(_tmp1);
     const float _tmp7 = _tmp3*_tmp6;
     const float _tmp8 = 2.0F*_tmp6;
     const float _tmp9 = _tmp0*_tmp4;
@@ -367,3 +370,5 @@ int nh_diffdrive_ekf_jacobians(
     }
     return status;
 }
+
+NH_ARM_CODE_END

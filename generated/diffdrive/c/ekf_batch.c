@@ -34,7 +34,7 @@
 #include "ekf.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_diffdrive_ekf_batch_manifest_sha256[] = "9ff44b2d1c0e4d2f805bf733c74f6778ee4946940e08d86f62d0ac33a4c41d80";
+const char nh_diffdrive_ekf_batch_manifest_sha256[] = "185ca8b12f9a842e08676bcef152b6e952d2da639f54d57d3ccb2cb03c40460e";
 
 /* ekf_predict over rows [nh_begin, nh_end): EKF predict: encoder odometry (2.4) with the midpoint heading; P+ = F P F^T + Q */
 ptrdiff_t nh_diffdrive_ekf_predict_batch(

@@ -28,7 +28,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (diffdrive/ekf.manifest.json).
-MANIFEST_SHA256 = "9ff44b2d1c0e4d2f805bf733c74f6778ee4946940e08d86f62d0ac33a4c41d80"
+MANIFEST_SHA256 = "185ca8b12f9a842e08676bcef152b6e952d2da639f54d57d3ccb2cb03c40460e"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -112,8 +112,58 @@ def nh_sqrtf(x):
     return numpy.where(good, y, special).astype(numpy.float32)
 
 
+_SC_SINP = [-357913941, 17895694, -426063, 5852]
+_SC_COSP = [-1073741824, 89478485, -2982615, 53257, -585]
+
+
+def nh_sincosf_fixed(x):
+    """The integer sincos of nh_math.h (2^-12 <= |x| < 128), every integer operation repeated
+    exactly in int64: (sin, cos) as float32 arrays (meaningful where it applies)."""
+    x = _arr(x)
+    ux = _bits(x).astype(numpy.int64)
+    a = ux & 0x7FFFFFFF
+    a = numpy.where((a >= 0x39800000) & (a < 0x43000000), a, 0x3F800000)
+    xq = ((a & 0x007FFFFF) | 0x00800000) << ((a >> 23) - 95)
+    n = ((xq >> 31) * 683565276 + (1 << 53)) >> 54
+    r = xq - n * 56593902016227522 - ((n * 885311074) >> 32)
+    rs = r >> 24
+    z = (rs * rs) >> 31
+    acc = numpy.full(z.shape, _SC_SINP[-1], dtype=numpy.int64)
+    for c in _SC_SINP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    sp = 2147483648 + ((acc * z) >> 31)
+    acc = numpy.full(z.shape, _SC_COSP[-1], dtype=numpy.int64)
+    for c in _SC_COSP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    cp = 2147483648 + ((acc * z) >> 31)
+    u = numpy.abs(r)
+    k = numpy.zeros(u.shape, dtype=numpy.int64)
+    for s, lim in ((32, 31), (16, 47), (8, 55), (4, 59), (2, 61), (1, 62)):
+        lt = u < (1 << lim)
+        u = numpy.where(lt, u << s, u)
+        k = numpy.where(lt, k + s, k)
+    mm = ((u >> 31) * sp) >> 31
+    lo = mm < 2147483648
+    mm = numpy.where(lo, mm << 1, mm)
+    k = k + lo
+    sb = numpy.where(r == 0, 0, ((7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1) - 0x00800000)
+    sb = sb | numpy.where(r < 0, 0x80000000, 0)
+    cb = numpy.where(cp >= 2147483648, 0x3F800000, (126 << 23) + ((cp + 64) >> 7) - 0x00800000)
+    q = n & 3
+    sgn = 0x80000000
+    sb, cb = (numpy.select([q == 1, q == 2, q == 3], [cb, sb ^ sgn, cb ^ sgn], sb),
+              numpy.select([q == 1, q == 2, q == 3], [sb ^ sgn, cb ^ sgn, sb], cb))
+    sb = sb ^ (ux & sgn)
+    return _from_bits((sb & 0xFFFFFFFF).astype(numpy.uint32)), _from_bits((cb & 0xFFFFFFFF).astype(numpy.uint32))
+
+
 def nh_sincosf(x):
     x = _arr(x)
+    a = _bits(x) & numpy.uint32(0x7FFFFFFF)
+    fixed = (a >= numpy.uint32(0x39800000)) & (a < numpy.uint32(0x43000000))
+    tiny = a < numpy.uint32(0x39800000)
+    sn_fixed, cs_fixed = nh_sincosf_fixed(x)
+    x_in = x
     inside = nh_fabsf(x) <= _f32(8388608.0)
     x = numpy.where(inside, x, _ZERO).astype(numpy.float32)
     t = x * _h("0x1.45f306p-1")
@@ -130,6 +180,8 @@ def nh_sincosf(x):
     cs = numpy.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(numpy.float32)
     sn = numpy.where(inside, sn, _NAN).astype(numpy.float32)
     cs = numpy.where(inside, cs, _NAN).astype(numpy.float32)
+    sn = numpy.select([fixed, tiny], [sn_fixed, x_in], sn).astype(numpy.float32)
+    cs = numpy.select([fixed, tiny], [cs_fixed, _ONE], cs).astype(numpy.float32)
     return sn, cs
 
 
@@ -231,8 +283,54 @@ def nh_logf(x):
     return numpy.select([nan, neg, zero, inf], [x, _NAN, -_INF, x], r).astype(numpy.float32)
 
 
+_POW_INVC = numpy.array([1502065065, 1439151345, 1381296015, 1327912594, 1278501893, 1232636354, 1189947649, 1150116765, 1112866020, 1071648760, 1018066322, 961111563, 910191745, 864395934, 822987745, 785365448], dtype=numpy.int64)
+_POW_LOGC = numpy.array([-1040026677, -907464681, -780342686, -658231747, -540751739, -427564209, -318366509, -212886908, -110880526, 6045200, 164960239, 343321081, 511970279, 671911029, 823998695, 968968486], dtype=numpy.int64)
+_POW_EXP2T = numpy.array([2147483648, 2242560872, 2341847524, 2445529972, 2553802834, 2666869345, 2784941738, 2908241642, 3037000500, 3171459999, 3311872529, 3458501653, 3611622603, 3771522796, 3938502376, 4112874773], dtype=numpy.int64)
+_POW_LOGP = [1549082005, -774540940, 516360615, -387554013, 310059417]
+_POW_EXPP = [744261198, 257918269, 60574783]
+
+
+def nh_powf_fixed(x, y):
+    """(value, applies): the integer pow of nh_math.h, every integer operation repeated exactly
+    in int64 (uint32 wrap-around by masking, C's arithmetic >> as numpy's)."""
+    m32 = 0xFFFFFFFF
+    ux = _bits(x).astype(numpy.int64)
+    uy = _bits(y).astype(numpy.int64)
+    ok = (((ux - 0x00800000) & m32) < 0x7F000000) & (((((uy >> 23) & 0xFF) - 1) & m32) < 131)
+    ux = numpy.where(ok, ux, 0x3F800000)
+    uy = numpy.where(ok, uy, 0x3F800000)
+    tmp = (ux - 0x3f330000) & m32
+    i = (tmp >> 19) & 15
+    k = numpy.where(tmp >= 0x80000000, tmp - 0x100000000, tmp) >> 23
+    iz = (ux - (tmp & 0xFF800000)) & m32
+    zq = ((iz & 0x007FFFFF) | 0x00800000) << ((iz >> 23) - 120)
+    t = (zq * _POW_INVC[i] - (1 << 60)) >> 25
+    ey = ((uy >> 23) & 0xFF) - 127
+    my = (uy & 0x007FFFFF) | 0x00800000
+    acc = numpy.full(t.shape, _POW_LOGP[-1], dtype=numpy.int64)
+    for c in _POW_LOGP[-2::-1]:
+        acc = c + ((acc * t) >> 35)
+    a = k * 2147483648 + (_POW_LOGC[i] + ((acc * t) >> 34))
+    p = a * numpy.where(uy >> 31, -my, my)
+    s = 22 - ey
+    sh = numpy.minimum(s, 62)
+    p = numpy.where(s > 62, 0, (p + (numpy.int64(1) << (sh - 1))) >> sh)
+    n = p >> 32
+    ok &= (n >= -126) & (n <= 126)
+    g = p & m32
+    h = g & 0x0FFFFFFF
+    acc = numpy.full(h.shape, _POW_EXPP[-1], dtype=numpy.int64)
+    for c in _POW_EXPP[-2::-1]:
+        acc = c + ((acc * h) >> 32)
+    acc = 1073741824 + ((acc * h) >> 32)
+    m = (_POW_EXP2T[g >> 28] * acc) >> 31
+    bits = ((numpy.where(ok, n, 0) + 127) << 23) + ((m + 64) >> 7) - 0x00800000
+    return _from_bits((bits & m32).astype(numpy.uint32)), ok
+
+
 def nh_powf(x, y):
     x, y = numpy.broadcast_arrays(_arr(x), _arr(y))
+    r_fixed, fixed = nh_powf_fixed(x, y)
     pos = x > _ZERO
     r_pos = nh_expf(y * nh_logf(numpy.where(pos, x, _ONE)))
     zero_case = numpy.where(y > _ZERO, _ZERO, numpy.where(y == _ZERO, _ONE, _INF)).astype(numpy.float32)
@@ -242,7 +340,7 @@ def nh_powf(x, y):
     r_neg = nh_expf(y * nh_logf(numpy.where(integer, -x, _ONE)))
     odd = (k.astype(numpy.int64) & 1) == 1
     r_neg = numpy.where(odd, -r_neg, r_neg)
-    return numpy.select([pos, x == _ZERO, integer], [r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
+    return numpy.select([fixed, pos, x == _ZERO, integer], [r_fixed, r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
 
 
 def nh_spowf(z, p):
@@ -312,14 +410,13 @@ def ekf_predict(state, cov, increments, params):
         _tmp0 = (_h("0x1.0000000000000p+0")/l)
         _tmp1 = _tmp0*r
         _tmp2 = _tmp1*(dphiL - dphiR)
-        _tmp3 = -theta
-        _tmp4 = -_h("0x1.0000000000000p-1")*_tmp2 - _tmp3
-        _tmp5 = nh_cosf(_tmp4)
+        _tmp35 = -theta
+        _tmp4 = -_h("0x1.0000000000000p-1")*_tmp2 - _tmp35
+        _tmp10, _tmp5 = nh_sincosf(_tmp4)
         _tmp6 = dphiL + dphiR
         _tmp7 = _tmp6*r
         _tmp8 = (_h("0x1.0000000000000p-1"))*_tmp7
         _tmp9 = _tmp5*_tmp8
-        _tmp10 = nh_sinf(_tmp4)
         _tmp11 = _tmp10*_tmp8
         _tmp12 = P_theta_theta*_tmp7
         _tmp13 = (_h("0x1.0000000000000p-2"))*_tmp7
@@ -343,11 +440,11 @@ def ekf_predict(state, cov, increments, params):
         _tmp31 = _tmp28 + _tmp29
         _tmp32 = (_h("0x1.0000000000000p-2"))*_tmp0*_tmp22
         _tmp33 = _tmp21*_tmp32
-        _tmp34 = _tmp22/(l*l)
+        _tmp34 = (_tmp0*_tmp0)*_tmp22
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = _tmp9 + x
         _o0[..., 1] = _tmp11 + y
-        _o0[..., 2] = -_tmp2 - _tmp3
+        _o0[..., 2] = -_tmp2 - _tmp35
         _o1 = numpy.empty(lead + (6,), dtype=numpy.float32)
         _o1[..., 0] = -P_x_theta*_tmp11 + P_x_x + _tmp10*_tmp14 + (_tmp18*_tmp18)*_tmp24 + (_tmp25*_tmp25)*_tmp27
         _o1[..., 1] = P_x_y - P_y_theta*_tmp11 - _tmp14*_tmp5 + _tmp18*_tmp24*_tmp30 + _tmp25*_tmp27*_tmp31
@@ -429,43 +526,47 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp27 = -P_x_theta*P_x_y + P_y_theta*_tmp26
         _tmp28 = P_theta_theta*_tmp26 - _tmp21 + _tmp26*_tmp5
         _tmp29 = P_x_y*_tmp28
-        _tmp30 = P_x_theta*_tmp27 + P_x_x*_tmp7 - _tmp29
+        _tmp103 = P_x_theta*_tmp27 + P_x_x*_tmp7 - _tmp29
+        _tmp30 = _tmp103
         _tmp31 = y - z_y
         _tmp32 = _tmp24*_tmp31
         _tmp33 = P_x_x*_tmp2 + _tmp2*_tmp22 - _tmp20
         _tmp34 = P_x_theta*_tmp33
-        _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+        _tmp104 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+        _tmp35 = _tmp104
         _tmp36 = theta - z_theta
-        _tmp37 = nh_atan2f(-nh_sinf(_tmp36), nh_cosf(_tmp36))
+        _tmp101, _tmp102 = nh_sincosf(_tmp36)
+        _tmp37 = nh_atan2f(-_tmp101, _tmp102)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
-        _tmp40 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
+        _tmp105 = P_y_theta*_tmp3 + P_y_y*_tmp7 - _tmp39
+        _tmp40 = _tmp105
         _tmp41 = P_y_theta*_tmp27
         _tmp42 = P_y_y*_tmp28
         _tmp43 = _tmp41 - _tmp42 + _tmp8
         _tmp44 = P_y_theta*_tmp33
-        _tmp45 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+        _tmp106 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+        _tmp45 = _tmp106
         _tmp46 = P_x_theta*_tmp15
-        _tmp47 = P_theta_theta*_tmp3 + P_y_theta*_tmp7 - _tmp46
+        _tmp107 = P_theta_theta*_tmp3 + P_y_theta*_tmp7 - _tmp46
+        _tmp47 = _tmp107
         _tmp48 = P_y_theta*_tmp28
-        _tmp49 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48
+        _tmp108 = P_theta_theta*_tmp27 + P_x_theta*_tmp7 - _tmp48
+        _tmp49 = _tmp108
         _tmp50 = P_theta_theta*_tmp33
         _tmp51 = _tmp4 + _tmp41 - _tmp50
-        _tmp52 = (_h("0x1.0000000000000p+0")/(_tmp23*_tmp23))
+        _tmp52 = (_tmp24*_tmp24)
         _tmp53 = _tmp5*_tmp52
         _tmp54 = _tmp22*_tmp52
         _tmp55 = _tmp1*_tmp52
-        _tmp56 = -_tmp3
-        _tmp57 = -_tmp27
-        _tmp58 = P_x_x*_tmp56 + P_x_y*_tmp57 + _tmp34
+        _tmp58 = -_tmp104
         _tmp59 = _tmp24*_tmp58
-        _tmp60 = -_tmp7
-        _tmp61 = P_x_theta*_tmp57 + P_x_x*_tmp60 + _tmp29
+        _tmp61 = -_tmp103
         _tmp62 = _tmp24*_tmp61
         _tmp63 = P_x_theta*_tmp24
-        _tmp64 = _tmp56*_tmp63
+        _tmp64 = -_tmp3*_tmp63
         _tmp65 = P_x_y*_tmp24
-        _tmp66 = _tmp60*_tmp65 + _h("-0x1.0000000000000p+0")
+        _tmp66 = -_tmp65*_tmp7 + _h("-0x1.0000000000000p+0")
         _tmp67 = _tmp17*_tmp24 + _tmp64 + _tmp66
         _tmp68 = P_x_y*_tmp67 + P_y_theta*_tmp59 + P_y_y*_tmp62
         _tmp69 = _tmp24*_tmp68
@@ -479,38 +580,34 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp77 = _tmp18*_tmp54
         _tmp78 = _tmp30*_tmp55
         _tmp79 = _tmp78
-        _tmp80 = -_tmp45
-        _tmp81 = -_tmp40
         _tmp82 = _tmp24*_tmp74
         _tmp83 = _tmp24*_tmp41
         _tmp84 = P_y_y*_tmp24*_tmp28 - _tmp73 - _tmp83
-        _tmp85 = -_tmp49
-        _tmp86 = -_tmp47
         _tmp87 = P_theta_theta*_tmp24*_tmp33 - _tmp72 - _tmp83 + _h("-0x1.0000000000000p+0")
-        _tmp88 = P_x_y*_tmp56 + P_y_y*_tmp57 + _tmp44
-        _tmp89 = P_y_theta*_tmp56 + P_y_y*_tmp60 + _tmp39
+        _tmp88 = -_tmp106
+        _tmp89 = -_tmp105
         _tmp90 = P_y_theta*_tmp24
-        _tmp91 = _tmp57*_tmp90
+        _tmp91 = -_tmp27*_tmp90
         _tmp92 = _tmp24*_tmp42 + _tmp66 + _tmp91
         _tmp93 = P_theta_theta*_tmp24*_tmp88 + P_y_theta*_tmp92 + _tmp63*_tmp89
         _tmp94 = P_x_x*_tmp24
         _tmp95 = _tmp24*(P_x_y*_tmp92 + _tmp63*_tmp88 + _tmp89*_tmp94)
         _tmp96 = P_y_y*_tmp92 + _tmp65*_tmp89 + _tmp88*_tmp90
-        _tmp97 = _tmp24*_tmp85
-        _tmp98 = P_theta_theta*_tmp56 + P_y_theta*_tmp60 + _tmp46
-        _tmp99 = P_theta_theta*_tmp57 + P_x_theta*_tmp60 + _tmp48
+        _tmp97 = -_tmp24*_tmp49
+        _tmp98 = -_tmp107
+        _tmp99 = -_tmp108
         _tmp100 = _tmp24*_tmp50 + _tmp64 + _tmp91 + _h("-0x1.0000000000000p+0")
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = _tmp18*_tmp25 + _tmp30*_tmp32 - _tmp35*_tmp38 + x
         _o0[..., 1] = _tmp25*_tmp40 + _tmp32*_tmp43 - _tmp38*_tmp45 + y
         _o0[..., 2] = _tmp25*_tmp47 + _tmp32*_tmp49 - _tmp38*_tmp51 + theta
         _o1 = numpy.empty(lead + (6,), dtype=numpy.float32)
-        _o1[..., 0] = (_tmp18*_tmp18)*_tmp54 + _tmp30*(-_tmp69 + _tmp78) + _tmp35*(-_tmp71 + _tmp75) - _tmp74*(-_tmp16*_tmp24 + _tmp72 + _tmp73)
-        _o1[..., 1] = _tmp40*_tmp77 + _tmp43*_tmp79 + _tmp45*_tmp76 + _tmp68*_tmp84 + _tmp71*_tmp80 + _tmp81*_tmp82
-        _o1[..., 2] = _tmp47*_tmp77 + _tmp49*_tmp79 + _tmp51*_tmp76 + _tmp69*_tmp85 + _tmp70*_tmp87 + _tmp82*_tmp86
-        _o1[..., 3] = _tmp24*_tmp80*_tmp93 + (_tmp40*_tmp40)*_tmp54 + (_tmp43*_tmp43)*_tmp55 + (_tmp45*_tmp45)*_tmp53 + _tmp81*_tmp95 + _tmp84*_tmp96
-        _o1[..., 4] = _tmp40*_tmp47*_tmp54 + _tmp43*_tmp49*_tmp55 + _tmp45*_tmp51*_tmp53 + _tmp86*_tmp95 + _tmp87*_tmp93 + _tmp96*_tmp97
-        _o1[..., 5] = _tmp24*_tmp86*(P_x_theta*_tmp100 + _tmp65*_tmp99 + _tmp94*_tmp98) + (_tmp47*_tmp47)*_tmp54 + (_tmp49*_tmp49)*_tmp55 + (_tmp51*_tmp51)*_tmp53 + _tmp87*(P_theta_theta*_tmp100 + _tmp63*_tmp98 + _tmp90*_tmp99) + _tmp97*(P_y_theta*_tmp100 + P_y_y*_tmp24*_tmp99 + _tmp65*_tmp98)
+        _o1[..., 0] = (_tmp18*_tmp18)*_tmp54 - _tmp30*(_tmp69 - _tmp78) - _tmp35*(_tmp71 - _tmp75) - _tmp74*(-_tmp16*_tmp24 + _tmp72 + _tmp73)
+        _o1[..., 1] = _tmp40*_tmp77 - _tmp40*_tmp82 + _tmp43*_tmp79 - _tmp45*_tmp71 + _tmp45*_tmp76 + _tmp68*_tmp84
+        _o1[..., 2] = _tmp47*_tmp77 - _tmp47*_tmp82 - _tmp49*_tmp69 + _tmp49*_tmp79 + _tmp51*_tmp76 + _tmp70*_tmp87
+        _o1[..., 3] = -_tmp24*_tmp45*_tmp93 + (_tmp40*_tmp40)*_tmp54 - _tmp40*_tmp95 + (_tmp43*_tmp43)*_tmp55 + (_tmp45*_tmp45)*_tmp53 + _tmp84*_tmp96
+        _o1[..., 4] = _tmp40*_tmp47*_tmp54 + _tmp43*_tmp49*_tmp55 + _tmp45*_tmp51*_tmp53 - _tmp47*_tmp95 + _tmp87*_tmp93 + _tmp96*_tmp97
+        _o1[..., 5] = -_tmp24*_tmp47*(P_x_theta*_tmp100 + _tmp65*_tmp99 + _tmp94*_tmp98) + (_tmp47*_tmp47)*_tmp54 + (_tmp49*_tmp49)*_tmp55 + (_tmp51*_tmp51)*_tmp53 + _tmp87*(P_theta_theta*_tmp100 + _tmp63*_tmp98 + _tmp90*_tmp99) + _tmp97*(P_y_theta*_tmp100 + P_y_y*_tmp24*_tmp99 + _tmp65*_tmp98)
         _o2 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o2[..., 0] = -_tmp19
         _o2[..., 1] = -_tmp31
@@ -557,11 +654,10 @@ def ekf_jacobians(state, increments, params):
         cam_sigma_theta = _a2[..., 6]
         _tmp0 = r/l
         _tmp1 = -_h("0x1.0000000000000p-1")*_tmp0*(dphiL - dphiR) + theta
-        _tmp2 = nh_sinf(_tmp1)
+        _tmp2, _tmp6 = nh_sincosf(_tmp1)
         _tmp3 = dphiL + dphiR
         _tmp4 = _tmp2*_tmp3
         _tmp5 = (_h("0x1.0000000000000p-1"))*r
-        _tmp6 = nh_cosf(_tmp1)
         _tmp7 = _tmp3*_tmp6
         _tmp8 = _h("0x1.0000000000000p+1")*_tmp6
         _tmp9 = _tmp0*_tmp4

@@ -32,7 +32,7 @@
 #include "coordination.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_reference_coordination_batch_manifest_sha256[] = "b2d0ce46ae11ed4d332427cd385d3c08f73d318b908fe5ef4a798555898887e9";
+const char nh_reference_coordination_batch_manifest_sha256[] = "ec4312690bc818401f0f79d373ce28a2405a3340a4594f921aaa6d84574177b6";
 
 /* coordinated_cycle_rhs over rows [nh_begin, nh_end): elliptical limit cycle (2.16)-(2.22), coordinated phase slots (Section 2.3): ... */
 ptrdiff_t nh_reference_coordinated_cycle_rhs_batch(

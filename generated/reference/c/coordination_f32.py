@@ -26,7 +26,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("coordinated_cycle_rhs", "coordinated_cycle_posture", )
 
 #: SHA-256 of the core of this bundle's manifest (reference/coordination.manifest.json).
-MANIFEST_SHA256 = "b2d0ce46ae11ed4d332427cd385d3c08f73d318b908fe5ef4a798555898887e9"
+MANIFEST_SHA256 = "ec4312690bc818401f0f79d373ce28a2405a3340a4594f921aaa6d84574177b6"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -110,8 +110,58 @@ def nh_sqrtf(x):
     return numpy.where(good, y, special).astype(numpy.float32)
 
 
+_SC_SINP = [-357913941, 17895694, -426063, 5852]
+_SC_COSP = [-1073741824, 89478485, -2982615, 53257, -585]
+
+
+def nh_sincosf_fixed(x):
+    """The integer sincos of nh_math.h (2^-12 <= |x| < 128), every integer operation repeated
+    exactly in int64: (sin, cos) as float32 arrays (meaningful where it applies)."""
+    x = _arr(x)
+    ux = _bits(x).astype(numpy.int64)
+    a = ux & 0x7FFFFFFF
+    a = numpy.where((a >= 0x39800000) & (a < 0x43000000), a, 0x3F800000)
+    xq = ((a & 0x007FFFFF) | 0x00800000) << ((a >> 23) - 95)
+    n = ((xq >> 31) * 683565276 + (1 << 53)) >> 54
+    r = xq - n * 56593902016227522 - ((n * 885311074) >> 32)
+    rs = r >> 24
+    z = (rs * rs) >> 31
+    acc = numpy.full(z.shape, _SC_SINP[-1], dtype=numpy.int64)
+    for c in _SC_SINP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    sp = 2147483648 + ((acc * z) >> 31)
+    acc = numpy.full(z.shape, _SC_COSP[-1], dtype=numpy.int64)
+    for c in _SC_COSP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    cp = 2147483648 + ((acc * z) >> 31)
+    u = numpy.abs(r)
+    k = numpy.zeros(u.shape, dtype=numpy.int64)
+    for s, lim in ((32, 31), (16, 47), (8, 55), (4, 59), (2, 61), (1, 62)):
+        lt = u < (1 << lim)
+        u = numpy.where(lt, u << s, u)
+        k = numpy.where(lt, k + s, k)
+    mm = ((u >> 31) * sp) >> 31
+    lo = mm < 2147483648
+    mm = numpy.where(lo, mm << 1, mm)
+    k = k + lo
+    sb = numpy.where(r == 0, 0, ((7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1) - 0x00800000)
+    sb = sb | numpy.where(r < 0, 0x80000000, 0)
+    cb = numpy.where(cp >= 2147483648, 0x3F800000, (126 << 23) + ((cp + 64) >> 7) - 0x00800000)
+    q = n & 3
+    sgn = 0x80000000
+    sb, cb = (numpy.select([q == 1, q == 2, q == 3], [cb, sb ^ sgn, cb ^ sgn], sb),
+              numpy.select([q == 1, q == 2, q == 3], [sb ^ sgn, cb ^ sgn, sb], cb))
+    sb = sb ^ (ux & sgn)
+    return _from_bits((sb & 0xFFFFFFFF).astype(numpy.uint32)), _from_bits((cb & 0xFFFFFFFF).astype(numpy.uint32))
+
+
 def nh_sincosf(x):
     x = _arr(x)
+    a = _bits(x) & numpy.uint32(0x7FFFFFFF)
+    fixed = (a >= numpy.uint32(0x39800000)) & (a < numpy.uint32(0x43000000))
+    tiny = a < numpy.uint32(0x39800000)
+    sn_fixed, cs_fixed = nh_sincosf_fixed(x)
+    x_in = x
     inside = nh_fabsf(x) <= _f32(8388608.0)
     x = numpy.where(inside, x, _ZERO).astype(numpy.float32)
     t = x * _h("0x1.45f306p-1")
@@ -128,6 +178,8 @@ def nh_sincosf(x):
     cs = numpy.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(numpy.float32)
     sn = numpy.where(inside, sn, _NAN).astype(numpy.float32)
     cs = numpy.where(inside, cs, _NAN).astype(numpy.float32)
+    sn = numpy.select([fixed, tiny], [sn_fixed, x_in], sn).astype(numpy.float32)
+    cs = numpy.select([fixed, tiny], [cs_fixed, _ONE], cs).astype(numpy.float32)
     return sn, cs
 
 
@@ -229,8 +281,54 @@ def nh_logf(x):
     return numpy.select([nan, neg, zero, inf], [x, _NAN, -_INF, x], r).astype(numpy.float32)
 
 
+_POW_INVC = numpy.array([1502065065, 1439151345, 1381296015, 1327912594, 1278501893, 1232636354, 1189947649, 1150116765, 1112866020, 1071648760, 1018066322, 961111563, 910191745, 864395934, 822987745, 785365448], dtype=numpy.int64)
+_POW_LOGC = numpy.array([-1040026677, -907464681, -780342686, -658231747, -540751739, -427564209, -318366509, -212886908, -110880526, 6045200, 164960239, 343321081, 511970279, 671911029, 823998695, 968968486], dtype=numpy.int64)
+_POW_EXP2T = numpy.array([2147483648, 2242560872, 2341847524, 2445529972, 2553802834, 2666869345, 2784941738, 2908241642, 3037000500, 3171459999, 3311872529, 3458501653, 3611622603, 3771522796, 3938502376, 4112874773], dtype=numpy.int64)
+_POW_LOGP = [1549082005, -774540940, 516360615, -387554013, 310059417]
+_POW_EXPP = [744261198, 257918269, 60574783]
+
+
+def nh_powf_fixed(x, y):
+    """(value, applies): the integer pow of nh_math.h, every integer operation repeated exactly
+    in int64 (uint32 wrap-around by masking, C's arithmetic >> as numpy's)."""
+    m32 = 0xFFFFFFFF
+    ux = _bits(x).astype(numpy.int64)
+    uy = _bits(y).astype(numpy.int64)
+    ok = (((ux - 0x00800000) & m32) < 0x7F000000) & (((((uy >> 23) & 0xFF) - 1) & m32) < 131)
+    ux = numpy.where(ok, ux, 0x3F800000)
+    uy = numpy.where(ok, uy, 0x3F800000)
+    tmp = (ux - 0x3f330000) & m32
+    i = (tmp >> 19) & 15
+    k = numpy.where(tmp >= 0x80000000, tmp - 0x100000000, tmp) >> 23
+    iz = (ux - (tmp & 0xFF800000)) & m32
+    zq = ((iz & 0x007FFFFF) | 0x00800000) << ((iz >> 23) - 120)
+    t = (zq * _POW_INVC[i] - (1 << 60)) >> 25
+    ey = ((uy >> 23) & 0xFF) - 127
+    my = (uy & 0x007FFFFF) | 0x00800000
+    acc = numpy.full(t.shape, _POW_LOGP[-1], dtype=numpy.int64)
+    for c in _POW_LOGP[-2::-1]:
+        acc = c + ((acc * t) >> 35)
+    a = k * 2147483648 + (_POW_LOGC[i] + ((acc * t) >> 34))
+    p = a * numpy.where(uy >> 31, -my, my)
+    s = 22 - ey
+    sh = numpy.minimum(s, 62)
+    p = numpy.where(s > 62, 0, (p + (numpy.int64(1) << (sh - 1))) >> sh)
+    n = p >> 32
+    ok &= (n >= -126) & (n <= 126)
+    g = p & m32
+    h = g & 0x0FFFFFFF
+    acc = numpy.full(h.shape, _POW_EXPP[-1], dtype=numpy.int64)
+    for c in _POW_EXPP[-2::-1]:
+        acc = c + ((acc * h) >> 32)
+    acc = 1073741824 + ((acc * h) >> 32)
+    m = (_POW_EXP2T[g >> 28] * acc) >> 31
+    bits = ((numpy.where(ok, n, 0) + 127) << 23) + ((m + 64) >> 7) - 0x00800000
+    return _from_bits((bits & m32).astype(numpy.uint32)), ok
+
+
 def nh_powf(x, y):
     x, y = numpy.broadcast_arrays(_arr(x), _arr(y))
+    r_fixed, fixed = nh_powf_fixed(x, y)
     pos = x > _ZERO
     r_pos = nh_expf(y * nh_logf(numpy.where(pos, x, _ONE)))
     zero_case = numpy.where(y > _ZERO, _ZERO, numpy.where(y == _ZERO, _ONE, _INF)).astype(numpy.float32)
@@ -240,7 +338,7 @@ def nh_powf(x, y):
     r_neg = nh_expf(y * nh_logf(numpy.where(integer, -x, _ONE)))
     odd = (k.astype(numpy.int64) & 1) == 1
     r_neg = numpy.where(odd, -r_neg, r_neg)
-    return numpy.select([pos, x == _ZERO, integer], [r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
+    return numpy.select([fixed, pos, x == _ZERO, integer], [r_fixed, r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
 
 
 def nh_spowf(z, p):
@@ -308,35 +406,37 @@ def coordinated_cycle_rhs(state, centre, orientation, gains, rate, phase, params
         b = _a6[..., 1]
         d = _a6[..., 2]
         kappa = _a6[..., 3]
-        _tmp0 = y_r - yo
-        _tmp1 = nh_cosf(phi)
-        _tmp2 = x_r - xo
-        _tmp3 = nh_sinf(phi)
-        _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
-        _tmp5 = (_tmp4*_tmp4)/(a*a)
-        _tmp6 = (_h("0x1.0000000000000p+0")/(b*b))
-        _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
-        _tmp8 = -_tmp7
-        _tmp9 = _tmp5 + _tmp6*(_tmp8*_tmp8)
-        _tmp10 = (_h("0x1.0000000000000p+0")/a)
         _tmp11 = (_h("0x1.0000000000000p+0")/b)
-        _tmp12 = _tmp11*_tmp8
+        _tmp10 = (_h("0x1.0000000000000p+0")/a)
+        _tmp24, _tmp25 = nh_sincosf(theta_s)
+        _tmp3, _tmp1 = nh_sincosf(phi)
+        _tmp0 = y_r - yo
+        _tmp2 = x_r - xo
+        _tmp4 = _tmp0*_tmp3 + _tmp1*_tmp2
+        _tmp5 = (_tmp10*_tmp10)*(_tmp4*_tmp4)
+        _tmp6 = (_tmp11*_tmp11)
+        _tmp7 = -_tmp0*_tmp1 + _tmp2*_tmp3
+        _tmp26 = _tmp5 + _tmp6*(_tmp7*_tmp7)
+        _tmp9 = _tmp26
+        _tmp27 = _tmp11*_tmp7
+        _tmp12 = -_tmp27
         _tmp13 = _tmp10*_tmp4
-        _tmp14 = _tmp12*nh_cosf(theta_s) - _tmp13*nh_sinf(theta_s)
+        _tmp14 = _tmp12*_tmp25 - _tmp13*_tmp24
         _g0, _m = nh_guardf(nh_sqrtf(_tmp9), _h("0x1.0c6f7a0000000p-20"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _tmp15 = d*kappa/_g0
         _tmp16 = Omega*d
         _tmp17 = _tmp16*a
-        _tmp18 = _tmp5 + _tmp6*(_tmp7*_tmp7) + _h("-0x1.0000000000000p+0")
+        _tmp18 = _tmp26 + _h("-0x1.0000000000000p+0")
         _tmp19 = _tmp14*_tmp15 + _h("-0x1.0000000000000p+0")
         _tmp20 = _tmp19
-        _tmp21 = -_tmp20
         _tmp22 = _tmp13*_tmp16*b
         _tmp23 = _tmp18*_tmp7*k2
+        _tmp28 = _tmp20*_tmp22 - _tmp23
+        _tmp29 = _tmp18*_tmp4*k1
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = -_tmp0*phi_d1 - _tmp1*(-_tmp12*_tmp17*_tmp19 + _tmp4*k1*(_tmp9 + _h("-0x1.0000000000000p+0"))) - _tmp3*(_tmp21*_tmp22 + _tmp23) + xo_d1
-        _o0[..., 1] = _tmp1*(-_tmp20*_tmp22 + _tmp23) + _tmp2*phi_d1 + _tmp3*(_tmp11*_tmp17*_tmp21*_tmp7 - _tmp18*_tmp4*k1) + yo_d1
+        _o0[..., 0] = -_tmp0*phi_d1 + _tmp1*(_tmp12*_tmp17*_tmp19 - _tmp29) + _tmp28*_tmp3 + xo_d1
+        _o0[..., 1] = -_tmp1*_tmp28 + _tmp2*phi_d1 - _tmp3*(_tmp17*_tmp20*_tmp27 + _tmp29) + yo_d1
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)
@@ -386,32 +486,32 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         b = _a6[..., 1]
         d = _a6[..., 2]
         kappa = _a6[..., 3]
-        _tmp0 = nh_cosf(phi)
-        _tmp1 = (_h("0x1.0000000000000p+0")/(a*a))
+        _tmp16 = (_h("0x1.0000000000000p+0")/b)
+        _tmp21 = (_h("0x1.0000000000000p+0")/a)
+        _tmp20, _tmp22 = nh_sincosf(theta_s)
+        _tmp3, _tmp0 = nh_sincosf(phi)
+        _tmp1 = (_tmp21*_tmp21)
         _tmp2 = x_r - xo
-        _tmp3 = nh_sinf(phi)
         _tmp4 = y_r - yo
         _tmp5 = _tmp0*_tmp2 + _tmp3*_tmp4
         _tmp6 = (_tmp5*_tmp5)
         _tmp7 = _tmp1*_tmp6
-        _tmp8 = (_h("0x1.0000000000000p+0")/(b*b))
+        _tmp8 = (_tmp16*_tmp16)
         _tmp9 = -_tmp0*_tmp4 + _tmp2*_tmp3
-        _tmp10 = -_tmp9
-        _tmp11 = (_tmp10*_tmp10)
+        _tmp172 = (_tmp9*_tmp9)
+        _tmp11 = _tmp172
         _tmp12 = _tmp11*_tmp8 + _tmp7
         _tmp13 = _tmp12 + _h("-0x1.0000000000000p+0")
         _tmp14 = _tmp5*k1
         _tmp15 = _tmp14
-        _tmp16 = (_h("0x1.0000000000000p+0")/b)
         _tmp17 = _tmp16*a
         _tmp18 = _tmp17
-        _tmp19 = _tmp10*_tmp18
-        _tmp20 = nh_sinf(theta_s)
-        _tmp21 = (_h("0x1.0000000000000p+0")/a)
-        _tmp22 = nh_cosf(theta_s)
+        _tmp173 = _tmp18*_tmp9
+        _tmp19 = -_tmp173
         _tmp23 = _tmp16*_tmp22
         _tmp24 = _tmp23
-        _tmp25 = _tmp10*_tmp24
+        _tmp174 = _tmp24*_tmp9
+        _tmp25 = -_tmp174
         _tmp26 = _tmp21*_tmp5
         _tmp27 = -_tmp20*_tmp26 + _tmp25
         _tmp28 = nh_sqrtf(_tmp12)
@@ -422,31 +522,30 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp31 = _tmp30
         _tmp32 = _tmp31*d
         _tmp33 = _tmp27*_tmp32 + _h("-0x1.0000000000000p+0")
-        _tmp34 = -_tmp33
         _tmp35 = Omega*d
         _tmp36 = _tmp35
-        _tmp37 = _tmp34*_tmp36
+        _tmp37 = -_tmp33*_tmp36
         _tmp38 = _tmp13*_tmp15 + _tmp19*_tmp37
         _tmp39 = _tmp0*_tmp38
-        _tmp40 = (_tmp9*_tmp9)
+        _tmp40 = _tmp172
         _tmp41 = _tmp40*_tmp8 + _tmp7
         _tmp42 = _tmp41 + _h("-0x1.0000000000000p+0")
         _tmp43 = _tmp42*k2
         _tmp44 = _tmp43
         _tmp45 = _tmp33
-        _tmp46 = -_tmp45
         _tmp47 = _tmp26
         _tmp48 = _tmp47*b
         _tmp49 = _tmp36*_tmp48
-        _tmp50 = _tmp44*_tmp9 + _tmp46*_tmp49
+        _tmp175 = -_tmp45*_tmp49
+        _tmp50 = _tmp175 + _tmp44*_tmp9
         _tmp51 = _tmp3*_tmp50 + _tmp39
         _tmp52 = _tmp4*phi_d1 - xo_d1
         _tmp53 = _tmp51 + _tmp52
-        _tmp54 = -_tmp53
-        _tmp55 = _tmp36*_tmp46
-        _tmp56 = _tmp18*_tmp9
+        _tmp176 = _tmp36*_tmp45
+        _tmp55 = -_tmp176
+        _tmp56 = _tmp173
         _tmp57 = _tmp2*phi_d1 + yo_d1
-        _tmp58 = _tmp0*(_tmp43*_tmp9 - _tmp45*_tmp49) - _tmp3*(_tmp14*_tmp42 - _tmp55*_tmp56) + _tmp57
+        _tmp58 = _tmp0*(_tmp175 + _tmp43*_tmp9) - _tmp3*(_tmp14*_tmp42 - _tmp55*_tmp56) + _tmp57
         _tmp59 = _tmp0*_tmp42
         _tmp60 = _tmp59
         _tmp61 = _tmp5*k1_d1
@@ -454,12 +553,14 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp63 = _tmp0*_tmp19 + _tmp3*_tmp48
         _tmp64 = _tmp16*_tmp20
         _tmp65 = (Omega*Omega)*(d*d*d)
-        _tmp66 = _tmp31*_tmp65*(_tmp10*_tmp64 + _tmp22*_tmp47)
+        _tmp177 = _tmp65*(_tmp22*_tmp47 - _tmp64*_tmp9)
+        _tmp66 = _tmp177*_tmp31
         _tmp67 = Omega_d1*d
-        _tmp68 = _tmp34*_tmp67
+        _tmp68 = -_tmp33*_tmp67
         _tmp69 = _tmp1*_tmp5
         _tmp70 = _tmp69
-        _tmp71 = _tmp10*_tmp8
+        _tmp178 = _tmp8*_tmp9
+        _tmp71 = -_tmp178
         _tmp72 = _tmp0*_tmp71 + _tmp3*_tmp70
         _tmp73 = _h("0x1.0000000000000p+1")*_tmp72
         _tmp74 = _tmp73*k2
@@ -475,7 +576,7 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _tmp83 = (_h("0x1.0000000000000p+0")/_g1)
         _tmp84 = _tmp83/_tmp82
-        _tmp85 = _tmp24*_tmp84*_tmp9
+        _tmp85 = _tmp174*_tmp84
         _tmp86 = _tmp0*_tmp24 - _tmp3*_tmp79
         _tmp87 = _tmp83*kappa
         _tmp88 = _tmp87*(_tmp72*_tmp85 + _tmp81*_tmp84 + _tmp86)
@@ -483,7 +584,8 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp90 = _tmp21*b
         _tmp91 = _tmp3*_tmp55
         _tmp92 = _tmp89 - _tmp90*_tmp91
-        _tmp93 = -_tmp74*_tmp9 + _tmp78*_tmp88 + _tmp92
+        _tmp179 = -_tmp74*_tmp9
+        _tmp93 = _tmp179 + _tmp78*_tmp88 + _tmp92
         _tmp94 = (_h("0x1.0000000000000p+0")/_tmp28)
         _tmp95 = _tmp29*_tmp94
         _tmp96 = _tmp95
@@ -494,15 +596,15 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp101 = _tmp0*_tmp37
         _tmp102 = _tmp100 + _tmp101*_tmp18 + _tmp99*k1
         _tmp103 = _tmp30*_tmp76
-        _tmp104 = _tmp10*_tmp103*_tmp17*_tmp98 - _tmp102
-        _tmp105 = _tmp10*k2
+        _tmp104 = -_tmp102 - _tmp103*_tmp17*_tmp9*_tmp98
+        _tmp180 = _tmp9*k2
+        _tmp105 = -_tmp180
         _tmp106 = -_tmp0*_tmp69 + _tmp3*_tmp71
-        _tmp107 = _h("0x1.0000000000000p+1")*_tmp106
+        _tmp181 = _h("0x1.0000000000000p+1")*_tmp106
+        _tmp107 = _tmp181
         _tmp108 = _tmp80*_tmp96
         _tmp109 = _tmp0*_tmp79 + _tmp24*_tmp3
-        _tmp110 = -_tmp109
-        _tmp111 = -_tmp108
-        _tmp112 = _tmp106*(_tmp10*_tmp23*_tmp95 + _tmp111) + _tmp110
+        _tmp112 = -_tmp106*(_tmp108 + _tmp23*_tmp9*_tmp95) - _tmp109
         _tmp113 = _tmp101*_tmp90 + _tmp99*k2
         _tmp114 = -_tmp103*_tmp112*_tmp26*b + _tmp105*_tmp107 + _tmp113
         _tmp115 = _tmp13*k1
@@ -512,43 +614,41 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp119 = _tmp19*_tmp77
         _tmp120 = _tmp112*_tmp119*_tmp31 - _tmp116 + _tmp117 + _tmp118
         _tmp121 = _tmp13*k2
-        _tmp122 = -_tmp10*_tmp121 + _tmp37*_tmp48
+        _tmp122 = _tmp121*_tmp9 + _tmp37*_tmp48
         _tmp123 = -_tmp3*_tmp38
         _tmp124 = -_tmp1 + _tmp8
-        _tmp125 = -_tmp124
-        _tmp126 = _h("0x1.0000000000000p+1")*_tmp125
+        _tmp182 = _h("0x1.0000000000000p+1")*_tmp124
+        _tmp126 = -_tmp182
         _tmp127 = _tmp37*_tmp90
         _tmp128 = _tmp24*_tmp5
-        _tmp129 = _tmp10*_tmp79
-        _tmp130 = _tmp125*_tmp96
+        _tmp129 = -_tmp79*_tmp9
+        _tmp130 = -_tmp124*_tmp96
         _tmp131 = _tmp128*(_tmp11*_tmp130 + _h("0x1.0000000000000p+0")) - _tmp129*(_tmp130*_tmp6 + _h("-0x1.0000000000000p+0"))
         _tmp132 = _tmp131*_tmp31
         _tmp133 = _tmp132
-        _tmp134 = _tmp10*(_tmp115 + _tmp126*_tmp6*k1) + _tmp119*_tmp133 - _tmp17*_tmp34*_tmp35*_tmp5
+        _tmp134 = _tmp119*_tmp133 + _tmp17*_tmp33*_tmp35*_tmp5 - _tmp9*(_tmp115 + _tmp126*_tmp6*k1)
         _tmp135 = _tmp0*_tmp50 + _tmp123 + _tmp57
         _tmp136 = _tmp31*_tmp98
-        _tmp137 = -_tmp136
-        _tmp138 = _tmp102 + _tmp119*_tmp137
+        _tmp138 = _tmp102 - _tmp119*_tmp136
         _tmp139 = _tmp122*_tmp3 + _tmp39 + _tmp52
-        _tmp140 = -_tmp106
-        _tmp141 = _h("0x1.0000000000000p+1")*_tmp140
-        _tmp142 = _tmp31*(_tmp109 + _tmp140*(_tmp111 + _tmp97))
+        _tmp141 = -_tmp181
+        _tmp142 = _tmp31*(_tmp106*(_tmp108 - _tmp97) + _tmp109)
         _tmp143 = _tmp116 - _tmp118 + _tmp119*_tmp142 + _tmp141*_tmp15
         _tmp144 = _tmp66 + _tmp68
-        _tmp145 = -_tmp135*(_tmp0*_tmp138 - _tmp3*(_tmp0*_tmp121 + _tmp10*_tmp74 - _tmp127*_tmp3 - _tmp137*_tmp78) + phi_d1) + _tmp139*(_tmp0*_tmp143 + _tmp3*(-_tmp105*_tmp141 + _tmp113 + _tmp142*_tmp78)) - _tmp144*_tmp63 - _tmp4*phi_d2 - _tmp42*_tmp62*k2_d1 - _tmp60*_tmp61 - phi_d1*(_tmp0*(_tmp122 + _tmp134) + _tmp123 + _tmp3*(_tmp10*_tmp127 + _tmp133*_tmp78 + _tmp5*(-_tmp11*_tmp126*k2 + _tmp121))) - xo_d1*(_tmp0*_tmp120 - _tmp114*_tmp3) + xo_d2 - yo_d1*(_tmp0*_tmp104 + _tmp3*_tmp93 - phi_d1)
+        _tmp145 = -_tmp135*(_tmp0*_tmp138 - _tmp3*(_tmp0*_tmp121 - _tmp127*_tmp3 + _tmp136*_tmp78 + _tmp179) + phi_d1) + _tmp139*(_tmp0*_tmp143 + _tmp3*(-_tmp105*_tmp141 + _tmp113 + _tmp142*_tmp78)) - _tmp144*_tmp63 - _tmp4*phi_d2 - _tmp42*_tmp62*k2_d1 - _tmp60*_tmp61 - phi_d1*(_tmp0*(_tmp122 + _tmp134) + _tmp123 + _tmp3*(-_tmp127*_tmp9 + _tmp133*_tmp78 - _tmp5*(_tmp11*_tmp126*k2 - _tmp121))) - xo_d1*(_tmp0*_tmp120 - _tmp114*_tmp3) + xo_d2 - yo_d1*(_tmp0*_tmp104 + _tmp3*_tmp93 - phi_d1)
         _tmp146 = _tmp56*_tmp77
         _tmp147 = _tmp0*_tmp55
         _tmp148 = _tmp3*_tmp42
         _tmp149 = _tmp147*_tmp18 + _tmp148*k1
-        _tmp150 = _tmp8*_tmp9
+        _tmp150 = _tmp178
         _tmp151 = -_tmp0*_tmp150 + _tmp1*_tmp3*_tmp5
         _tmp152 = _h("0x1.0000000000000p+1")*_tmp151
-        _tmp153 = _tmp9*k2
+        _tmp153 = _tmp180
         _tmp154 = -_tmp152*_tmp153
-        _tmp155 = _tmp36*_tmp45*_tmp90
+        _tmp155 = _tmp176*_tmp90
         _tmp156 = _tmp80*_tmp84
         _tmp157 = _tmp78*_tmp87
-        _tmp158 = -_tmp0*(_tmp132*_tmp78 + _tmp5*k2*(_h("0x1.0000000000000p+1")*_tmp124*_tmp40 + _tmp42) - _tmp55*_tmp9*_tmp90) + _tmp134*_tmp3 + _tmp51
+        _tmp158 = -_tmp0*(_tmp132*_tmp78 + _tmp5*k2*(_tmp182*_tmp40 + _tmp42) - _tmp55*_tmp9*_tmp90) + _tmp134*_tmp3 + _tmp51
         _tmp159 = _tmp136
         _tmp160 = _tmp154 + _tmp159*_tmp78 + _tmp92
         _tmp161 = _tmp3*_tmp44
@@ -562,16 +662,17 @@ def coordinated_cycle_posture(state, centre, orientation, gains, rate, phase, pa
         _tmp169 = -_tmp165 + _tmp19*_tmp3
         _tmp170 = _tmp0*_tmp160
         _tmp171 = _tmp158*phi_d1 - _tmp167
+        _tmp183 = -_tmp53
         _g2, _m = nh_guardf(_tmp168, _h("0x1.5798ee0000000p-27"))
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = _tmp54
+        _o0[..., 0] = _tmp183
         _o0[..., 1] = _tmp58
         _o1 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o1[..., 0] = _tmp145
-        _o1[..., 1] = _tmp166*(_tmp46*_tmp67 + _tmp65*_tmp87*(_tmp22*_tmp26 - _tmp64*_tmp9)) - _tmp171 - _tmp53*(_tmp0*(-_tmp0*_tmp155 + _h("0x1.0000000000000p+1")*_tmp153*_tmp162 + _tmp157*(-_tmp110 - _tmp162*_tmp163) + _tmp161) + _tmp3*(_tmp117 + _tmp146*_tmp164*_tmp87 + _tmp18*_tmp91 - _tmp59*k1) + phi_d1) - _tmp58*(_tmp170 + _tmp3*(_tmp146*_tmp159 + _tmp149 + _tmp15*_tmp152)) + yo_d1*(_tmp0*(_tmp154 + _tmp155*_tmp3 + _tmp157*(_tmp151*_tmp163 + _tmp86) + _tmp89) + _tmp3*(_tmp100 + _tmp146*_tmp88 + _tmp149))
+        _o1[..., 1] = -_tmp166*(-_tmp177*_tmp87 + _tmp45*_tmp67) - _tmp171 - _tmp53*(_tmp0*(-_tmp0*_tmp155 + _h("0x1.0000000000000p+1")*_tmp153*_tmp162 + _tmp157*(_tmp109 - _tmp162*_tmp163) + _tmp161) + _tmp3*(_tmp117 + _tmp146*_tmp164*_tmp87 + _tmp18*_tmp91 - _tmp59*k1) + phi_d1) - _tmp58*(_tmp170 + _tmp3*(_tmp146*_tmp159 + _tmp149 + _tmp15*_tmp152)) + yo_d1*(_tmp0*(_tmp154 + _tmp155*_tmp3 + _tmp157*(_tmp151*_tmp163 + _tmp86) + _tmp89) + _tmp3*(_tmp100 + _tmp146*_tmp88 + _tmp149))
         _o2 = numpy.empty(lead + (3,), dtype=numpy.float32)
-        _o2[..., 0] = nh_atan2f(_tmp58, _tmp54)
+        _o2[..., 0] = nh_atan2f(_tmp58, _tmp183)
         _o2[..., 1] = nh_sqrtf(_tmp168)
         _o2[..., 2] = -(_tmp135*_tmp145 - _tmp139*(_tmp135*(_tmp138*_tmp3 + _tmp170) + _tmp139*(_tmp0*(-_tmp107*_tmp153 + _tmp147*_tmp90 + _tmp157*_tmp164 + _tmp161) - _tmp143*_tmp3 + phi_d1) + _tmp144*_tmp169 + _tmp171 - yo_d1*(_tmp0*_tmp93 - _tmp104*_tmp3)))/_g2
         ok = numpy.ones(lead, dtype=bool)

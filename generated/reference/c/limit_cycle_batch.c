@@ -35,7 +35,7 @@
 #include "limit_cycle.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_reference_limit_cycle_batch_manifest_sha256[] = "a4a12285f6d624b1c17bb876bef903b0483ef012c68bd9efd78264dd2e53ce79";
+const char nh_reference_limit_cycle_batch_manifest_sha256[] = "2624733cfb476be2b3a2a8cb963c34959d82aca66904cf1d96e623c1477013ea";
 
 /* limit_cycle_rhs over rows [nh_begin, nh_end): elliptical limit cycle (2.16)-(2.22): right-hand side (2.8) */
 ptrdiff_t nh_reference_limit_cycle_rhs_batch(

@@ -8,8 +8,10 @@
  */
 #include "ramp.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives
- * Total ops: 53
+ * Total ops: 50
  */
 int nh_reference_gain_ramp(
     const float time[1],
@@ -22,14 +24,14 @@ int nh_reference_gain_ramp(
     const float period = params->period;
     const float final = params->final;
     const float floor = params->floor;
+    const float _tmp7 = (1.0F/period);
     const float _tmp0 = nh_minf(period, nh_maxf(0.0F, t - t0));
-    const float _tmp1 = 6.0F*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period*period);
-    const float _tmp2 = 15.0F*(_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period);
-    const float _tmp3 = (1.0F/(period*period*period));
+    const float _tmp1 = 6.0F*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7);
+    const float _tmp2 = 15.0F*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7);
+    const float _tmp3 = (_tmp7*_tmp7*_tmp7);
     const float _tmp4 = 10.0F*(_tmp0*_tmp0*_tmp0)*_tmp3;
     const float _tmp5 = (_tmp0*_tmp0);
-    const float _tmp6 = (1.0F/(period*period));
-    const float _tmp7 = (1.0F/period);
+    const float _tmp6 = (_tmp7*_tmp7);
     const float _tmp8 = _tmp0*_tmp7;
     const float _tmp9 = _tmp8;
     const float _tmp10 = _tmp5*_tmp6;
@@ -42,7 +44,7 @@ int nh_reference_gain_ramp(
     const float _tmp17 = _tmp1 - _tmp2 + _tmp4;
     gain[0] = final*(_tmp17 - floor*(_tmp17 - 1.0F));
     gain[1] = -30.0F*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - 2.0F*_tmp8*floor + 2.0F*_tmp9);
-    gain[2] = -60.0F*_tmp0*_tmp15*(-2.0F*_tmp11 + 2.0F*_tmp12 - _tmp13*_tmp16 + _tmp14);
+    gain[2] = 60.0F*_tmp0*_tmp15*(2.0F*_tmp11 - 2.0F*_tmp12 + _tmp13*_tmp16 - _tmp14);
     if (!(nh_isfinitef(t) & nh_isfinitef(t0) & nh_isfinitef(period) & nh_isfinitef(final) &
             nh_isfinitef(floor) & nh_isfinitef(gain[0]) & nh_isfinitef(gain[1]) &
             nh_isfinitef(gain[2]))) {
@@ -53,3 +55,5 @@ int nh_reference_gain_ramp(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -27,7 +27,7 @@
 #include "ramp.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_reference_ramp_batch_manifest_sha256[] = "df4ab2ce53d6bcc08d0cff6917d237939cb9dc942c4531a3bcb751648bbab844";
+const char nh_reference_ramp_batch_manifest_sha256[] = "9863ead34a052634b860fa89f13c9367df43bd490db7805001c97fd7e7810f53";
 
 /* gain_ramp over rows [nh_begin, nh_end): 5th-order ramp (2.14), (2.15) / (2.23), (2.24) and its 1st, 2nd derivatives */
 ptrdiff_t nh_reference_gain_ramp_batch(

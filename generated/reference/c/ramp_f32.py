@@ -21,7 +21,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("gain_ramp", )
 
 #: SHA-256 of the core of this bundle's manifest (reference/ramp.manifest.json).
-MANIFEST_SHA256 = "df4ab2ce53d6bcc08d0cff6917d237939cb9dc942c4531a3bcb751648bbab844"
+MANIFEST_SHA256 = "9863ead34a052634b860fa89f13c9367df43bd490db7805001c97fd7e7810f53"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -105,8 +105,58 @@ def nh_sqrtf(x):
     return numpy.where(good, y, special).astype(numpy.float32)
 
 
+_SC_SINP = [-357913941, 17895694, -426063, 5852]
+_SC_COSP = [-1073741824, 89478485, -2982615, 53257, -585]
+
+
+def nh_sincosf_fixed(x):
+    """The integer sincos of nh_math.h (2^-12 <= |x| < 128), every integer operation repeated
+    exactly in int64: (sin, cos) as float32 arrays (meaningful where it applies)."""
+    x = _arr(x)
+    ux = _bits(x).astype(numpy.int64)
+    a = ux & 0x7FFFFFFF
+    a = numpy.where((a >= 0x39800000) & (a < 0x43000000), a, 0x3F800000)
+    xq = ((a & 0x007FFFFF) | 0x00800000) << ((a >> 23) - 95)
+    n = ((xq >> 31) * 683565276 + (1 << 53)) >> 54
+    r = xq - n * 56593902016227522 - ((n * 885311074) >> 32)
+    rs = r >> 24
+    z = (rs * rs) >> 31
+    acc = numpy.full(z.shape, _SC_SINP[-1], dtype=numpy.int64)
+    for c in _SC_SINP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    sp = 2147483648 + ((acc * z) >> 31)
+    acc = numpy.full(z.shape, _SC_COSP[-1], dtype=numpy.int64)
+    for c in _SC_COSP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    cp = 2147483648 + ((acc * z) >> 31)
+    u = numpy.abs(r)
+    k = numpy.zeros(u.shape, dtype=numpy.int64)
+    for s, lim in ((32, 31), (16, 47), (8, 55), (4, 59), (2, 61), (1, 62)):
+        lt = u < (1 << lim)
+        u = numpy.where(lt, u << s, u)
+        k = numpy.where(lt, k + s, k)
+    mm = ((u >> 31) * sp) >> 31
+    lo = mm < 2147483648
+    mm = numpy.where(lo, mm << 1, mm)
+    k = k + lo
+    sb = numpy.where(r == 0, 0, ((7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1) - 0x00800000)
+    sb = sb | numpy.where(r < 0, 0x80000000, 0)
+    cb = numpy.where(cp >= 2147483648, 0x3F800000, (126 << 23) + ((cp + 64) >> 7) - 0x00800000)
+    q = n & 3
+    sgn = 0x80000000
+    sb, cb = (numpy.select([q == 1, q == 2, q == 3], [cb, sb ^ sgn, cb ^ sgn], sb),
+              numpy.select([q == 1, q == 2, q == 3], [sb ^ sgn, cb ^ sgn, sb], cb))
+    sb = sb ^ (ux & sgn)
+    return _from_bits((sb & 0xFFFFFFFF).astype(numpy.uint32)), _from_bits((cb & 0xFFFFFFFF).astype(numpy.uint32))
+
+
 def nh_sincosf(x):
     x = _arr(x)
+    a = _bits(x) & numpy.uint32(0x7FFFFFFF)
+    fixed = (a >= numpy.uint32(0x39800000)) & (a < numpy.uint32(0x43000000))
+    tiny = a < numpy.uint32(0x39800000)
+    sn_fixed, cs_fixed = nh_sincosf_fixed(x)
+    x_in = x
     inside = nh_fabsf(x) <= _f32(8388608.0)
     x = numpy.where(inside, x, _ZERO).astype(numpy.float32)
     t = x * _h("0x1.45f306p-1")
@@ -123,6 +173,8 @@ def nh_sincosf(x):
     cs = numpy.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(numpy.float32)
     sn = numpy.where(inside, sn, _NAN).astype(numpy.float32)
     cs = numpy.where(inside, cs, _NAN).astype(numpy.float32)
+    sn = numpy.select([fixed, tiny], [sn_fixed, x_in], sn).astype(numpy.float32)
+    cs = numpy.select([fixed, tiny], [cs_fixed, _ONE], cs).astype(numpy.float32)
     return sn, cs
 
 
@@ -224,8 +276,54 @@ def nh_logf(x):
     return numpy.select([nan, neg, zero, inf], [x, _NAN, -_INF, x], r).astype(numpy.float32)
 
 
+_POW_INVC = numpy.array([1502065065, 1439151345, 1381296015, 1327912594, 1278501893, 1232636354, 1189947649, 1150116765, 1112866020, 1071648760, 1018066322, 961111563, 910191745, 864395934, 822987745, 785365448], dtype=numpy.int64)
+_POW_LOGC = numpy.array([-1040026677, -907464681, -780342686, -658231747, -540751739, -427564209, -318366509, -212886908, -110880526, 6045200, 164960239, 343321081, 511970279, 671911029, 823998695, 968968486], dtype=numpy.int64)
+_POW_EXP2T = numpy.array([2147483648, 2242560872, 2341847524, 2445529972, 2553802834, 2666869345, 2784941738, 2908241642, 3037000500, 3171459999, 3311872529, 3458501653, 3611622603, 3771522796, 3938502376, 4112874773], dtype=numpy.int64)
+_POW_LOGP = [1549082005, -774540940, 516360615, -387554013, 310059417]
+_POW_EXPP = [744261198, 257918269, 60574783]
+
+
+def nh_powf_fixed(x, y):
+    """(value, applies): the integer pow of nh_math.h, every integer operation repeated exactly
+    in int64 (uint32 wrap-around by masking, C's arithmetic >> as numpy's)."""
+    m32 = 0xFFFFFFFF
+    ux = _bits(x).astype(numpy.int64)
+    uy = _bits(y).astype(numpy.int64)
+    ok = (((ux - 0x00800000) & m32) < 0x7F000000) & (((((uy >> 23) & 0xFF) - 1) & m32) < 131)
+    ux = numpy.where(ok, ux, 0x3F800000)
+    uy = numpy.where(ok, uy, 0x3F800000)
+    tmp = (ux - 0x3f330000) & m32
+    i = (tmp >> 19) & 15
+    k = numpy.where(tmp >= 0x80000000, tmp - 0x100000000, tmp) >> 23
+    iz = (ux - (tmp & 0xFF800000)) & m32
+    zq = ((iz & 0x007FFFFF) | 0x00800000) << ((iz >> 23) - 120)
+    t = (zq * _POW_INVC[i] - (1 << 60)) >> 25
+    ey = ((uy >> 23) & 0xFF) - 127
+    my = (uy & 0x007FFFFF) | 0x00800000
+    acc = numpy.full(t.shape, _POW_LOGP[-1], dtype=numpy.int64)
+    for c in _POW_LOGP[-2::-1]:
+        acc = c + ((acc * t) >> 35)
+    a = k * 2147483648 + (_POW_LOGC[i] + ((acc * t) >> 34))
+    p = a * numpy.where(uy >> 31, -my, my)
+    s = 22 - ey
+    sh = numpy.minimum(s, 62)
+    p = numpy.where(s > 62, 0, (p + (numpy.int64(1) << (sh - 1))) >> sh)
+    n = p >> 32
+    ok &= (n >= -126) & (n <= 126)
+    g = p & m32
+    h = g & 0x0FFFFFFF
+    acc = numpy.full(h.shape, _POW_EXPP[-1], dtype=numpy.int64)
+    for c in _POW_EXPP[-2::-1]:
+        acc = c + ((acc * h) >> 32)
+    acc = 1073741824 + ((acc * h) >> 32)
+    m = (_POW_EXP2T[g >> 28] * acc) >> 31
+    bits = ((numpy.where(ok, n, 0) + 127) << 23) + ((m + 64) >> 7) - 0x00800000
+    return _from_bits((bits & m32).astype(numpy.uint32)), ok
+
+
 def nh_powf(x, y):
     x, y = numpy.broadcast_arrays(_arr(x), _arr(y))
+    r_fixed, fixed = nh_powf_fixed(x, y)
     pos = x > _ZERO
     r_pos = nh_expf(y * nh_logf(numpy.where(pos, x, _ONE)))
     zero_case = numpy.where(y > _ZERO, _ZERO, numpy.where(y == _ZERO, _ONE, _INF)).astype(numpy.float32)
@@ -235,7 +333,7 @@ def nh_powf(x, y):
     r_neg = nh_expf(y * nh_logf(numpy.where(integer, -x, _ONE)))
     odd = (k.astype(numpy.int64) & 1) == 1
     r_neg = numpy.where(odd, -r_neg, r_neg)
-    return numpy.select([pos, x == _ZERO, integer], [r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
+    return numpy.select([fixed, pos, x == _ZERO, integer], [r_fixed, r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
 
 
 def nh_spowf(z, p):
@@ -287,14 +385,14 @@ def gain_ramp(time, params):
         period = _a1[..., 1]
         final = _a1[..., 2]
         floor = _a1[..., 3]
+        _tmp7 = (_h("0x1.0000000000000p+0")/period)
         _tmp0 = nh_minf(period, nh_maxf(_h("0x0.0p+0"), t - t0))
-        _tmp1 = _h("0x1.8000000000000p+2")*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period*period)
-        _tmp2 = _h("0x1.e000000000000p+3")*(_tmp0*_tmp0*_tmp0*_tmp0)/(period*period*period*period)
-        _tmp3 = (_h("0x1.0000000000000p+0")/(period*period*period))
+        _tmp1 = _h("0x1.8000000000000p+2")*(_tmp0*_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7*_tmp7)
+        _tmp2 = _h("0x1.e000000000000p+3")*(_tmp0*_tmp0*_tmp0*_tmp0)*(_tmp7*_tmp7*_tmp7*_tmp7)
+        _tmp3 = (_tmp7*_tmp7*_tmp7)
         _tmp4 = _h("0x1.4000000000000p+3")*(_tmp0*_tmp0*_tmp0)*_tmp3
         _tmp5 = (_tmp0*_tmp0)
-        _tmp6 = (_h("0x1.0000000000000p+0")/(period*period))
-        _tmp7 = (_h("0x1.0000000000000p+0")/period)
+        _tmp6 = (_tmp7*_tmp7)
         _tmp8 = _tmp0*_tmp7
         _tmp9 = _tmp8
         _tmp10 = _tmp5*_tmp6
@@ -308,7 +406,7 @@ def gain_ramp(time, params):
         _o0 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o0[..., 0] = final*(_tmp17 - floor*(_tmp17 + _h("-0x1.0000000000000p+0")))
         _o0[..., 1] = -_h("0x1.e000000000000p+4")*_tmp15*_tmp5*(-_tmp10 + _tmp12 + _tmp14 - _h("0x1.0000000000000p+1")*_tmp8*floor + _h("0x1.0000000000000p+1")*_tmp9)
-        _o0[..., 2] = -_h("0x1.e000000000000p+5")*_tmp0*_tmp15*(-_h("0x1.0000000000000p+1")*_tmp11 + _h("0x1.0000000000000p+1")*_tmp12 - _tmp13*_tmp16 + _tmp14)
+        _o0[..., 2] = _h("0x1.e000000000000p+5")*_tmp0*_tmp15*(_h("0x1.0000000000000p+1")*_tmp11 - _h("0x1.0000000000000p+1")*_tmp12 + _tmp13*_tmp16 - _tmp14)
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)

@@ -15,6 +15,8 @@
  */
 #include "target_tracking.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* target tracking (2.12), (2.13); moving target as error dynamics: right-hand side (2.8)
  * Total ops: 6
  */
@@ -71,19 +73,19 @@ int nh_reference_target_tracking_posture(
     const float k2_d1 = gains[3];
     const float _tmp0 = x_r - xt;
     const float _tmp1 = _tmp0*k1 - xt_d1;
-    const float _tmp2 = -_tmp1;
     const float _tmp3 = y_r - yt;
     const float _tmp4 = _tmp3*k2 - yt_d1;
-    const float _tmp5 = -_tmp4;
     const float _tmp6 = -_tmp0*k1_d1 + k1*(_tmp1 + xt_d1) + xt_d2;
     const float _tmp7 = -_tmp3*k2_d1 + k2*(_tmp4 + yt_d1) + yt_d2;
     const float _tmp8 = (_tmp1*_tmp1) + (_tmp4*_tmp4);
+    const float _tmp9 = -_tmp1;
+    const float _tmp10 = -_tmp4;
     const float _g0 = nh_guardf(_tmp8, 1.0e-08F, &status);
-    d1[0] = _tmp2;
-    d1[1] = _tmp5;
+    d1[0] = _tmp9;
+    d1[1] = _tmp10;
     d2[0] = _tmp6;
     d2[1] = _tmp7;
-    posture[0] = nh_atan2f(_tmp5, _tmp2);
+    posture[0] = nh_atan2f(_tmp10, _tmp9);
     posture[1] = nh_sqrtf(_tmp8);
     posture[2] = -(_tmp1*_tmp7 - _tmp4*_tmp6)/_g0;
     if (!(nh_isfinitef(x_r) & nh_isfinitef(y_r) & nh_isfinitef(xt) & nh_isfinitef(yt) &
@@ -136,10 +138,8 @@ int nh_reference_target_tracking_reference(
     const float k2_d2 = gains[5];
     const float _tmp0 = x_r - xt;
     const float _tmp1 = _tmp0*k1 - xt_d1;
-    const float _tmp2 = -_tmp1;
     const float _tmp3 = y_r - yt;
     const float _tmp4 = _tmp3*k2 - yt_d1;
-    const float _tmp5 = -_tmp4;
     const float _tmp6 = _tmp1 + xt_d1;
     const float _tmp7 = -_tmp0*k1_d1 + _tmp6*k1 + xt_d2;
     const float _tmp8 = _tmp4 + yt_d1;
@@ -155,14 +155,16 @@ int nh_reference_target_tracking_reference(
     const float _tmp17 = _tmp1*_tmp9 - _tmp4*_tmp7;
     const float _tmp18 = _tmp1*_tmp7 + _tmp4*_tmp9;
     const float _tmp19 = _tmp16*_tmp17;
+    const float _tmp20 = -_tmp1;
+    const float _tmp21 = -_tmp4;
     const float _g1 = nh_guardf(_tmp15, 1.0e-04F, &status);
-    d1[0] = _tmp2;
-    d1[1] = _tmp5;
+    d1[0] = _tmp20;
+    d1[1] = _tmp21;
     d2[0] = _tmp7;
     d2[1] = _tmp9;
     d3[0] = _tmp11;
     d3[1] = _tmp13;
-    posture[0] = nh_atan2f(_tmp5, _tmp2);
+    posture[0] = nh_atan2f(_tmp21, _tmp20);
     posture[1] = _tmp15;
     posture[2] = -_tmp19;
     posture_rates[0] = -_tmp18/_g1;
@@ -191,3 +193,5 @@ int nh_reference_target_tracking_reference(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -12,6 +12,8 @@
  */
 #include "dynamics.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* USV equations of motion (3.1)-(3.6), power-law drag (3.8)
  * Total ops: 30
  */
@@ -40,8 +42,8 @@ int nh_usv_rhs(
     const float a2 = params->a2;
     const float a3 = params->a3;
     const float B = params->B;
-    const float _tmp0 = nh_cosf(psi);
-    const float _tmp1 = nh_sinf(psi);
+    float _tmp1, _tmp0;
+    nh_sincosf(psi, &_tmp1, &_tmp0);
     xdot[0] = _tmp0*vx - _tmp1*vy;
     xdot[1] = _tmp0*vy + _tmp1*vx;
     xdot[2] = omega;
@@ -135,3 +137,5 @@ int nh_usv_body_inputs(
     }
     return status;
 }
+
+NH_ARM_CODE_END

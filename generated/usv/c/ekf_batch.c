@@ -35,7 +35,7 @@
 #include "ekf.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_usv_ekf_batch_manifest_sha256[] = "1b45177960ff245aa8b468f517a20cc857e7738a8f1489b3fbf12a60acf062ac";
+const char nh_usv_ekf_batch_manifest_sha256[] = "da50a20a783dd5e9cbefb2d0730ca96c2aae4880d5783714954119a76982d1a9";
 
 /* ekf_predict over rows [nh_begin, nh_end): EKF predict: forward Euler of the equations of motion (3.1)-(3.8), power-law ... */
 ptrdiff_t nh_usv_ekf_predict_batch(

@@ -29,7 +29,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("ekf_predict", "ekf_camera_update", "ekf_jacobians", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/ekf.manifest.json).
-MANIFEST_SHA256 = "1b45177960ff245aa8b468f517a20cc857e7738a8f1489b3fbf12a60acf062ac"
+MANIFEST_SHA256 = "da50a20a783dd5e9cbefb2d0730ca96c2aae4880d5783714954119a76982d1a9"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -113,8 +113,58 @@ def nh_sqrtf(x):
     return numpy.where(good, y, special).astype(numpy.float32)
 
 
+_SC_SINP = [-357913941, 17895694, -426063, 5852]
+_SC_COSP = [-1073741824, 89478485, -2982615, 53257, -585]
+
+
+def nh_sincosf_fixed(x):
+    """The integer sincos of nh_math.h (2^-12 <= |x| < 128), every integer operation repeated
+    exactly in int64: (sin, cos) as float32 arrays (meaningful where it applies)."""
+    x = _arr(x)
+    ux = _bits(x).astype(numpy.int64)
+    a = ux & 0x7FFFFFFF
+    a = numpy.where((a >= 0x39800000) & (a < 0x43000000), a, 0x3F800000)
+    xq = ((a & 0x007FFFFF) | 0x00800000) << ((a >> 23) - 95)
+    n = ((xq >> 31) * 683565276 + (1 << 53)) >> 54
+    r = xq - n * 56593902016227522 - ((n * 885311074) >> 32)
+    rs = r >> 24
+    z = (rs * rs) >> 31
+    acc = numpy.full(z.shape, _SC_SINP[-1], dtype=numpy.int64)
+    for c in _SC_SINP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    sp = 2147483648 + ((acc * z) >> 31)
+    acc = numpy.full(z.shape, _SC_COSP[-1], dtype=numpy.int64)
+    for c in _SC_COSP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    cp = 2147483648 + ((acc * z) >> 31)
+    u = numpy.abs(r)
+    k = numpy.zeros(u.shape, dtype=numpy.int64)
+    for s, lim in ((32, 31), (16, 47), (8, 55), (4, 59), (2, 61), (1, 62)):
+        lt = u < (1 << lim)
+        u = numpy.where(lt, u << s, u)
+        k = numpy.where(lt, k + s, k)
+    mm = ((u >> 31) * sp) >> 31
+    lo = mm < 2147483648
+    mm = numpy.where(lo, mm << 1, mm)
+    k = k + lo
+    sb = numpy.where(r == 0, 0, ((7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1) - 0x00800000)
+    sb = sb | numpy.where(r < 0, 0x80000000, 0)
+    cb = numpy.where(cp >= 2147483648, 0x3F800000, (126 << 23) + ((cp + 64) >> 7) - 0x00800000)
+    q = n & 3
+    sgn = 0x80000000
+    sb, cb = (numpy.select([q == 1, q == 2, q == 3], [cb, sb ^ sgn, cb ^ sgn], sb),
+              numpy.select([q == 1, q == 2, q == 3], [sb ^ sgn, cb ^ sgn, sb], cb))
+    sb = sb ^ (ux & sgn)
+    return _from_bits((sb & 0xFFFFFFFF).astype(numpy.uint32)), _from_bits((cb & 0xFFFFFFFF).astype(numpy.uint32))
+
+
 def nh_sincosf(x):
     x = _arr(x)
+    a = _bits(x) & numpy.uint32(0x7FFFFFFF)
+    fixed = (a >= numpy.uint32(0x39800000)) & (a < numpy.uint32(0x43000000))
+    tiny = a < numpy.uint32(0x39800000)
+    sn_fixed, cs_fixed = nh_sincosf_fixed(x)
+    x_in = x
     inside = nh_fabsf(x) <= _f32(8388608.0)
     x = numpy.where(inside, x, _ZERO).astype(numpy.float32)
     t = x * _h("0x1.45f306p-1")
@@ -131,6 +181,8 @@ def nh_sincosf(x):
     cs = numpy.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(numpy.float32)
     sn = numpy.where(inside, sn, _NAN).astype(numpy.float32)
     cs = numpy.where(inside, cs, _NAN).astype(numpy.float32)
+    sn = numpy.select([fixed, tiny], [sn_fixed, x_in], sn).astype(numpy.float32)
+    cs = numpy.select([fixed, tiny], [cs_fixed, _ONE], cs).astype(numpy.float32)
     return sn, cs
 
 
@@ -232,8 +284,54 @@ def nh_logf(x):
     return numpy.select([nan, neg, zero, inf], [x, _NAN, -_INF, x], r).astype(numpy.float32)
 
 
+_POW_INVC = numpy.array([1502065065, 1439151345, 1381296015, 1327912594, 1278501893, 1232636354, 1189947649, 1150116765, 1112866020, 1071648760, 1018066322, 961111563, 910191745, 864395934, 822987745, 785365448], dtype=numpy.int64)
+_POW_LOGC = numpy.array([-1040026677, -907464681, -780342686, -658231747, -540751739, -427564209, -318366509, -212886908, -110880526, 6045200, 164960239, 343321081, 511970279, 671911029, 823998695, 968968486], dtype=numpy.int64)
+_POW_EXP2T = numpy.array([2147483648, 2242560872, 2341847524, 2445529972, 2553802834, 2666869345, 2784941738, 2908241642, 3037000500, 3171459999, 3311872529, 3458501653, 3611622603, 3771522796, 3938502376, 4112874773], dtype=numpy.int64)
+_POW_LOGP = [1549082005, -774540940, 516360615, -387554013, 310059417]
+_POW_EXPP = [744261198, 257918269, 60574783]
+
+
+def nh_powf_fixed(x, y):
+    """(value, applies): the integer pow of nh_math.h, every integer operation repeated exactly
+    in int64 (uint32 wrap-around by masking, C's arithmetic >> as numpy's)."""
+    m32 = 0xFFFFFFFF
+    ux = _bits(x).astype(numpy.int64)
+    uy = _bits(y).astype(numpy.int64)
+    ok = (((ux - 0x00800000) & m32) < 0x7F000000) & (((((uy >> 23) & 0xFF) - 1) & m32) < 131)
+    ux = numpy.where(ok, ux, 0x3F800000)
+    uy = numpy.where(ok, uy, 0x3F800000)
+    tmp = (ux - 0x3f330000) & m32
+    i = (tmp >> 19) & 15
+    k = numpy.where(tmp >= 0x80000000, tmp - 0x100000000, tmp) >> 23
+    iz = (ux - (tmp & 0xFF800000)) & m32
+    zq = ((iz & 0x007FFFFF) | 0x00800000) << ((iz >> 23) - 120)
+    t = (zq * _POW_INVC[i] - (1 << 60)) >> 25
+    ey = ((uy >> 23) & 0xFF) - 127
+    my = (uy & 0x007FFFFF) | 0x00800000
+    acc = numpy.full(t.shape, _POW_LOGP[-1], dtype=numpy.int64)
+    for c in _POW_LOGP[-2::-1]:
+        acc = c + ((acc * t) >> 35)
+    a = k * 2147483648 + (_POW_LOGC[i] + ((acc * t) >> 34))
+    p = a * numpy.where(uy >> 31, -my, my)
+    s = 22 - ey
+    sh = numpy.minimum(s, 62)
+    p = numpy.where(s > 62, 0, (p + (numpy.int64(1) << (sh - 1))) >> sh)
+    n = p >> 32
+    ok &= (n >= -126) & (n <= 126)
+    g = p & m32
+    h = g & 0x0FFFFFFF
+    acc = numpy.full(h.shape, _POW_EXPP[-1], dtype=numpy.int64)
+    for c in _POW_EXPP[-2::-1]:
+        acc = c + ((acc * h) >> 32)
+    acc = 1073741824 + ((acc * h) >> 32)
+    m = (_POW_EXP2T[g >> 28] * acc) >> 31
+    bits = ((numpy.where(ok, n, 0) + 127) << 23) + ((m + 64) >> 7) - 0x00800000
+    return _from_bits((bits & m32).astype(numpy.uint32)), ok
+
+
 def nh_powf(x, y):
     x, y = numpy.broadcast_arrays(_arr(x), _arr(y))
+    r_fixed, fixed = nh_powf_fixed(x, y)
     pos = x > _ZERO
     r_pos = nh_expf(y * nh_logf(numpy.where(pos, x, _ONE)))
     zero_case = numpy.where(y > _ZERO, _ZERO, numpy.where(y == _ZERO, _ONE, _INF)).astype(numpy.float32)
@@ -243,7 +341,7 @@ def nh_powf(x, y):
     r_neg = nh_expf(y * nh_logf(numpy.where(integer, -x, _ONE)))
     odd = (k.astype(numpy.int64) & 1) == 1
     r_neg = numpy.where(odd, -r_neg, r_neg)
-    return numpy.select([pos, x == _ZERO, integer], [r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
+    return numpy.select([fixed, pos, x == _ZERO, integer], [r_fixed, r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
 
 
 def nh_spowf(z, p):
@@ -340,11 +438,10 @@ def ekf_predict(state, cov, input, params):
         cam_sigma_x = _a3[..., 16]
         cam_sigma_y = _a3[..., 17]
         cam_sigma_psi = _a3[..., 18]
+        _tmp1, _tmp0 = nh_sincosf(psi)
         _tmp59 = nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
         _tmp58 = nh_powf(nh_fabsf(vx), a1 + _h("-0x1.0000000000000p+0"))
         _tmp57 = nh_powf(nh_fabsf(omega), a3 + _h("-0x1.0000000000000p+0"))
-        _tmp0 = nh_cosf(psi)
-        _tmp1 = nh_sinf(psi)
         _tmp2 = dt*(_tmp0*vx - _tmp1*vy)
         _tmp3 = dt*(_tmp0*vy + _tmp1*vx)
         _tmp4 = dt*omega
@@ -360,10 +457,8 @@ def ekf_predict(state, cov, input, params):
         _tmp14 = _tmp1*dt
         _tmp15 = _tmp0*dt
         _tmp16 = P_psi_vy*_tmp3 - P_vx_vy*_tmp15 + P_vy_vy*_tmp14 - P_x_vy
-        _tmp17 = -_tmp16
         _tmp18 = P_vx_vy*_tmp14
         _tmp19 = P_psi_vx*_tmp3 - P_vx_vx*_tmp15 - P_x_vx + _tmp18
-        _tmp20 = -_tmp19
         _tmp21 = P_psi_psi*_tmp3 - P_psi_vx*_tmp15 + P_psi_vy*_tmp14 - P_x_psi
         _tmp22 = _tmp15
         _tmp23 = P_vy_omega*dt
@@ -372,15 +467,17 @@ def ekf_predict(state, cov, input, params):
         _tmp26 = _tmp25*dt
         _tmp27 = _tmp4*_tmp6*m22
         _tmp28 = _tmp5*_tmp6
-        _tmp29 = _tmp58*_tmp7*a1*d1 + _h("-0x1.0000000000000p+0")
+        _tmp60 = _tmp58*d1
+        _tmp29 = _tmp60*_tmp7*a1 + _h("-0x1.0000000000000p+0")
         _tmp30 = _tmp4*_tmp9*m11
-        _tmp31 = -_tmp25
         _tmp32 = _tmp10*_tmp8
-        _tmp33 = _tmp10*_tmp59*a2*d2 + _h("-0x1.0000000000000p+0")
+        _tmp61 = _tmp59*d2
+        _tmp33 = _tmp10*_tmp61*a2 + _h("-0x1.0000000000000p+0")
         _tmp34 = _tmp11*_tmp13
         _tmp35 = _tmp34*vx
         _tmp36 = _tmp34*vy
-        _tmp37 = _tmp13*_tmp57*a3*d3 + _h("-0x1.0000000000000p+0")
+        _tmp62 = _tmp57*d3
+        _tmp37 = _tmp13*_tmp62*a3 + _h("-0x1.0000000000000p+0")
         _tmp38 = P_psi_vx*_tmp2 + P_vx_vx*_tmp14 + P_vx_vy*_tmp22 + P_y_vx
         _tmp39 = P_psi_vy*_tmp2 + P_vy_vy*_tmp22 + P_y_vy + _tmp18
         _tmp40 = P_psi_psi*_tmp2 + P_psi_vx*_tmp14 + P_psi_vy*_tmp22 + P_y_psi
@@ -395,25 +492,24 @@ def ekf_predict(state, cov, input, params):
         _tmp49 = -P_vx_vy*_tmp29 + P_vy_vy*_tmp27 + _tmp23*_tmp28
         _tmp50 = -P_vx_omega*_tmp29 + P_vy_omega*_tmp27 + _tmp28*_tmp44
         _tmp51 = -P_vx_vx*_tmp29 + P_vx_vy*_tmp27 + _tmp24*_tmp28
-        _tmp52 = -_tmp33
-        _tmp53 = P_vx_vx*_tmp30 - P_vx_vy*_tmp52 + _tmp24*_tmp43
-        _tmp54 = P_vx_omega*_tmp30 - P_vy_omega*_tmp52 + _tmp43*_tmp44
-        _tmp55 = P_vx_vy*_tmp30 - P_vy_vy*_tmp52 + _tmp23*_tmp43
+        _tmp53 = P_vx_vx*_tmp30 + P_vx_vy*_tmp33 + _tmp24*_tmp43
+        _tmp54 = P_vx_omega*_tmp30 + P_vy_omega*_tmp33 + _tmp43*_tmp44
+        _tmp55 = P_vx_vy*_tmp30 + P_vy_vy*_tmp33 + _tmp23*_tmp43
         _tmp56 = _tmp11*_tmp12
         _o0 = numpy.empty(lead + (6,), dtype=numpy.float32)
         _o0[..., 0] = _tmp2 + x
         _o0[..., 1] = _tmp3 + y
         _o0[..., 2] = _tmp4 + psi
-        _o0[..., 3] = _tmp7*(_tmp5*omega - _tmp58*d1*vx + f) + vx
-        _o0[..., 4] = -_tmp10*(_tmp59*d2*vy + _tmp8*omega) + vy
-        _o0[..., 5] = _tmp13*(T + _tmp11*vx*vy - _tmp57*d3*omega) + omega
+        _o0[..., 3] = _tmp7*(_tmp5*omega - _tmp60*vx + f) + vx
+        _o0[..., 4] = -_tmp10*(_tmp61*vy + _tmp8*omega) + vy
+        _o0[..., 5] = _tmp13*(T + _tmp11*vx*vy - _tmp62*omega) + omega
         _o1 = numpy.empty(lead + (21,), dtype=numpy.float32)
-        _o1[..., 0] = P_x_x - _tmp14*(P_x_vy + _tmp17) - _tmp3*(P_x_psi - _tmp21) + dt*(_tmp0*(P_x_vx + _tmp20) + (q_x*q_x))
+        _o1[..., 0] = P_x_x - _tmp14*(P_x_vy - _tmp16) - _tmp3*(P_x_psi - _tmp21) + dt*(_tmp0*(P_x_vx - _tmp19) + (q_x*q_x))
         _o1[..., 1] = P_x_y - P_y_psi*_tmp3 + P_y_vx*_tmp0*dt - _tmp14*(P_y_vy + _tmp19) - _tmp16*_tmp22 - _tmp2*_tmp21
         _o1[..., 2] = -_tmp21 - _tmp26
         _o1[..., 3] = -_tmp16*_tmp27 + _tmp19*_tmp29 - _tmp26*_tmp28
-        _o1[..., 4] = -_tmp17*_tmp33 - _tmp20*_tmp30 - _tmp31*_tmp32
-        _o1[..., 5] = _tmp17*_tmp35 + _tmp20*_tmp36 - _tmp31*_tmp37
+        _o1[..., 4] = _tmp16*_tmp33 + _tmp19*_tmp30 + _tmp25*_tmp32
+        _o1[..., 5] = -_tmp16*_tmp35 - _tmp19*_tmp36 + _tmp25*_tmp37
         _o1[..., 6] = P_y_y + _tmp14*(P_y_vx + _tmp38) + _tmp2*(P_y_psi + _tmp40) + _tmp22*(P_y_vy + _tmp39) + dt*(q_y*q_y)
         _o1[..., 7] = _tmp40 + _tmp42
         _o1[..., 8] = _tmp27*_tmp39 + _tmp28*_tmp42 - _tmp29*_tmp38
@@ -533,109 +629,108 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp27 = -P_x_psi*P_x_y + P_y_psi*_tmp26
         _tmp28 = P_psi_psi*_tmp26 - _tmp21 + _tmp26*_tmp5
         _tmp29 = P_x_y*_tmp28
-        _tmp30 = P_x_psi*_tmp27 + P_x_x*_tmp7 - _tmp29
+        _tmp180 = P_x_psi*_tmp27 + P_x_x*_tmp7 - _tmp29
+        _tmp30 = _tmp180
         _tmp31 = y - z_y
         _tmp32 = _tmp24*_tmp31
         _tmp33 = P_x_x*_tmp2 + _tmp2*_tmp22 - _tmp20
         _tmp34 = P_x_psi*_tmp33
-        _tmp35 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+        _tmp181 = P_x_x*_tmp3 + P_x_y*_tmp27 - _tmp34
+        _tmp35 = _tmp181
         _tmp36 = psi - z_psi
-        _tmp37 = nh_atan2f(-nh_sinf(_tmp36), nh_cosf(_tmp36))
+        _tmp178, _tmp179 = nh_sincosf(_tmp36)
+        _tmp37 = nh_atan2f(-_tmp178, _tmp179)
         _tmp38 = _tmp24*_tmp37
         _tmp39 = P_x_y*_tmp15
-        _tmp40 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39
+        _tmp182 = P_y_psi*_tmp3 + P_y_y*_tmp7 - _tmp39
+        _tmp40 = _tmp182
         _tmp41 = P_y_psi*_tmp27
         _tmp42 = P_y_y*_tmp28
         _tmp43 = _tmp41 - _tmp42 + _tmp8
         _tmp44 = P_y_psi*_tmp33
-        _tmp45 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+        _tmp183 = P_x_y*_tmp3 + P_y_y*_tmp27 - _tmp44
+        _tmp45 = _tmp183
         _tmp46 = P_x_psi*_tmp15
-        _tmp47 = P_psi_psi*_tmp3 + P_y_psi*_tmp7 - _tmp46
+        _tmp184 = P_psi_psi*_tmp3 + P_y_psi*_tmp7 - _tmp46
+        _tmp47 = _tmp184
         _tmp48 = P_y_psi*_tmp28
-        _tmp49 = P_psi_psi*_tmp27 + P_x_psi*_tmp7 - _tmp48
+        _tmp185 = P_psi_psi*_tmp27 + P_x_psi*_tmp7 - _tmp48
+        _tmp49 = _tmp185
         _tmp50 = P_psi_psi*_tmp33
         _tmp51 = _tmp4 + _tmp41 - _tmp50
         _tmp52 = P_x_vx*_tmp15
-        _tmp53 = P_psi_vx*_tmp3 + P_y_vx*_tmp7 - _tmp52
+        _tmp186 = P_psi_vx*_tmp3 + P_y_vx*_tmp7 - _tmp52
+        _tmp53 = _tmp186
         _tmp54 = P_y_vx*_tmp28
-        _tmp55 = P_psi_vx*_tmp27 + P_x_vx*_tmp7 - _tmp54
+        _tmp187 = P_psi_vx*_tmp27 + P_x_vx*_tmp7 - _tmp54
+        _tmp55 = _tmp187
         _tmp56 = P_psi_vx*_tmp33
-        _tmp57 = P_x_vx*_tmp3 + P_y_vx*_tmp27 - _tmp56
+        _tmp188 = P_x_vx*_tmp3 + P_y_vx*_tmp27 - _tmp56
+        _tmp57 = _tmp188
         _tmp58 = P_x_vy*_tmp15
-        _tmp59 = P_psi_vy*_tmp3 + P_y_vy*_tmp7 - _tmp58
+        _tmp189 = P_psi_vy*_tmp3 + P_y_vy*_tmp7 - _tmp58
+        _tmp59 = _tmp189
         _tmp60 = P_y_vy*_tmp28
-        _tmp61 = P_psi_vy*_tmp27 + P_x_vy*_tmp7 - _tmp60
+        _tmp190 = P_psi_vy*_tmp27 + P_x_vy*_tmp7 - _tmp60
+        _tmp61 = _tmp190
         _tmp62 = P_psi_vy*_tmp33
-        _tmp63 = P_x_vy*_tmp3 + P_y_vy*_tmp27 - _tmp62
+        _tmp191 = P_x_vy*_tmp3 + P_y_vy*_tmp27 - _tmp62
+        _tmp63 = _tmp191
         _tmp64 = P_x_omega*_tmp15
-        _tmp65 = P_psi_omega*_tmp3 + P_y_omega*_tmp7 - _tmp64
+        _tmp192 = P_psi_omega*_tmp3 + P_y_omega*_tmp7 - _tmp64
+        _tmp65 = _tmp192
         _tmp66 = P_y_omega*_tmp28
-        _tmp67 = P_psi_omega*_tmp27 + P_x_omega*_tmp7 - _tmp66
+        _tmp193 = P_psi_omega*_tmp27 + P_x_omega*_tmp7 - _tmp66
+        _tmp67 = _tmp193
         _tmp68 = P_psi_omega*_tmp33
-        _tmp69 = P_x_omega*_tmp3 + P_y_omega*_tmp27 - _tmp68
-        _tmp70 = (_h("0x1.0000000000000p+0")/(_tmp23*_tmp23))
+        _tmp194 = P_x_omega*_tmp3 + P_y_omega*_tmp27 - _tmp68
+        _tmp69 = _tmp194
+        _tmp70 = (_tmp24*_tmp24)
         _tmp71 = _tmp5*_tmp70
         _tmp72 = _tmp22*_tmp70
         _tmp73 = _tmp1*_tmp70
-        _tmp74 = -_tmp30
-        _tmp75 = -_tmp3
-        _tmp76 = -_tmp27
-        _tmp77 = P_x_x*_tmp75 + P_x_y*_tmp76 + _tmp34
+        _tmp77 = -_tmp181
         _tmp78 = _tmp24*_tmp77
-        _tmp79 = -_tmp7
-        _tmp80 = P_x_psi*_tmp76 + P_x_x*_tmp79 + _tmp29
+        _tmp80 = -_tmp180
         _tmp81 = _tmp24*_tmp80
         _tmp82 = P_x_psi*_tmp24
-        _tmp83 = _tmp75*_tmp82
+        _tmp83 = -_tmp3*_tmp82
         _tmp84 = P_x_y*_tmp24
-        _tmp85 = _tmp79*_tmp84 + _h("-0x1.0000000000000p+0")
+        _tmp85 = -_tmp7*_tmp84 + _h("-0x1.0000000000000p+0")
         _tmp86 = _tmp17*_tmp24 + _tmp83 + _tmp85
         _tmp87 = P_x_y*_tmp86 + P_y_psi*_tmp78 + P_y_y*_tmp81
         _tmp88 = _tmp24*_tmp87
-        _tmp89 = -_tmp35
         _tmp90 = P_psi_psi*_tmp78 + P_x_psi*_tmp86 + P_y_psi*_tmp81
         _tmp91 = _tmp24*_tmp90
         _tmp92 = _tmp24*_tmp4
         _tmp93 = _tmp24*_tmp8 + _h("0x1.0000000000000p+0")
         _tmp94 = P_x_x*_tmp86 + _tmp77*_tmp82 + _tmp80*_tmp84
-        _tmp95 = _tmp35*_tmp71
+        _tmp195 = _tmp35*_tmp71
+        _tmp95 = _tmp195
         _tmp96 = _tmp18*_tmp72
         _tmp97 = _tmp96
-        _tmp98 = _tmp30*_tmp73
-        _tmp99 = -_tmp45
-        _tmp100 = -_tmp40
+        _tmp196 = _tmp30*_tmp73
+        _tmp98 = _tmp196
         _tmp101 = _tmp24*_tmp94
         _tmp102 = _tmp24*_tmp41
         _tmp103 = P_y_y*_tmp24*_tmp28 - _tmp102 - _tmp93
-        _tmp104 = -_tmp49
-        _tmp105 = -_tmp47
         _tmp106 = P_psi_psi*_tmp24*_tmp33 - _tmp102 - _tmp92 + _h("-0x1.0000000000000p+0")
-        _tmp107 = -_tmp57
-        _tmp108 = _tmp71*_tmp89
-        _tmp109 = -_tmp53
-        _tmp110 = -_tmp96
-        _tmp111 = -_tmp55
-        _tmp112 = _tmp73*_tmp74
-        _tmp113 = P_psi_vx*_tmp76 + P_x_vx*_tmp79 + _tmp54
-        _tmp114 = P_psi_vx*_tmp75 + P_y_vx*_tmp79 + _tmp52
-        _tmp115 = P_x_vx*_tmp75 + P_y_vx*_tmp76 + _tmp56
-        _tmp116 = -_tmp63
-        _tmp117 = -_tmp59
-        _tmp118 = -_tmp61
-        _tmp119 = P_psi_vy*_tmp76 + P_x_vy*_tmp79 + _tmp60
-        _tmp120 = P_psi_vy*_tmp75 + P_y_vy*_tmp79 + _tmp58
-        _tmp121 = P_x_vy*_tmp75 + P_y_vy*_tmp76 + _tmp62
-        _tmp122 = -_tmp69
-        _tmp123 = -_tmp65
-        _tmp124 = -_tmp67
-        _tmp125 = P_psi_omega*_tmp76 + P_x_omega*_tmp79 + _tmp66
-        _tmp126 = P_psi_omega*_tmp75 + P_y_omega*_tmp79 + _tmp64
-        _tmp127 = P_x_omega*_tmp75 + P_y_omega*_tmp76 + _tmp68
-        _tmp128 = P_x_y*_tmp75 + P_y_y*_tmp76 + _tmp44
+        _tmp108 = -_tmp195
+        _tmp112 = -_tmp196
+        _tmp113 = -_tmp187
+        _tmp114 = -_tmp186
+        _tmp115 = -_tmp188
+        _tmp119 = -_tmp190
+        _tmp120 = -_tmp189
+        _tmp121 = -_tmp191
+        _tmp125 = -_tmp193
+        _tmp126 = -_tmp192
+        _tmp127 = -_tmp194
+        _tmp128 = -_tmp183
         _tmp129 = _tmp128*_tmp24
-        _tmp130 = P_y_psi*_tmp75 + P_y_y*_tmp79 + _tmp39
+        _tmp130 = -_tmp182
         _tmp131 = P_y_psi*_tmp24
-        _tmp132 = _tmp131*_tmp76
+        _tmp132 = -_tmp131*_tmp27
         _tmp133 = _tmp132 + _tmp24*_tmp42 + _tmp85
         _tmp134 = P_psi_psi*_tmp129 + P_y_psi*_tmp133 + _tmp130*_tmp82
         _tmp135 = _tmp134*_tmp24
@@ -643,12 +738,12 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp137 = _tmp24*(P_x_x*_tmp136 + P_x_y*_tmp133 + _tmp128*_tmp82)
         _tmp138 = P_y_y*_tmp133 + _tmp128*_tmp131 + _tmp130*_tmp84
         _tmp139 = _tmp138*_tmp24
-        _tmp140 = _tmp71*_tmp99
-        _tmp141 = _tmp100*_tmp72
+        _tmp140 = -_tmp45*_tmp71
+        _tmp197 = _tmp40*_tmp72
+        _tmp141 = -_tmp197
         _tmp142 = _tmp43*_tmp73
-        _tmp143 = -_tmp142
-        _tmp144 = P_psi_psi*_tmp75 + P_y_psi*_tmp79 + _tmp46
-        _tmp145 = P_psi_psi*_tmp76 + P_x_psi*_tmp79 + _tmp48
+        _tmp144 = -_tmp184
+        _tmp145 = -_tmp185
         _tmp146 = _tmp145*_tmp24
         _tmp147 = _tmp132 + _tmp24*_tmp50 + _tmp83 + _h("-0x1.0000000000000p+0")
         _tmp148 = _tmp24*(P_y_psi*_tmp147 + P_y_y*_tmp146 + _tmp144*_tmp84)
@@ -656,9 +751,8 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp150 = _tmp24*(P_x_psi*_tmp147 + P_x_x*_tmp149 + _tmp145*_tmp84)
         _tmp151 = P_psi_psi*_tmp147 + _tmp131*_tmp145 + _tmp144*_tmp82
         _tmp152 = _tmp51*_tmp71
-        _tmp153 = -_tmp152
-        _tmp154 = _tmp105*_tmp72
-        _tmp155 = _tmp104*_tmp73
+        _tmp154 = -_tmp47*_tmp72
+        _tmp155 = -_tmp49*_tmp73
         _tmp156 = _tmp151*_tmp24
         _tmp157 = _tmp115*_tmp24
         _tmp158 = _tmp114*_tmp24
@@ -678,9 +772,9 @@ def ekf_camera_update(state, cov, camera, params):
         _tmp172 = _tmp125*_tmp24
         _tmp173 = _tmp126*_tmp24
         _tmp174 = _tmp127*_tmp24
-        _tmp175 = _tmp1*_tmp111
-        _tmp176 = _tmp107*_tmp5
-        _tmp177 = _tmp109*_tmp22
+        _tmp175 = -_tmp1*_tmp55
+        _tmp176 = -_tmp5*_tmp57
+        _tmp177 = -_tmp22*_tmp53
         _o0 = numpy.empty(lead + (6,), dtype=numpy.float32)
         _o0[..., 0] = _tmp18*_tmp25 + _tmp30*_tmp32 - _tmp35*_tmp38 + x
         _o0[..., 1] = _tmp25*_tmp40 + _tmp32*_tmp43 - _tmp38*_tmp45 + y
@@ -689,27 +783,27 @@ def ekf_camera_update(state, cov, camera, params):
         _o0[..., 4] = _tmp25*_tmp59 + _tmp32*_tmp61 - _tmp38*_tmp63 + vy
         _o0[..., 5] = _tmp25*_tmp65 + _tmp32*_tmp67 - _tmp38*_tmp69 + omega
         _o1 = numpy.empty(lead + (21,), dtype=numpy.float32)
-        _o1[..., 0] = (_tmp18*_tmp18)*_tmp72 + (_tmp30*_tmp30)*_tmp73 + (_tmp35*_tmp35)*_tmp71 + _tmp74*_tmp88 + _tmp89*_tmp91 - _tmp94*(-_tmp16*_tmp24 + _tmp92 + _tmp93)
-        _o1[..., 1] = _tmp100*_tmp101 + _tmp103*_tmp87 + _tmp40*_tmp97 + _tmp43*_tmp98 + _tmp45*_tmp95 + _tmp91*_tmp99
-        _o1[..., 2] = _tmp101*_tmp105 + _tmp104*_tmp88 + _tmp106*_tmp90 + _tmp47*_tmp97 + _tmp49*_tmp98 + _tmp51*_tmp95
-        _o1[..., 3] = -P_psi_vx*_tmp78 - P_x_vx*_tmp86 - P_y_vx*_tmp81 + _tmp101*_tmp114 + _tmp107*_tmp108 + _tmp109*_tmp110 + _tmp111*_tmp112 + _tmp113*_tmp88 + _tmp115*_tmp91
-        _o1[..., 4] = -P_psi_vy*_tmp78 - P_x_vy*_tmp86 - P_y_vy*_tmp81 + _tmp101*_tmp120 + _tmp108*_tmp116 + _tmp110*_tmp117 + _tmp112*_tmp118 + _tmp119*_tmp88 + _tmp121*_tmp91
-        _o1[..., 5] = -P_psi_omega*_tmp78 - P_x_omega*_tmp86 - P_y_omega*_tmp81 + _tmp101*_tmp126 + _tmp108*_tmp122 + _tmp110*_tmp123 + _tmp112*_tmp124 + _tmp125*_tmp88 + _tmp127*_tmp91
-        _o1[..., 6] = _tmp100*_tmp137 + _tmp103*_tmp138 + _tmp135*_tmp99 + (_tmp40*_tmp40)*_tmp72 + (_tmp43*_tmp43)*_tmp73 + (_tmp45*_tmp45)*_tmp71
-        _o1[..., 7] = _tmp104*_tmp139 + _tmp105*_tmp137 + _tmp106*_tmp134 + _tmp142*_tmp49 + _tmp152*_tmp45 + _tmp40*_tmp47*_tmp72
-        _o1[..., 8] = -P_psi_vx*_tmp129 - P_x_vx*_tmp136 - P_y_vx*_tmp133 + _tmp107*_tmp140 + _tmp109*_tmp141 + _tmp111*_tmp143 + _tmp113*_tmp139 + _tmp114*_tmp137 + _tmp115*_tmp135
-        _o1[..., 9] = -P_psi_vy*_tmp129 - P_x_vy*_tmp136 - P_y_vy*_tmp133 + _tmp116*_tmp140 + _tmp117*_tmp141 + _tmp118*_tmp143 + _tmp119*_tmp139 + _tmp120*_tmp137 + _tmp121*_tmp135
-        _o1[..., 10] = -P_psi_omega*_tmp129 - P_x_omega*_tmp136 - P_y_omega*_tmp133 + _tmp122*_tmp140 + _tmp123*_tmp141 + _tmp124*_tmp143 + _tmp125*_tmp139 + _tmp126*_tmp137 + _tmp127*_tmp135
-        _o1[..., 11] = _tmp104*_tmp148 + _tmp105*_tmp150 + _tmp106*_tmp151 + (_tmp47*_tmp47)*_tmp72 + (_tmp49*_tmp49)*_tmp73 + (_tmp51*_tmp51)*_tmp71
-        _o1[..., 12] = -P_psi_vx*_tmp147 - P_x_vx*_tmp149 - P_y_vx*_tmp146 + _tmp107*_tmp153 + _tmp109*_tmp154 + _tmp111*_tmp155 + _tmp113*_tmp148 + _tmp114*_tmp150 + _tmp115*_tmp156
-        _o1[..., 13] = -P_psi_vy*_tmp147 - P_x_vy*_tmp149 - P_y_vy*_tmp146 + _tmp116*_tmp153 + _tmp117*_tmp154 + _tmp118*_tmp155 + _tmp119*_tmp148 + _tmp120*_tmp150 + _tmp121*_tmp156
-        _o1[..., 14] = -P_psi_omega*_tmp147 - P_x_omega*_tmp149 - P_y_omega*_tmp146 + _tmp122*_tmp153 + _tmp123*_tmp154 + _tmp124*_tmp155 + _tmp125*_tmp148 + _tmp126*_tmp150 + _tmp127*_tmp156
-        _o1[..., 15] = P_vx_vx - _tmp157*(P_psi_vx + _tmp162) - _tmp158*(P_x_vx + _tmp161) - _tmp159*(P_y_vx + _tmp160) + _tmp70*(_tmp1*(_tmp111*_tmp111) + (_tmp107*_tmp107)*_tmp5 + (_tmp109*_tmp109)*_tmp22)
-        _o1[..., 16] = -P_psi_vy*_tmp157 + P_vx_vy - P_x_vy*_tmp158 - P_y_vy*_tmp159 - _tmp119*_tmp163 - _tmp120*_tmp164 - _tmp121*_tmp165 + _tmp70*(_tmp116*_tmp176 + _tmp117*_tmp177 + _tmp118*_tmp175)
-        _o1[..., 17] = -P_psi_omega*_tmp157 + P_vx_omega - P_x_omega*_tmp158 - P_y_omega*_tmp159 - _tmp125*_tmp163 - _tmp126*_tmp164 - _tmp127*_tmp165 + _tmp70*(_tmp122*_tmp176 + _tmp123*_tmp177 + _tmp124*_tmp175)
-        _o1[..., 18] = P_vy_vy - _tmp166*(P_psi_vy + _tmp171) - _tmp167*(P_x_vy + _tmp170) - _tmp168*(P_y_vy + _tmp169) + _tmp70*(_tmp1*(_tmp118*_tmp118) + (_tmp116*_tmp116)*_tmp5 + (_tmp117*_tmp117)*_tmp22)
-        _o1[..., 19] = -P_psi_omega*_tmp166 + P_vy_omega - P_x_omega*_tmp167 - P_y_omega*_tmp168 - _tmp169*_tmp172 - _tmp170*_tmp173 - _tmp171*_tmp174 + _tmp70*(_tmp1*_tmp118*_tmp124 + _tmp116*_tmp122*_tmp5 + _tmp117*_tmp123*_tmp22)
-        _o1[..., 20] = P_omega_omega + _tmp172*(-_h("0x1.0000000000000p+1")*P_y_omega + P_y_y*_tmp172 + _tmp126*_tmp84 + _tmp127*_tmp131) + _tmp173*(-_h("0x1.0000000000000p+1")*P_x_omega + P_x_x*_tmp173 + _tmp125*_tmp84 + _tmp127*_tmp82) + _tmp174*(-_h("0x1.0000000000000p+1")*P_psi_omega + P_psi_psi*_tmp174 + _tmp125*_tmp131 + _tmp126*_tmp82) + _tmp70*(_tmp1*(_tmp124*_tmp124) + (_tmp122*_tmp122)*_tmp5 + (_tmp123*_tmp123)*_tmp22)
+        _o1[..., 0] = (_tmp18*_tmp18)*_tmp72 + (_tmp30*_tmp30)*_tmp73 - _tmp30*_tmp88 + (_tmp35*_tmp35)*_tmp71 - _tmp35*_tmp91 - _tmp94*(-_tmp16*_tmp24 + _tmp92 + _tmp93)
+        _o1[..., 1] = -_tmp101*_tmp40 + _tmp103*_tmp87 + _tmp40*_tmp97 + _tmp43*_tmp98 - _tmp45*_tmp91 + _tmp45*_tmp95
+        _o1[..., 2] = -_tmp101*_tmp47 + _tmp106*_tmp90 + _tmp47*_tmp97 - _tmp49*_tmp88 + _tmp49*_tmp98 + _tmp51*_tmp95
+        _o1[..., 3] = -P_psi_vx*_tmp78 - P_x_vx*_tmp86 - P_y_vx*_tmp81 + _tmp101*_tmp114 - _tmp108*_tmp57 - _tmp112*_tmp55 + _tmp113*_tmp88 + _tmp115*_tmp91 + _tmp53*_tmp96
+        _o1[..., 4] = -P_psi_vy*_tmp78 - P_x_vy*_tmp86 - P_y_vy*_tmp81 + _tmp101*_tmp120 - _tmp108*_tmp63 - _tmp112*_tmp61 + _tmp119*_tmp88 + _tmp121*_tmp91 + _tmp59*_tmp96
+        _o1[..., 5] = -P_psi_omega*_tmp78 - P_x_omega*_tmp86 - P_y_omega*_tmp81 + _tmp101*_tmp126 - _tmp108*_tmp69 - _tmp112*_tmp67 + _tmp125*_tmp88 + _tmp127*_tmp91 + _tmp65*_tmp96
+        _o1[..., 6] = _tmp103*_tmp138 - _tmp135*_tmp45 - _tmp137*_tmp40 + (_tmp40*_tmp40)*_tmp72 + (_tmp43*_tmp43)*_tmp73 + (_tmp45*_tmp45)*_tmp71
+        _o1[..., 7] = _tmp106*_tmp134 - _tmp137*_tmp47 - _tmp139*_tmp49 + _tmp142*_tmp49 + _tmp152*_tmp45 + _tmp197*_tmp47
+        _o1[..., 8] = -P_psi_vx*_tmp129 - P_x_vx*_tmp136 - P_y_vx*_tmp133 + _tmp113*_tmp139 + _tmp114*_tmp137 + _tmp115*_tmp135 - _tmp140*_tmp57 - _tmp141*_tmp53 + _tmp142*_tmp55
+        _o1[..., 9] = -P_psi_vy*_tmp129 - P_x_vy*_tmp136 - P_y_vy*_tmp133 + _tmp119*_tmp139 + _tmp120*_tmp137 + _tmp121*_tmp135 - _tmp140*_tmp63 - _tmp141*_tmp59 + _tmp142*_tmp61
+        _o1[..., 10] = -P_psi_omega*_tmp129 - P_x_omega*_tmp136 - P_y_omega*_tmp133 + _tmp125*_tmp139 + _tmp126*_tmp137 + _tmp127*_tmp135 - _tmp140*_tmp69 - _tmp141*_tmp65 + _tmp142*_tmp67
+        _o1[..., 11] = _tmp106*_tmp151 - _tmp148*_tmp49 - _tmp150*_tmp47 + (_tmp47*_tmp47)*_tmp72 + (_tmp49*_tmp49)*_tmp73 + (_tmp51*_tmp51)*_tmp71
+        _o1[..., 12] = -P_psi_vx*_tmp147 - P_x_vx*_tmp149 - P_y_vx*_tmp146 + _tmp113*_tmp148 + _tmp114*_tmp150 + _tmp115*_tmp156 + _tmp152*_tmp57 - _tmp154*_tmp53 - _tmp155*_tmp55
+        _o1[..., 13] = -P_psi_vy*_tmp147 - P_x_vy*_tmp149 - P_y_vy*_tmp146 + _tmp119*_tmp148 + _tmp120*_tmp150 + _tmp121*_tmp156 + _tmp152*_tmp63 - _tmp154*_tmp59 - _tmp155*_tmp61
+        _o1[..., 14] = -P_psi_omega*_tmp147 - P_x_omega*_tmp149 - P_y_omega*_tmp146 + _tmp125*_tmp148 + _tmp126*_tmp150 + _tmp127*_tmp156 + _tmp152*_tmp69 - _tmp154*_tmp65 - _tmp155*_tmp67
+        _o1[..., 15] = P_vx_vx - _tmp157*(P_psi_vx + _tmp162) - _tmp158*(P_x_vx + _tmp161) - _tmp159*(P_y_vx + _tmp160) + _tmp70*(_tmp1*(_tmp55*_tmp55) + _tmp22*(_tmp53*_tmp53) + _tmp5*(_tmp57*_tmp57))
+        _o1[..., 16] = -P_psi_vy*_tmp157 + P_vx_vy - P_x_vy*_tmp158 - P_y_vy*_tmp159 - _tmp119*_tmp163 - _tmp120*_tmp164 - _tmp121*_tmp165 - _tmp70*(_tmp175*_tmp61 + _tmp176*_tmp63 + _tmp177*_tmp59)
+        _o1[..., 17] = -P_psi_omega*_tmp157 + P_vx_omega - P_x_omega*_tmp158 - P_y_omega*_tmp159 - _tmp125*_tmp163 - _tmp126*_tmp164 - _tmp127*_tmp165 - _tmp70*(_tmp175*_tmp67 + _tmp176*_tmp69 + _tmp177*_tmp65)
+        _o1[..., 18] = P_vy_vy - _tmp166*(P_psi_vy + _tmp171) - _tmp167*(P_x_vy + _tmp170) - _tmp168*(P_y_vy + _tmp169) + _tmp70*(_tmp1*(_tmp61*_tmp61) + _tmp22*(_tmp59*_tmp59) + _tmp5*(_tmp63*_tmp63))
+        _o1[..., 19] = -P_psi_omega*_tmp166 + P_vy_omega - P_x_omega*_tmp167 - P_y_omega*_tmp168 - _tmp169*_tmp172 - _tmp170*_tmp173 - _tmp171*_tmp174 + _tmp70*(_tmp1*_tmp61*_tmp67 + _tmp22*_tmp59*_tmp65 + _tmp5*_tmp63*_tmp69)
+        _o1[..., 20] = P_omega_omega + _tmp172*(-_h("0x1.0000000000000p+1")*P_y_omega + P_y_y*_tmp172 + _tmp126*_tmp84 + _tmp127*_tmp131) + _tmp173*(-_h("0x1.0000000000000p+1")*P_x_omega + P_x_x*_tmp173 + _tmp125*_tmp84 + _tmp127*_tmp82) + _tmp174*(-_h("0x1.0000000000000p+1")*P_psi_omega + P_psi_psi*_tmp174 + _tmp125*_tmp131 + _tmp126*_tmp82) + _tmp70*(_tmp1*(_tmp67*_tmp67) + _tmp22*(_tmp65*_tmp65) + _tmp5*(_tmp69*_tmp69))
         _o2 = numpy.empty(lead + (3,), dtype=numpy.float32)
         _o2[..., 0] = -_tmp19
         _o2[..., 1] = -_tmp31
@@ -769,8 +863,7 @@ def ekf_jacobians(state, input, params):
         cam_sigma_x = _a2[..., 16]
         cam_sigma_y = _a2[..., 17]
         cam_sigma_psi = _a2[..., 18]
-        _tmp0 = nh_sinf(psi)
-        _tmp1 = nh_cosf(psi)
+        _tmp0, _tmp1 = nh_sincosf(psi)
         _tmp2 = _tmp1*dt
         _tmp3 = _tmp0*dt
         _tmp4 = dt/m11

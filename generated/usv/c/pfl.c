@@ -12,6 +12,8 @@
  */
 #include "pfl.h"
 
+NH_ARM_CODE_BEGIN  /* ARM state on ARMv4T (nh_math.h) */
+
 /* PFL state equations (3.17), derived from (3.1)-(3.6) with linear drag
  * Total ops: 9
  */
@@ -78,9 +80,9 @@ int nh_usv_coordinates(
     const float xs = setpoint[0];
     const float ys = setpoint[1];
     const float psis = setpoint[2];
-    const float _tmp0 = nh_cosf(psi);
+    float _tmp2, _tmp0;
+    nh_sincosf(psi, &_tmp2, &_tmp0);
     const float _tmp1 = x - xs;
-    const float _tmp2 = nh_sinf(psi);
     const float _tmp3 = y - ys;
     z[0] = psi - psis;
     z[1] = _tmp0*_tmp1 + _tmp2*_tmp3;
@@ -142,3 +144,5 @@ int nh_usv_input_transform(
     }
     return status;
 }
+
+NH_ARM_CODE_END

@@ -32,7 +32,7 @@
 #include "setpoint_smc.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_usv_setpoint_smc_batch_manifest_sha256[] = "057d5add715df5fee28c3d1f83f40d83d6fdfe9d9f9fc2460a9f8c3840757114";
+const char nh_usv_setpoint_smc_batch_manifest_sha256[] = "8e00e77b98ead96de10e21e60beaeb62884e96df4ab9ce52b9783186842cf76c";
 
 /* setpoint_law over rows [nh_begin, nh_end): USV setpoint sliding-mode law (3.20)-(3.29): finite-time reaching (3.21) and ... */
 ptrdiff_t nh_usv_setpoint_law_batch(

@@ -29,7 +29,7 @@
 #include "tracking_smc.c"
 
 /* SHA-256 of the core of this bundle's manifest, readable from the built library. */
-const char nh_usv_tracking_smc_batch_manifest_sha256[] = "98936b2fbfc51a215e45172836e6a50a933d53a31896215f34e0a25733c71749";
+const char nh_usv_tracking_smc_batch_manifest_sha256[] = "6fa0ed6f0ed25eb9b6baf350f501f999ff35eb3352022ecf2efc18846f934822";
 
 /* tracking_law over rows [nh_begin, nh_end): USV tracking sliding-mode law (3.33)-(3.56), power-law drag; reference (2.12)... */
 ptrdiff_t nh_usv_tracking_law_batch(

@@ -23,7 +23,7 @@ STATUS_NONFINITE = 2
 FUNCTIONS = ("tracking_law", )
 
 #: SHA-256 of the core of this bundle's manifest (usv/tracking_smc.manifest.json).
-MANIFEST_SHA256 = "98936b2fbfc51a215e45172836e6a50a933d53a31896215f34e0a25733c71749"
+MANIFEST_SHA256 = "6fa0ed6f0ed25eb9b6baf350f501f999ff35eb3352022ecf2efc18846f934822"
 
 # ---- float32 mirror of generated/c_common/nh_math.h: same operations, same order ----
 _f32 = numpy.float32
@@ -107,8 +107,58 @@ def nh_sqrtf(x):
     return numpy.where(good, y, special).astype(numpy.float32)
 
 
+_SC_SINP = [-357913941, 17895694, -426063, 5852]
+_SC_COSP = [-1073741824, 89478485, -2982615, 53257, -585]
+
+
+def nh_sincosf_fixed(x):
+    """The integer sincos of nh_math.h (2^-12 <= |x| < 128), every integer operation repeated
+    exactly in int64: (sin, cos) as float32 arrays (meaningful where it applies)."""
+    x = _arr(x)
+    ux = _bits(x).astype(numpy.int64)
+    a = ux & 0x7FFFFFFF
+    a = numpy.where((a >= 0x39800000) & (a < 0x43000000), a, 0x3F800000)
+    xq = ((a & 0x007FFFFF) | 0x00800000) << ((a >> 23) - 95)
+    n = ((xq >> 31) * 683565276 + (1 << 53)) >> 54
+    r = xq - n * 56593902016227522 - ((n * 885311074) >> 32)
+    rs = r >> 24
+    z = (rs * rs) >> 31
+    acc = numpy.full(z.shape, _SC_SINP[-1], dtype=numpy.int64)
+    for c in _SC_SINP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    sp = 2147483648 + ((acc * z) >> 31)
+    acc = numpy.full(z.shape, _SC_COSP[-1], dtype=numpy.int64)
+    for c in _SC_COSP[-2::-1]:
+        acc = c + ((acc * z) >> 31)
+    cp = 2147483648 + ((acc * z) >> 31)
+    u = numpy.abs(r)
+    k = numpy.zeros(u.shape, dtype=numpy.int64)
+    for s, lim in ((32, 31), (16, 47), (8, 55), (4, 59), (2, 61), (1, 62)):
+        lt = u < (1 << lim)
+        u = numpy.where(lt, u << s, u)
+        k = numpy.where(lt, k + s, k)
+    mm = ((u >> 31) * sp) >> 31
+    lo = mm < 2147483648
+    mm = numpy.where(lo, mm << 1, mm)
+    k = k + lo
+    sb = numpy.where(r == 0, 0, ((7 - k + 127) << 23) + (mm >> 8) + ((mm >> 7) & 1) - 0x00800000)
+    sb = sb | numpy.where(r < 0, 0x80000000, 0)
+    cb = numpy.where(cp >= 2147483648, 0x3F800000, (126 << 23) + ((cp + 64) >> 7) - 0x00800000)
+    q = n & 3
+    sgn = 0x80000000
+    sb, cb = (numpy.select([q == 1, q == 2, q == 3], [cb, sb ^ sgn, cb ^ sgn], sb),
+              numpy.select([q == 1, q == 2, q == 3], [sb ^ sgn, cb ^ sgn, sb], cb))
+    sb = sb ^ (ux & sgn)
+    return _from_bits((sb & 0xFFFFFFFF).astype(numpy.uint32)), _from_bits((cb & 0xFFFFFFFF).astype(numpy.uint32))
+
+
 def nh_sincosf(x):
     x = _arr(x)
+    a = _bits(x) & numpy.uint32(0x7FFFFFFF)
+    fixed = (a >= numpy.uint32(0x39800000)) & (a < numpy.uint32(0x43000000))
+    tiny = a < numpy.uint32(0x39800000)
+    sn_fixed, cs_fixed = nh_sincosf_fixed(x)
+    x_in = x
     inside = nh_fabsf(x) <= _f32(8388608.0)
     x = numpy.where(inside, x, _ZERO).astype(numpy.float32)
     t = x * _h("0x1.45f306p-1")
@@ -125,6 +175,8 @@ def nh_sincosf(x):
     cs = numpy.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(numpy.float32)
     sn = numpy.where(inside, sn, _NAN).astype(numpy.float32)
     cs = numpy.where(inside, cs, _NAN).astype(numpy.float32)
+    sn = numpy.select([fixed, tiny], [sn_fixed, x_in], sn).astype(numpy.float32)
+    cs = numpy.select([fixed, tiny], [cs_fixed, _ONE], cs).astype(numpy.float32)
     return sn, cs
 
 
@@ -226,8 +278,54 @@ def nh_logf(x):
     return numpy.select([nan, neg, zero, inf], [x, _NAN, -_INF, x], r).astype(numpy.float32)
 
 
+_POW_INVC = numpy.array([1502065065, 1439151345, 1381296015, 1327912594, 1278501893, 1232636354, 1189947649, 1150116765, 1112866020, 1071648760, 1018066322, 961111563, 910191745, 864395934, 822987745, 785365448], dtype=numpy.int64)
+_POW_LOGC = numpy.array([-1040026677, -907464681, -780342686, -658231747, -540751739, -427564209, -318366509, -212886908, -110880526, 6045200, 164960239, 343321081, 511970279, 671911029, 823998695, 968968486], dtype=numpy.int64)
+_POW_EXP2T = numpy.array([2147483648, 2242560872, 2341847524, 2445529972, 2553802834, 2666869345, 2784941738, 2908241642, 3037000500, 3171459999, 3311872529, 3458501653, 3611622603, 3771522796, 3938502376, 4112874773], dtype=numpy.int64)
+_POW_LOGP = [1549082005, -774540940, 516360615, -387554013, 310059417]
+_POW_EXPP = [744261198, 257918269, 60574783]
+
+
+def nh_powf_fixed(x, y):
+    """(value, applies): the integer pow of nh_math.h, every integer operation repeated exactly
+    in int64 (uint32 wrap-around by masking, C's arithmetic >> as numpy's)."""
+    m32 = 0xFFFFFFFF
+    ux = _bits(x).astype(numpy.int64)
+    uy = _bits(y).astype(numpy.int64)
+    ok = (((ux - 0x00800000) & m32) < 0x7F000000) & (((((uy >> 23) & 0xFF) - 1) & m32) < 131)
+    ux = numpy.where(ok, ux, 0x3F800000)
+    uy = numpy.where(ok, uy, 0x3F800000)
+    tmp = (ux - 0x3f330000) & m32
+    i = (tmp >> 19) & 15
+    k = numpy.where(tmp >= 0x80000000, tmp - 0x100000000, tmp) >> 23
+    iz = (ux - (tmp & 0xFF800000)) & m32
+    zq = ((iz & 0x007FFFFF) | 0x00800000) << ((iz >> 23) - 120)
+    t = (zq * _POW_INVC[i] - (1 << 60)) >> 25
+    ey = ((uy >> 23) & 0xFF) - 127
+    my = (uy & 0x007FFFFF) | 0x00800000
+    acc = numpy.full(t.shape, _POW_LOGP[-1], dtype=numpy.int64)
+    for c in _POW_LOGP[-2::-1]:
+        acc = c + ((acc * t) >> 35)
+    a = k * 2147483648 + (_POW_LOGC[i] + ((acc * t) >> 34))
+    p = a * numpy.where(uy >> 31, -my, my)
+    s = 22 - ey
+    sh = numpy.minimum(s, 62)
+    p = numpy.where(s > 62, 0, (p + (numpy.int64(1) << (sh - 1))) >> sh)
+    n = p >> 32
+    ok &= (n >= -126) & (n <= 126)
+    g = p & m32
+    h = g & 0x0FFFFFFF
+    acc = numpy.full(h.shape, _POW_EXPP[-1], dtype=numpy.int64)
+    for c in _POW_EXPP[-2::-1]:
+        acc = c + ((acc * h) >> 32)
+    acc = 1073741824 + ((acc * h) >> 32)
+    m = (_POW_EXP2T[g >> 28] * acc) >> 31
+    bits = ((numpy.where(ok, n, 0) + 127) << 23) + ((m + 64) >> 7) - 0x00800000
+    return _from_bits((bits & m32).astype(numpy.uint32)), ok
+
+
 def nh_powf(x, y):
     x, y = numpy.broadcast_arrays(_arr(x), _arr(y))
+    r_fixed, fixed = nh_powf_fixed(x, y)
     pos = x > _ZERO
     r_pos = nh_expf(y * nh_logf(numpy.where(pos, x, _ONE)))
     zero_case = numpy.where(y > _ZERO, _ZERO, numpy.where(y == _ZERO, _ONE, _INF)).astype(numpy.float32)
@@ -237,7 +335,7 @@ def nh_powf(x, y):
     r_neg = nh_expf(y * nh_logf(numpy.where(integer, -x, _ONE)))
     odd = (k.astype(numpy.int64) & 1) == 1
     r_neg = numpy.where(odd, -r_neg, r_neg)
-    return numpy.select([pos, x == _ZERO, integer], [r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
+    return numpy.select([fixed, pos, x == _ZERO, integer], [r_fixed, r_pos, zero_case, r_neg], _NAN).astype(numpy.float32)
 
 
 def nh_spowf(z, p):
@@ -321,6 +419,8 @@ def tracking_law(state, integrals, target, params):
         eps_b = _a3[..., 16]
         f_lim = _a3[..., 17]
         T_lim = _a3[..., 18]
+        _tmp55 = (_h("0x1.0000000000000p+0")/m22)
+        _tmp11, _tmp7 = nh_sincosf(psi)
         _tmp106 = nh_powf(nh_fabsf(vy), a2 + _h("-0x1.0000000000000p+0"))
         _tmp0 = (_h("0x1.0000000000000p+0")/f_lim)
         _tmp1 = (_h("0x1.0000000000000p+0")/m11)
@@ -329,18 +429,16 @@ def tracking_law(state, integrals, target, params):
         _tmp4 = _tmp2*d1 - _tmp3*m22
         _tmp5 = _tmp1*_tmp4
         _tmp6 = _tmp5
-        _tmp7 = nh_cosf(psi)
         _tmp8 = kr*(x - xt) - xt_d1
-        _tmp9 = -_tmp8
-        _tmp10 = _tmp7*_tmp9
-        _tmp11 = nh_sinf(psi)
+        _tmp107 = _tmp7*_tmp8
+        _tmp10 = -_tmp107
         _tmp12 = kr*(y - yt) - yt_d1
-        _tmp13 = -_tmp12
-        _tmp14 = _tmp11*_tmp13
+        _tmp108 = _tmp11*_tmp12
+        _tmp14 = -_tmp108
         _tmp15 = _tmp10 + _tmp14 - vx
         _tmp16 = _tmp11*_tmp8
-        _tmp17 = _tmp12*_tmp7 - _tmp16
-        _tmp18 = -_tmp17
+        _tmp109 = _tmp12*_tmp7
+        _tmp17 = _tmp109 - _tmp16
         _tmp19 = _tmp7*xt_d2
         _tmp20 = _tmp11*yt_d2
         _tmp21 = _tmp7*xt_d1
@@ -356,17 +454,17 @@ def tracking_law(state, integrals, target, params):
         _tmp31 = _tmp11*kr
         _tmp32 = _tmp30*_tmp31
         _tmp33 = -_tmp29 - _tmp32
-        _tmp34 = _tmp26 + _tmp33
         _tmp35 = _tmp15*lambda1
-        _tmp36 = _tmp18*omega
-        _tmp37 = _tmp34 + _tmp35 + _tmp36
+        _tmp110 = _tmp17*omega
+        _tmp36 = -_tmp110
         _tmp38 = (_h("0x1.0000000000000p+0")/Phi1)
         _tmp39 = I1*lambda1
-        _tmp40 = _tmp7*_tmp8
-        _tmp41 = _tmp11*_tmp12 + _tmp40
+        _tmp40 = _tmp107
+        _tmp41 = _tmp108 + _tmp40
         _tmp42 = _tmp41 + vx
         _tmp43 = _tmp39 + _tmp42
-        _tmp44 = nh_satf(_tmp38*_tmp43)
+        _tmp111 = nh_satf(_tmp38*_tmp43)
+        _tmp44 = _tmp111
         _tmp45 = eta1*m11 + _h("0x1.78d4fe0000000p-6")*nh_fabsf(_tmp2) + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp3)
         _tmp46 = m11*vx
         _tmp47 = _tmp7*yt_d3
@@ -377,33 +475,30 @@ def tracking_law(state, integrals, target, params):
         _tmp52 = _tmp51*yt_d1
         _tmp53 = _tmp31 + _tmp49
         _tmp54 = yt_d2*(_tmp28 + _tmp50)
-        _tmp55 = (_h("0x1.0000000000000p+0")/m22)
         _tmp56 = _tmp49*kr
         _tmp57 = _tmp27*_tmp56
-        _tmp58 = (lambda2*lambda2)
-        _tmp59 = _tmp13*_tmp7
-        _tmp60 = _tmp16 + _tmp59 - vy
-        _tmp61 = _tmp106*a2
-        _tmp62 = _tmp61*d2
-        _tmp63 = _tmp48 - _tmp55*_tmp62 + kr*((_tmp11*_tmp11) + (_tmp7*_tmp7))
-        _tmp64 = _tmp106*vy
-        _tmp65 = _tmp46*omega + _tmp64*d2
-        _tmp66 = _tmp55*_tmp65
-        _tmp67 = _tmp63*_tmp66
+        _tmp58 = _tmp106*a2
+        _tmp59 = _tmp58*d2
+        _tmp60 = _tmp48 - _tmp55*_tmp59 + kr
+        _tmp61 = _tmp106*vy
+        _tmp62 = _tmp46*omega + _tmp61*d2
+        _tmp63 = _tmp55*_tmp62
+        _tmp64 = _tmp60*_tmp63
+        _tmp65 = (lambda2*lambda2)
+        _tmp66 = -_tmp109
+        _tmp67 = _tmp16 + _tmp66 - vy
         _tmp68 = (_h("0x1.0000000000000p+0")/m33)
         _tmp69 = nh_spowf(omega, a3)
         _tmp70 = _tmp69*d3
         _tmp71 = m11 - m22
         _tmp72 = vx*vy
         _tmp73 = _tmp46*_tmp55
-        _tmp74 = -_tmp14
-        _tmp75 = _tmp40 + _tmp74
+        _tmp75 = -_tmp14 + _tmp40
         _tmp76 = _tmp26 + _tmp36
-        _tmp77 = omega*(_tmp11*_tmp9 - _tmp59)
-        _tmp78 = -_tmp35
+        _tmp77 = _tmp110
         _tmp79 = _tmp55*omega
         _tmp80 = m22*m33
-        _tmp81 = I2*_tmp58 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp60 - _tmp66 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega
+        _tmp81 = I2*_tmp65 + _tmp11*(kr*xt_d1 + xt_d2) - _tmp27*_tmp31 - _tmp28*yt_d1 - _tmp48*_tmp67 - _tmp63 + _tmp7*(_tmp30*kr - yt_d2) - _tmp75*omega
         _tmp82 = _tmp28*xt
         _tmp83 = _tmp31*yt
         _tmp84 = _tmp28*x
@@ -412,29 +507,31 @@ def tracking_law(state, integrals, target, params):
         _tmp87 = -_tmp46 + _tmp86*m22
         _tmp88 = nh_fabsf(_tmp87)
         _tmp89 = -_tmp88 + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp86) + _h("0x1.374bc60000000p-6")*nh_fabsf(vx)
-        _g0, _m = nh_guardf(-_h("0x1.0000000000000p-1")*_tmp89 + (_h("0x1.0000000000000p-1"))*nh_fabsf(_tmp89), eps_b)
+        _g0, _m = nh_guardf((_h("0x1.0000000000000p-1"))*(-_tmp89 + nh_fabsf(_tmp89)), eps_b)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _tmp90 = _tmp88/_g0
         _tmp91 = _tmp70 - _tmp71*_tmp72
         _tmp92 = _tmp91
         _tmp93 = _tmp41 + _tmp73
-        _tmp94 = _tmp68*_tmp93
+        _tmp112 = _tmp68*_tmp93
+        _tmp94 = _tmp112
         _tmp95 = _tmp4*omega
         _tmp96 = _tmp17 + vy
         _tmp97 = _tmp33 - _tmp42*lambda1 + _tmp76
         _tmp98 = _tmp45 + _h("0x1.374bc60000000p-6")*nh_fabsf(_tmp97)
-        _tmp99 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)))
-        _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp67
-        _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp58*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76)
+        _tmp113 = f_lim*nh_satf(-_tmp0*(_tmp44*_tmp98 - m11*(_tmp6 + _tmp97)))
+        _tmp99 = _tmp113
+        _tmp100 = -_tmp11*xt_d3 + _tmp47 + _tmp52 - _tmp53*xt_d2 + _tmp54 + _tmp57 + _tmp64
+        _tmp101 = -_tmp100 + _tmp30*_tmp51 + _tmp55*_tmp95 + _tmp56*xt_d1 + _tmp65*_tmp96 - _tmp79*_tmp99 - omega*(_tmp41*_tmp48 - _tmp76)
         _tmp102 = _tmp101 + _tmp92*_tmp94
         _tmp103 = _tmp68*_tmp92
-        _tmp104 = (_h("0x1.0000000000000p+0")/(m22*m22))
-        _tmp105 = _tmp80*(_tmp90 + _h("-0x1.0000000000000p+0"))*nh_fabsf(_tmp102) + _tmp90*(_tmp80*(eta2 + _h("0x1.374bc60000000p-6")*nh_fabsf(vx*(-_tmp103*_tmp55 + _tmp63*_tmp79 + _tmp94*vy))) + m22*(_h("0x1.bda5120000000p-8")*nh_fabsf(_tmp101) + _h("0x1.bda5120000000p-11")*nh_fabsf(_tmp69*_tmp93)) + m33*(_h("0x1.78d4fe0000000p-6")*nh_fabsf(_tmp2*omega) + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp63*_tmp65 + _tmp95 - _tmp99*omega) + _tmp55*(omega*omega)*vy + _tmp62*_tmp65/(m22*m22*m22) - _tmp72*_tmp94)) + _h("0x1.3333340000000p-2")*nh_fabsf(_tmp61*_tmp66 - _tmp63*_tmp64)))
-        _g1, _m = nh_guardf(-_tmp41*m22 - _tmp46, eps_b)
+        _tmp104 = (_tmp55*_tmp55)
+        _tmp105 = _tmp80*(_tmp90 + _h("-0x1.0000000000000p+0"))*nh_fabsf(_tmp102) + _tmp90*(_tmp80*(eta2 + _h("0x1.374bc60000000p-6")*nh_fabsf(vx*(-_tmp103*_tmp55 + _tmp60*_tmp79 + _tmp94*vy))) + m22*(_h("0x1.bda5120000000p-8")*nh_fabsf(_tmp101) + _h("0x1.bda5120000000p-11")*nh_fabsf(_tmp69*_tmp93)) + m33*(_h("0x1.78d4fe0000000p-6")*nh_fabsf(_tmp2*omega) + _h("0x1.eb851e0000000p-4")*nh_fabsf(_tmp102 - m22*(_tmp104*(_tmp103*_tmp46 - _tmp60*_tmp62 + _tmp95 - _tmp99*omega) + (_tmp55*_tmp55*_tmp55)*_tmp59*_tmp62 + _tmp55*(omega*omega)*vy - _tmp72*_tmp94)) + _h("0x1.3333340000000p-2")*nh_fabsf(_tmp58*_tmp63 - _tmp60*_tmp61)))
+        _g1, _m = nh_guardf(_tmp87, eps_b)
         status = numpy.where(_m, STATUS_SINGULAR, status)
         _o0 = numpy.empty(lead + (2,), dtype=numpy.float32)
-        _o0[..., 0] = f_lim*nh_satf(-_tmp0*(_tmp44*(_tmp45 + _h("0x1.374bc60000000p-6")*nh_fabsf(_tmp37)) - m11*(_tmp37 + _tmp6)))
-        _o0[..., 1] = T_lim*nh_satf((-_tmp105*nh_satf(_tmp81/Phi2) + _tmp80*(_tmp100 + _tmp58*_tmp60 - _tmp68*_tmp91*(_tmp73 + _tmp75) + _tmp79*f_lim*nh_satf(-_tmp0*(m11*(-_tmp25 + _tmp29 + _tmp32 - _tmp5 + _tmp77 + _tmp78) + (_tmp45 + _h("0x1.374bc60000000p-6")*nh_fabsf(-_tmp34 + _tmp77 + _tmp78))*nh_satf(_tmp38*(-_tmp10 + _tmp39 + _tmp74 + vx)))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1))
+        _o0[..., 0] = _tmp113
+        _o0[..., 1] = T_lim*nh_satf(-(_tmp105*nh_satf(_tmp81/Phi2) - _tmp80*(_tmp100 - _tmp112*_tmp91 + _tmp65*_tmp67 + _tmp79*f_lim*nh_satf(-_tmp0*(_tmp111*_tmp98 - m11*(_tmp25 - _tmp29 - _tmp32 + _tmp35 + _tmp5 - _tmp77))) - kr*(_tmp30*_tmp50 + _tmp49*xt_d1) - omega*(_tmp4*_tmp55 - _tmp48*_tmp75 + _tmp76)))/(T_lim*_g1))
         _o1 = numpy.empty(lead + (2,), dtype=numpy.float32)
         _o1[..., 0] = _tmp43
         _o1[..., 1] = _tmp81
@@ -446,7 +543,7 @@ def tracking_law(state, integrals, target, params):
         _o3[..., 1] = _tmp98
         _o3[..., 2] = _tmp105
         _o3[..., 3] = -_tmp41
-        _o3[..., 4] = _tmp18
+        _o3[..., 4] = -_tmp17
         ok = numpy.ones(lead, dtype=bool)
         ok &= nh_isfinitef(_a0).all(axis=-1)
         ok &= nh_isfinitef(_a1).all(axis=-1)
