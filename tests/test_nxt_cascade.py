@@ -3,8 +3,11 @@ host build over a pty, in lock step (nhgen/nxt/cascade_link.py, nhgen/nxt/hostsi
 docs/nxt.md "Parameter updates from the cascade").
 
 * The closed loop over the link is the pure simulation's (``nhgen.cascade.core.simulate`` with
-  the same settings): the same parameter sequence, bit for bit, each set used by the board from
-  the control step after it arrived, and the true tracking error within 1e-6 m.
+  the same settings), each set used by the board from the control step after it arrived, and
+  the true tracking error within 1e-6 m.  With the candidate search (``method="es"``, a discrete
+  choice) the parameter sequence is the simulation's bit for bit; with Gauss-Newton (the
+  default, a continuous map from the measured state to the parameters) the first update is, the
+  later ones agree to 1e-2 in log space and their predicted costs to 1e-4 (docs/nxt.md).
 * Every control step on board is the float32 mirror of the generated law with the parameters
   the host sent, bit for bit, and its integrals are the explicit Euler of the simulation.
 * A corrupted, out-of-table, out-of-bounds, non-finite or malformed PARAM_SET is refused on
@@ -15,6 +18,7 @@ docs/nxt.md "Parameter updates from the cascade").
 from __future__ import annotations
 
 import math
+import re
 import struct
 
 import numpy as np
@@ -29,6 +33,16 @@ from nhgen.runtime import load_bundle, load_mirror
 
 DURATION = 3.0          # s of simulated time: 300 control steps, 6 outer updates
 CANDIDATES = 16
+#: Gauss-Newton steps at the first update of the default-method runs here: with the default
+#: (FIRST_ITERATIONS) the line ITSE goes to the corner of the search box, where the transient at
+#: 0.5 s drives the yaw rate to ~300 rad/s at the law's T_lim, a closed loop that amplifies the
+#: float32 rounding of the board's law (docs/nxt.md); two steps keep the loop smooth
+FIRST_ITERATIONS = 2
+#: |log(p_link / p_sim)| bound of the Gauss-Newton parameters after the first update, and the
+#: relative bound of their predicted horizon costs (measured 3e-4 and 3e-6: the cost is flat
+#: along lambda2 at the last update, so the parameter moves more than the cost)
+GN_PARAM_LOG_BOUND = 1e-2
+GN_COST_REL = 1e-4
 #: |e_link - e_sim| bound, m (justified in docs/nxt.md): the board's law is float32, the
 #: simulation's float64; float32 rounds the law's inputs (|x|, |y| < 2 m) to within 1.2e-7 m
 #: and the stable closed loop does not grow such a perturbation over 3 s (measured: 1e-8 m)
@@ -85,55 +99,104 @@ def _check_law_steps(rows, params_of_seq, law_names, min_steps):
     assert checked >= min_steps
 
 
-@pytest.fixture(scope="module")
-def cascade(tmp_path_factory):
+def _run_both(tmp, **settings):
+    """The host cascade over the link (the app's host build in lock step) and the pure simulation,
+    both with ``settings`` and the cascade's other defaults."""
     from nhgen.cascade.core import simulate
 
     app = _app()
-    sim = HostSim(app, tmp_path_factory.mktemp("nxtcascade"), int(DURATION * 1000) + 500)
+    sim = HostSim(app, tmp, int(DURATION * 1000) + 500)
     link = Link(sim.url, app.manifest(), port_factory=sim.port_factory, hello_timeout=0.0)
     link.open()
     try:
-        report, ser = run_cascade_link(link, LockStepClock(sim), "line", "itse", 2.0, 0.5, DURATION, CANDIDATES, 0)
+        report, ser = run_cascade_link(link, LockStepClock(sim), target="line", objective="itse", duration=DURATION,
+                                       **settings)
     finally:
         link.close()
         log = sim.finish()
-    pure, pser = simulate(target="line", objective="itse", horizon=2.0, outer_period=0.5, duration=DURATION,
-                          candidates=CANDIDATES, seed=0)
+    pure, pser = simulate(target="line", objective="itse", duration=DURATION, **settings)
     return {"app": app, "report": report, "ser": ser, "pure": pure, "pser": pser, "log": log, "link": link}
 
 
-def test_cascade_over_the_link_chooses_the_pure_simulations_parameters(cascade):
-    rep, pure = cascade["report"], cascade["pure"]
+@pytest.fixture(scope="module")
+def cascade(tmp_path_factory):
+    """The default method (Gauss-Newton on the compiled prediction, compiled once: build/cascade)."""
+    return _run_both(tmp_path_factory.mktemp("nxtcascade"), first_iterations=FIRST_ITERATIONS)
+
+
+@pytest.fixture(scope="module")
+def cascade_es(tmp_path_factory):
+    """The candidate search."""
+    return _run_both(tmp_path_factory.mktemp("nxtcascade_es"), method="es", candidates=CANDIDATES, seed=0)
+
+
+def _check_updates_used(run):
+    rep = run["report"]
+    pe = rep["parameter_evolution"]
+    assert rep["updates"] == run["pure"]["updates"] == 6
+    assert pe["t"] == run["pure"]["parameter_evolution"]["t"]
+    # each one used by the board from the control step after it arrived: the step of its update
+    assert pe["outcome"] == ["applied"] * 6
+    assert pe["applied_board_ms"] == [u["sent_board_ms"] for u in run["ser"]["updates"]]
+    assert rep["refused_updates"] == [] and rep["steps_without_law"] == 0 and rep["failed_updates"] == 0
+    assert rep["link"]["gaps"] == 0 and rep["link"]["bad_frames"] == 0
+
+
+def test_cascade_over_the_link_chooses_the_pure_simulations_parameters_es(cascade_es):
+    """The candidate search: the same discrete choice from states within float32 rounding."""
+    rep, pure = cascade_es["report"], cascade_es["pure"]
     pe, ppe = rep["parameter_evolution"], pure["parameter_evolution"]
-    assert rep["updates"] == pure["updates"] == 6
-    assert pe["t"] == ppe["t"]
+    assert rep["method"] == pure["method"] == "es"
+    _check_updates_used(cascade_es)
     for n in rep["tuned"]:
         assert pe[n] == ppe[n], n                               # float64, bit for bit
     # the sets change: the test would notice a board that ignored them
     assert len({tuple(pe[n][i] for n in rep["tuned"]) for i in range(rep["updates"])}) == rep["updates"]
-    # each one used by the board from the control step after it arrived: the step of its update
-    assert pe["outcome"] == ["applied"] * 6
-    assert pe["applied_board_ms"] == [u["sent_board_ms"] for u in cascade["ser"]["updates"]]
-    assert rep["refused_updates"] == [] and rep["steps_without_law"] == 0
-    assert rep["link"]["gaps"] == 0 and rep["link"]["bad_frames"] == 0
 
 
-def test_cascade_over_the_link_tracks_as_the_pure_simulation(cascade):
-    ser, pser = cascade["ser"], cascade["pser"]["cascade"]
+def test_cascade_over_the_link_chooses_the_pure_simulations_parameters_gn(cascade):
+    """Gauss-Newton: the first update (the same start) bit for bit; the later ones, from measured
+    states that differ by the float32 rounding of the board's law, close in parameters and in
+    predicted cost."""
+    rep, pure = cascade["report"], cascade["pure"]
+    pe, ppe = rep["parameter_evolution"], pure["parameter_evolution"]
+    assert rep["method"] == pure["method"] == "gn" and rep["first_iterations"] == FIRST_ITERATIONS
+    _check_updates_used(cascade)
+    assert pe["iterations"] == ppe["iterations"]
+    for n in rep["tuned"]:
+        assert pe[n][0] == ppe[n][0], n                         # float64, bit for bit
+        dev = np.abs(np.log(np.asarray(pe[n]) / np.asarray(ppe[n])))
+        print(f"{n}: max |log(p_link / p_sim)| {dev.max():.3g}")
+        assert dev.max() <= GN_PARAM_LOG_BOUND, n
+    assert pe["predicted_cost"][0] == ppe["predicted_cost"][0]
+    rel = np.abs(np.asarray(pe["predicted_cost"]) / np.asarray(ppe["predicted_cost"]) - 1.0)
+    assert rel.max() <= GN_COST_REL, rel
+    # the sets change: the test would notice a board that ignored them
+    assert len({tuple(pe[n][i] for n in rep["tuned"]) for i in range(rep["updates"])}) >= 4
+
+
+@pytest.mark.parametrize("run", ["cascade", "cascade_es"])
+def test_cascade_over_the_link_tracks_as_the_pure_simulation(run, request):
+    run = request.getfixturevalue(run)
+    ser, pser = run["ser"], run["pser"]["cascade"]
     assert len(ser["e"]) == len(pser["e"]) == int(round(DURATION / 0.01))
     de = np.abs(ser["e"] - pser["e"])
-    print(f"\n|e_link - e_sim| max {de.max():.3g} m; states max {np.abs(ser['x'] - pser['x']).max(axis=0)}")
+    du = np.abs(ser["u"] - pser["u"]).max(axis=0) / np.abs(pser["u"]).max(axis=0)
+    print(f"\n|e_link - e_sim| max {de.max():.3g} m; states max {np.abs(ser['x'] - pser['x']).max(axis=0)}; "
+          f"inputs max relative to their peaks {du}")
     assert de.max() <= E_BOUND
     assert np.abs(ser["x"][:, :2] - pser["x"][:, :2]).max() <= E_BOUND
+    assert (du <= 1e-3).all()          # measured <= 1.2e-4 (GN), 1e-5 (es)
     # the loop does track: the error falls by a factor of 5 over the run
     assert ser["e"][-1] < 0.2 * ser["e"][0]
-    assert math.isclose(cascade["report"]["itse"], cascade["pure"]["cascade"]["cost"]["itse"], rel_tol=1e-5)
+    assert math.isclose(run["report"]["itse"], run["pure"]["cascade"]["cost"]["itse"], rel_tol=1e-5)
 
 
-def test_board_runs_the_generated_law_with_the_parameters_sent(cascade):
+@pytest.mark.parametrize("run", ["cascade", "cascade_es"])
+def test_board_runs_the_generated_law_with_the_parameters_sent(run, request):
     """Every step of the board's log = the float32 mirror with the set of the last M line (the
     sync of the law's block, then each update): the sets are applied whole, at one step."""
+    cascade = request.getfixturevalue(run)
     rep, ser = cascade["report"], cascade["ser"]
     law = load_bundle("usv", "tracking_smc")
     names = list(law.param_names)
@@ -171,7 +234,8 @@ def test_corrupted_update_is_refused_resent_and_used(tmp_path):
     link = Link(sim.url, app.manifest(), port_factory=factory, hello_timeout=0.0)
     link.open()
     try:
-        rep, ser = run_cascade_link(link, LockStepClock(sim), "line", "itse", 2.0, 0.5, 1.0, 8, 0)
+        rep, ser = run_cascade_link(link, LockStepClock(sim), target="line", objective="itse", duration=1.0,
+                                    method="es", candidates=8, seed=0)
     finally:
         link.close()
         log = sim.finish()
@@ -235,36 +299,68 @@ class Board:
         return self.link.seq
 
 
+def _box(manifest):
+    """(lo, hi) of each tuned gain in the app's manifest: the float32 ends of the cascade's search
+    box (bounds = "cascade" in models/nxt/usv.toml), checked against nhgen.cascade.core."""
+    from nhgen.cascade.core import DEFAULT_TUNED, search_bounds
+    box = search_bounds(load_bundle("usv", "tracking_smc", "batch"), DEFAULT_TUNED)
+    out = {}
+    for p in manifest["params"]:
+        if p.get("block") == "P_trk" and p["field"] in DEFAULT_TUNED:
+            lo, hi = box[DEFAULT_TUNED.index(p["field"])]
+            # the box's ends in float32 (nhgen.nxt.app.f32_bounds)
+            assert np.float32(p["lo"]) == np.float32(lo) and np.float32(p["hi"]) == np.float32(hi), p
+            assert p["bounds"] == "the cascade's search box of usv/tracking_smc"
+            out[p["field"]] = (p["lo"], p["hi"])
+    assert set(out) == set(DEFAULT_TUNED)
+    return out
+
+
+def test_app_bounds_are_the_cascades_search_box():
+    from nhgen.cascade.core import BOX_FACTOR
+    box = _box(_app().manifest())
+    nominal = load_bundle("usv", "tracking_smc").params()
+    for n, (lo, hi) in box.items():
+        assert math.isclose(lo, nominal[n] / BOX_FACTOR, rel_tol=1e-7), n
+        assert math.isclose(hi, nominal[n] * BOX_FACTOR, rel_tol=1e-7), n
+
+
 @pytest.fixture(scope="module")
 def refusals(tmp_path_factory):
     b = Board(tmp_path_factory.mktemp("nxtrefuse"))
     lam = b.idx["lambda1"]
-    out = {"board": b, "cases": {}}
+    box = _box(b.app.manifest())
+    lo1, hi1 = box["lambda1"]
+    out = {"board": b, "cases": {}, "box": box}
     for _ in range(3):
         b.step()
     good = b.link.send_params({"lambda1": 2.0})
     out["good"] = (good, b.step())
     host_seq = b.link.seq
-    with pytest.raises(LinkError, match=r"--set lambda1: 10 is outside its bounds \[0\.25, 4\]"):
-        b.link.send_params({"lambda1": 10.0})                   # refused on the host: nothing sent
+    with pytest.raises(LinkError, match=re.escape(f"--set lambda1: {2 * hi1:.9g} is outside its bounds "
+                                                  f"[{lo1:.9g}, {hi1:.9g}]")):
+        b.link.send_params({"lambda1": 2 * hi1})                # refused on the host: nothing sent
     out["host_check_sent_nothing"] = b.link.seq == host_seq
     nan = struct.pack("<f", math.nan)
     cases = {
         "corrupt": lambda: b.corrupt_param_set([(lam, 3.0)]),
         "index": lambda: b.link.send_raw(P.PARAM_SET, P.param_body([(lam, 3.0), (250, 1.0)])),
-        "bounds": lambda: b.link.send_params({"kr": 1.0, "lambda1": 10.0}, check=False),
+        "bounds": lambda: b.link.send_params({"kr": 1.0, "lambda1": 2 * hi1}, check=False),
         "nan": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BB", 1, lam) + nan),
         "malformed": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BB", 2, lam) + struct.pack("<f", 3.0)),
-        # one float32 above the box's upper end 0.2 of Phi1 (the end itself is accepted below)
-        "above": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BBf", 1, b.idx["Phi1"],
-                                                                  np.nextafter(np.float32(0.2), np.float32(1)))),
+        # one float32 above the box's upper end of Phi1 (the end itself is accepted below)
+        "above": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BBf", 1, b.idx["Phi1"], np.nextafter(
+            np.float32(box["Phi1"][1]), np.float32(np.inf)))),
+        # one float32 below the box's lower end of Phi2
+        "below": lambda: b.link.send_raw(P.PARAM_SET, struct.pack("<BBf", 1, b.idx["Phi2"], np.nextafter(
+            np.float32(box["Phi2"][0]), np.float32(0)))),
     }
     for name, send in cases.items():
         before = b.frames[-1]
         seq = send()
         snaps = [b.step() for _ in range(3)]
         out["cases"][name] = (seq, before, snaps)
-    last = b.link.send_params({"lambda1": 4.0, "Phi1": 0.2})      # both at the box's upper ends
+    last = b.link.send_params({"lambda1": hi1, "Phi1": box["Phi1"][1]})      # both at the box's upper ends
     out["last"] = (last, b.step())
     for _ in range(2):
         b.step()
@@ -273,7 +369,8 @@ def refusals(tmp_path_factory):
     return out
 
 
-REFUSAL = {"index": (2, 1), "bounds": (4, 1), "nan": (3, 0), "malformed": (1, 0), "above": (4, 0)}   # reason, entry
+REFUSAL = {"index": (2, 1), "bounds": (4, 1), "nan": (3, 0), "malformed": (1, 0), "above": (4, 0),
+           "below": (4, 0)}   # reason, entry
 
 
 @pytest.mark.parametrize("case", sorted(REFUSAL))
@@ -305,19 +402,20 @@ def test_host_checks_bounds_before_sending(refusals):
 
 def test_refusals_keep_the_last_good_parameters_in_every_law_step(refusals):
     """Bit for bit, every running step before the last update ran lambda1 = 2.0 (the good set),
-    none the values of the refused sets (3.0, 10.0, kr = 1.0, Phi1 just above 0.2), and the last
-    update (lambda1 = 4.0, Phi1 = 0.2, the box's ends) is used from its step on: the refused sets
-    changed nothing, not even their valid entries."""
+    none the values of the refused sets (3.0, twice the box's upper end, kr = 1.0, Phi1 just above
+    its box, Phi2 just below), and the last update (lambda1 and Phi1 at the box's upper ends) is
+    used from its step on: the refused sets changed nothing, not even their valid entries."""
     b = refusals["board"]
     good, last = refusals["good"][0], refusals["last"][0]
     assert refusals["good"][1].param_seq == good and refusals["last"][1].param_seq == last
     law_names = list(load_bundle("usv", "tracking_smc").param_names)
     p_trk = dict(next(p for p in b.app.params if p["var"] == "P_trk")["fields"])
-    params = {0: p_trk, good: dict(p_trk, lambda1=2.0), last: dict(p_trk, lambda1=4.0, Phi1=0.2)}
+    box = refusals["box"]
+    params = {0: p_trk, good: dict(p_trk, lambda1=2.0), last: dict(p_trk, lambda1=box["lambda1"][1], Phi1=box["Phi1"][1])}
     rows = _log_steps(refusals["log"], b.app)
     assert {r[1] for r in rows} == {0, good, last}
     ev = [line.split() for line in refusals["log"].read_text().splitlines() if line[0] == "F"]
-    assert sorted(int(f[3]) for f in ev) == [1, 2, 3, 4, 4]      # each refusal traced
+    assert sorted(int(f[3]) for f in ev) == [1, 2, 3, 4, 4, 4]   # each refusal traced
     _check_law_steps(rows, params, law_names, min_steps=15)
 
 
@@ -333,20 +431,41 @@ def test_f32_key_orders_floats_as_the_reals():
 
 
 # ------------------------------------------------------------------ bad input, one line, exit code 2
-@pytest.mark.parametrize("argv, text", [
-    (["link", "--port", "loop://", "--app", "usv", "--set", "lambda1=10"],
-     "--set lambda1: 10 is outside its bounds [0.25, 4] (the cascade's search box of usv/tracking_smc)"),
-    (["link", "--port", "loop://", "--app", "usv", "--set", "gamma1=1"], "--set gamma1: 1 is outside its bounds"),
-    (["run", "usv-cascade", "--host-sim", "--objective", "fastest"], "--objective: unknown objective 'fastest'"),
-    (["run", "usv-cascade", "--host-sim", "--target", "spiral"], "--target: unknown target 'spiral'"),
-    (["run", "usv-cascade", "--host-sim", "--outer-period", "0"], "--outer-period: must be a positive number"),
-    (["run", "usv-cascade"], "--port: give --port URL (a brick) or --host-sim"),
-    (["run", "usv-cascade", "--host-sim", "--bound", "kr=0.1,1"],
-     "--bound: kr: the search box [0.1, 1] leaves the app's bounds [0.2, 3.2]"),
-    (["run", "usv-cascade", "--host-sim", "--bound", "kr=1,3"], "--bound: kr: [1, 3] excludes the nominal value 0.8"),
-])
-def test_bad_input_is_one_line_exit_2(capsys, tmp_path, argv, text):
+def _bad_input(case):
+    """(argv, expected error text) of each bad-input case; the bounds from the app's manifest."""
+    box = _box(_app().manifest())
+    (l1lo, l1hi), (krlo, krhi) = box["lambda1"], box["kr"]
+    kr_nominal = load_bundle("usv", "tracking_smc").params()["kr"]
+    return {
+        "set_above_box": (["link", "--port", "loop://", "--app", "usv", "--set", f"lambda1={2 * l1hi:.9g}"],
+                          f"--set lambda1: {2 * l1hi:.9g} is outside its bounds [{l1lo:.9g}, {l1hi:.9g}] "
+                          "(the cascade's search box of usv/tracking_smc)"),
+        "set_gamma": (["link", "--port", "loop://", "--app", "usv", "--set", "gamma1=1"],
+                      "--set gamma1: 1 is outside its bounds"),
+        "objective": (["run", "usv-cascade", "--host-sim", "--objective", "fastest"],
+                      "--objective: unknown objective 'fastest'"),
+        "target": (["run", "usv-cascade", "--host-sim", "--target", "spiral"], "--target: unknown target 'spiral'"),
+        "period": (["run", "usv-cascade", "--host-sim", "--outer-period", "0"],
+                   "--outer-period: must be a positive number"),
+        "method": (["run", "usv-cascade", "--host-sim", "--method", "sqp"], "--method: unknown method 'sqp'"),
+        "iterations": (["run", "usv-cascade", "--host-sim", "--iterations", "0"], "--iterations: must be >= 1"),
+        "first_iterations": (["run", "usv-cascade", "--host-sim", "--first-iterations", "51"],
+                      "--first-iterations: must be an integer in [1, 50], got 51"),
+        "no_port": (["run", "usv-cascade"], "--port: give --port URL (a brick) or --host-sim"),
+        # a box that holds the nominal value and lies in the declared interval, but leaves the app's
+        "bound_app": (["run", "usv-cascade", "--host-sim", "--bound", f"kr={krlo / 2:g},{kr_nominal:g}"],
+                      f"--bound: kr: the search box [{krlo / 2:g}, {kr_nominal:g}] leaves the app's bounds "
+                      f"[{krlo:g}, {krhi:g}]"),
+        "bound_nominal": (["run", "usv-cascade", "--host-sim", "--bound", f"kr={kr_nominal * 1.25:g},{krhi:g}"],
+                          f"--bound: kr: [{kr_nominal * 1.25:g}, {krhi:g}] excludes the nominal value {kr_nominal:g}"),
+    }[case]
+
+
+@pytest.mark.parametrize("case", ["set_above_box", "set_gamma", "objective", "target", "period", "method",
+                                  "iterations", "first_iterations", "no_port", "bound_app", "bound_nominal"])
+def test_bad_input_is_one_line_exit_2(capsys, tmp_path, case):
     from nhgen.cli import main
+    argv, text = _bad_input(case)
     out_json = tmp_path / "r.json"
     code = main(argv + (["--json", str(out_json)] if argv[0] == "run" else []))
     err = capsys.readouterr().err
@@ -370,13 +489,14 @@ def test_run_usv_cascade_host_sim_writes_json_and_plot(tmp_path, capsys):
     import json
     from nhgen.cli import main
     js, png = tmp_path / "run.json", tmp_path / "run.png"
-    code = main(["run", "usv-cascade", "--host-sim", "--duration", "0.6", "--candidates", "8", "--json", str(js),
-                 "--plot", str(png), "--quiet"])
+    code = main(["run", "usv-cascade", "--host-sim", "--duration", "0.6", "--first-iterations",
+                 str(FIRST_ITERATIONS), "--json", str(js), "--plot", str(png), "--quiet"])
     out = capsys.readouterr().out
     assert code == 1 and "NOT converged" in out                 # 0.6 s is too short to reach the tube
     rep = json.loads(js.read_text())
     pe = rep["parameter_evolution"]
     assert rep["lockstep"] and rep["updates"] == 2 and pe["outcome"] == ["applied", "applied"]
+    assert rep["method"] == "gn" and rep["horizon_s"] == 3.0 and rep["first_iterations"] == FIRST_ITERATIONS
     assert pe["applied_board_ms"][1] - pe["applied_board_ms"][0] == 500
     assert rep["steps_without_law"] == 0 and rep["link"]["bad_frames"] == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -85,12 +85,16 @@ class HostPlant:
         self.x = x + h / 6 * (k1 + 2.0 * (k2 + k3) + k4)
 
 
-def prepare_cascade(man: dict, target: str = "line", objective: str = "itse", horizon: float = 2.0,
+def prepare_cascade(man: dict, target: str = "line", objective: str = "itse", horizon: float = 3.0,
                     outer_period: float = 0.5, duration: float | None = None, candidates: int = 32, seed: int = 0,
-                    bounds: dict | None = None, lockstep: bool = False, max_steps: int = 100000) -> dict:
+                    bounds: dict | None = None, lockstep: bool = False, max_steps: int = 100000,
+                    method: str = "gn", iterations: int = 2, first_iterations: int | None = None) -> dict:
     """Every check of a cascade run against an app manifest, before any port is opened: the app's
-    mode ``track``, telemetry and control period, the cascade's settings (nhgen.cascade.core) and
-    its search box within the app's bounds.  Returns what :func:`run_cascade_link` needs."""
+    mode ``track``, telemetry and control period, the cascade's settings (nhgen.cascade.core:
+    ``method`` "gn" Gauss-Newton with ``iterations`` steps per update and ``first_iterations`` at
+    the first, or "es" the candidate search with ``candidates`` sets) and its search box within
+    the app's bounds.  Returns what :func:`run_cascade_link` needs (the compiled prediction of
+    "gn" included, so that no port waits on the compiler)."""
     from .. import runtime
     from ..cascade.core import DEFAULT_TUNED, Cascade, setup
 
@@ -104,7 +108,8 @@ def prepare_cascade(man: dict, target: str = "line", objective: str = "itse", ho
         raise ArgumentError("--app", f"the app's control period {period_ms} ms is not the scenario's")
     if B.nsteps > max_steps:
         raise ArgumentError("--duration", f"{B.nsteps} control steps exceed the limit of {max_steps}")
-    C = Cascade(B, objective, eps, horizon, outer_period, DEFAULT_TUNED, bounds, candidates, seed)
+    C = Cascade(B, objective, eps, horizon, outer_period, DEFAULT_TUNED, bounds, candidates, seed, method=method,
+                iterations=iterations, first_iterations=first_iterations)
     law_names = list(B.law_names)
     block = law_block(man, law_names)
     # the cascade's search box must lie within the board's bounds, or the board would refuse it
@@ -129,24 +134,27 @@ def prepare_cascade(man: dict, target: str = "line", objective: str = "itse", ho
                                      f"period {period_ms} ms")
     return {"B": B, "x0": x0, "I0": I0, "eps": eps, "C": C, "law_names": law_names, "block": block, "mode": mode,
             "period_ms": period_ms, "target_names": target_names, "state_names": state_names,
-            "target": target, "objective": objective, "seed": seed}
+            "target": target, "objective": objective, "seed": seed, "method": method}
 
 
-def run_cascade_link(link, clock, target: str = "line", objective: str = "itse", horizon: float = 2.0,
+def run_cascade_link(link, clock, target: str = "line", objective: str = "itse", horizon: float = 3.0,
                      outer_period: float = 0.5, duration: float | None = None, candidates: int = 32, seed: int = 0,
-                     bounds: dict | None = None, progress=None, prepared: dict | None = None):
+                     bounds: dict | None = None, progress=None, prepared: dict | None = None, method: str = "gn",
+                     iterations: int = 2, first_iterations: int | None = None):
     """The host cascade against the inner law on the NXT over ``link``; ``clock`` steps the board
-    (nhgen.nxt.hostsim).  ``prepared``: the result of :func:`prepare_cascade` (else made here).
+    (nhgen.nxt.hostsim).  ``prepared``: the result of :func:`prepare_cascade` (else made here with
+    these settings, as :func:`nhgen.cascade.core.simulate` takes them).
     Returns the report (JSON-ready) and the series."""
     man = link.manifest
     if prepared is None:
         prepared = prepare_cascade(man, target, objective, horizon, outer_period, duration, candidates, seed,
-                                   bounds, clock.lockstep)
+                                   bounds, clock.lockstep, method=method, iterations=iterations,
+                                   first_iterations=first_iterations)
     g = prepared
     B, x0, I0, eps, C = g["B"], g["x0"], g["I0"], g["eps"], g["C"]
     law_names, block, mode, period_ms = g["law_names"], g["block"], g["mode"], g["period_ms"]
     target_names, state_names = g["target_names"], g["state_names"]
-    target, objective, seed = g["target"], g["objective"], g["seed"]
+    target, objective, seed, method = g["target"], g["objective"], g["seed"], g["method"]
     path = B.P["path"]
     dt = B.dt
     plant = HostPlant(x0, dt)
@@ -238,7 +246,9 @@ def run_cascade_link(link, clock, target: str = "line", objective: str = "itse",
     report = {
         "scenario": f"usv-cascade over the NXT link, {target} {objective}", "target": target, "objective": objective,
         "app": man.get("app"), "control_period_s": dt, "horizon_s": C.h_steps * dt, "outer_period_s": C.o_steps * dt,
-        "duration_s": B.nsteps * dt, "candidates": C.N, "seed": seed, "tuned": list(C.tuned),
+        "duration_s": B.nsteps * dt, "method": method, "iterations": C.iterations if method == "gn" else None,
+        "first_iterations": C.first_iterations if method == "gn" else None,
+        "candidates": C.N if method == "es" else None, "seed": seed, "tuned": list(C.tuned),
         "bounds": {n: list(map(float, b)) for n, b in zip(C.tuned, C.bounds)},
         "lockstep": bool(clock.lockstep),
         "parameter_evolution": {
@@ -246,6 +256,7 @@ def run_cascade_link(link, clock, target: str = "line", objective: str = "itse",
             "outcome": [u.get("outcome") for u in updates],
             "applied_board_ms": [u.get("applied_board_ms") for u in updates],
             "predicted_cost": [u["predicted_cost"] for u in updates],
+            "iterations": [u["iterations"] for u in updates],
             "solve_time_ms": [1e3 * u["solve_time_s"] for u in updates],
             "failed": [u["failed"] for u in updates],
             **{n: [float(u["params"][j]) for u in updates] for j, n in enumerate(C.tuned)}},

@@ -222,7 +222,7 @@ def _run_cascade(args) -> int:
     from pathlib import Path
 
     from ..cascade.cli import _integer, _number, parse_bounds
-    from ..cascade.core import OBJECTIVES, TARGETS
+    from ..cascade.core import METHODS, OBJECTIVES, TARGETS
     from ..sim.output import check_output_paths, exit_code, write_json_result
     from .cascade_link import prepare_cascade, run_cascade_link
     from .hostsim import HostSim, LockStepClock, RealTimeClock
@@ -232,8 +232,12 @@ def _run_cascade(args) -> int:
     if args.objective not in OBJECTIVES:
         raise ArgumentError("--objective", f"unknown objective {args.objective!r} for the {args.target} target "
                                            f"(known: {', '.join(OBJECTIVES)})")
+    if args.method not in METHODS:
+        raise ArgumentError("--method", f"unknown method {args.method!r} (known: {', '.join(METHODS)})")
     horizon = _number(args.horizon, "--horizon")
     period = _number(args.outer_period, "--outer-period")
+    iterations = _integer(args.iterations, "--iterations", 1)
+    first = _integer(args.first_iterations, "--first-iterations", 1)
     duration = None if args.duration is None else _number(args.duration, "--duration")
     candidates = _integer(args.candidates, "--candidates", 8)
     seed = _integer(args.seed, "--seed", 0)
@@ -257,7 +261,8 @@ def _run_cascade(args) -> int:
         manifest = load_manifest(args.manifest or args.app)
     # every check before a port is opened or anything is built
     prepared = prepare_cascade(manifest, args.target, args.objective, horizon, period, duration, candidates, seed,
-                               bounds, lockstep=args.host_sim)
+                               bounds, lockstep=args.host_sim, method=args.method, iterations=iterations,
+                               first_iterations=first)
     sim = None
     with tempfile.TemporaryDirectory(prefix="nhgen-cascade-") as work:
         if args.host_sim:
@@ -290,6 +295,7 @@ def _run_cascade(args) -> int:
 
 
 def register_run_cascade(subparsers) -> None:
+    from ..cascade.core import FIRST_ITERATIONS
     from ..sim.output import add_output_arguments
 
     p = subparsers.add_parser("run-usv-cascade", help="`nhgen run usv-cascade`: the Chapter 5 cascade on the host, "
@@ -302,11 +308,17 @@ def register_run_cascade(subparsers) -> None:
     p.add_argument("--manifest", default=None, help="nhgen_app.json of a deployed app (overrides --app)")
     p.add_argument("--target", default="line", help="target path (line, circle); default line")
     p.add_argument("--objective", default="itse", help="outer objective (itse, time, energy); default itse")
-    p.add_argument("--horizon", default="2.0", help="prediction horizon (s); default 2")
+    p.add_argument("--horizon", default="3.0", help="prediction horizon (s); default 3")
     p.add_argument("--outer-period", default="0.5", help="period of the outer update (s); default 0.5")
     p.add_argument("--duration", default=None, help="run duration (s); default that of the scenario file")
-    p.add_argument("--candidates", default="32", help="candidate parameter sets per update (8-512); default 32")
-    p.add_argument("--seed", default="0", help="seed of the candidate samples; default 0")
+    p.add_argument("--method", default="gn", help="outer solver: gn (Gauss-Newton on the compiled CasADi closed "
+                                                  "loop) or es (the candidate search); default gn")
+    p.add_argument("--iterations", default="2", help="Gauss-Newton iterations per outer update; default 2")
+    p.add_argument("--first-iterations", default=str(FIRST_ITERATIONS),
+                   help=f"Gauss-Newton iterations of the first update; default {FIRST_ITERATIONS}")
+    p.add_argument("--candidates", default="32", help="candidate parameter sets per update of --method es (8-512); "
+                                                      "default 32")
+    p.add_argument("--seed", default="0", help="seed of the candidate samples (es); default 0")
     p.add_argument("--bound", action="append", metavar="NAME=LO,HI",
                    help="search interval of a tuned parameter, within the app's bounds")
     add_output_arguments(p)
