@@ -738,7 +738,8 @@ def f32_bounds(lo: float, hi: float, lo_closed: bool = True, hi_closed: bool = T
 
 def _cascade_box(app: App, p: dict, gen: Path | None) -> dict[str, tuple[float, float, str]]:
     """bounds = "cascade": the search box of the gains the cascade tunes (nhgen.cascade.core.search_bounds,
-    default [nominal/4, 4 nominal] inside the declared interval), from the generated bundle's manifest."""
+    default [nominal/BOX_FACTOR, BOX_FACTOR nominal] inside the declared interval), from the generated
+    bundle's manifest."""
     from .. import runtime
     from ..cascade.core import DEFAULT_TUNED, search_bounds
 
