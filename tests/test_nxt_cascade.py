@@ -39,8 +39,9 @@ CANDIDATES = 16
 #: float32 rounding of the board's law (docs/nxt.md); two steps keep the loop smooth
 FIRST_ITERATIONS = 2
 #: |log(p_link / p_sim)| bound of the Gauss-Newton parameters after the first update, and the
-#: relative bound of their predicted horizon costs (measured 3e-4 and 3e-6: the cost is flat
-#: along lambda2 at the last update, so the parameter moves more than the cost)
+#: relative bound of their predicted horizon costs (measured 1.7e-5 and 3e-6; the cost is flat
+#: along lambda2 at the last update, so the parameter moves more than the cost; over 20 s on
+#: the circle a flat direction moves lambda1 by 0.53, docs/nxt.md)
 GN_PARAM_LOG_BOUND = 1e-2
 GN_COST_REL = 1e-4
 #: |e_link - e_sim| bound, m (justified in docs/nxt.md): the board's law is float32, the
@@ -186,7 +187,7 @@ def test_cascade_over_the_link_tracks_as_the_pure_simulation(run, request):
           f"inputs max relative to their peaks {du}")
     assert de.max() <= E_BOUND
     assert np.abs(ser["x"][:, :2] - pser["x"][:, :2]).max() <= E_BOUND
-    assert (du <= 1e-3).all()          # measured <= 1.2e-4 (GN), 1e-5 (es)
+    assert (du <= 1e-3).all()          # measured 1.1e-4 (gn), 2.7e-5 (es)
     # the loop does track: the error falls by a factor of 5 over the run
     assert ser["e"][-1] < 0.2 * ser["e"][0]
     assert math.isclose(run["report"]["itse"], run["pure"]["cascade"]["cost"]["itse"], rel_tol=1e-5)
@@ -438,8 +439,8 @@ def _bad_input(case):
     kr_nominal = load_bundle("usv", "tracking_smc").params()["kr"]
     return {
         "set_above_box": (["link", "--port", "loop://", "--app", "usv", "--set", f"lambda1={2 * l1hi:.9g}"],
-                          f"--set lambda1: {2 * l1hi:.9g} is outside its bounds [{l1lo:.9g}, {l1hi:.9g}] "
-                          "(the cascade's search box of usv/tracking_smc)"),
+                          (f"--set lambda1: {2 * l1hi:.9g} is outside its bounds [{l1lo:.9g}, {l1hi:.9g}] "
+                           "(the cascade's search box of usv/tracking_smc)")),
         "set_gamma": (["link", "--port", "loop://", "--app", "usv", "--set", "gamma1=1"],
                       "--set gamma1: 1 is outside its bounds"),
         "objective": (["run", "usv-cascade", "--host-sim", "--objective", "fastest"],
@@ -450,12 +451,12 @@ def _bad_input(case):
         "method": (["run", "usv-cascade", "--host-sim", "--method", "sqp"], "--method: unknown method 'sqp'"),
         "iterations": (["run", "usv-cascade", "--host-sim", "--iterations", "0"], "--iterations: must be >= 1"),
         "first_iterations": (["run", "usv-cascade", "--host-sim", "--first-iterations", "51"],
-                      "--first-iterations: must be an integer in [1, 50], got 51"),
+                             "--first-iterations: must be an integer in [1, 50], got 51"),
         "no_port": (["run", "usv-cascade"], "--port: give --port URL (a brick) or --host-sim"),
         # a box that holds the nominal value and lies in the declared interval, but leaves the app's
         "bound_app": (["run", "usv-cascade", "--host-sim", "--bound", f"kr={krlo / 2:g},{kr_nominal:g}"],
-                      f"--bound: kr: the search box [{krlo / 2:g}, {kr_nominal:g}] leaves the app's bounds "
-                      f"[{krlo:g}, {krhi:g}]"),
+                      (f"--bound: kr: the search box [{krlo / 2:g}, {kr_nominal:g}] leaves the app's bounds "
+                       f"[{krlo:g}, {krhi:g}]")),
         "bound_nominal": (["run", "usv-cascade", "--host-sim", "--bound", f"kr={kr_nominal * 1.25:g},{krhi:g}"],
                           f"--bound: kr: [{kr_nominal * 1.25:g}, {krhi:g}] excludes the nominal value {kr_nominal:g}"),
     }[case]
