@@ -485,19 +485,22 @@ def test_cascade_run_replays_bit_for_bit_on_emulated_armv4t(cascade, tmp_path):
     check_arm_replay_matches_host(run, parse_log(cascade["log"]), 300)
 
 
-def test_run_usv_cascade_host_sim_writes_json_and_plot(tmp_path, capsys):
+@pytest.mark.parametrize("method", ["gn", "es"])
+def test_run_usv_cascade_host_sim_writes_json_and_plot(tmp_path, capsys, method):
     """`nhgen run usv-cascade --host-sim`: the app's host build in lock step, the JSON and the plot."""
     import json
     from nhgen.cli import main
     js, png = tmp_path / "run.json", tmp_path / "run.png"
-    code = main(["run", "usv-cascade", "--host-sim", "--duration", "0.6", "--first-iterations",
-                 str(FIRST_ITERATIONS), "--json", str(js), "--plot", str(png), "--quiet"])
+    opts = ["--first-iterations", str(FIRST_ITERATIONS)] if method == "gn" else ["--candidates", "8"]
+    code = main(["run", "usv-cascade", "--host-sim", "--duration", "0.6", "--method", method, *opts,
+                 "--json", str(js), "--plot", str(png), "--quiet"])
     out = capsys.readouterr().out
     assert code == 1 and "NOT converged" in out                 # 0.6 s is too short to reach the tube
     rep = json.loads(js.read_text())
     pe = rep["parameter_evolution"]
     assert rep["lockstep"] and rep["updates"] == 2 and pe["outcome"] == ["applied", "applied"]
-    assert rep["method"] == "gn" and rep["horizon_s"] == 3.0 and rep["first_iterations"] == FIRST_ITERATIONS
+    assert rep["method"] == method and rep["horizon_s"] == 3.0
+    assert (rep["first_iterations"], rep["candidates"]) == ((FIRST_ITERATIONS, None) if method == "gn" else (None, 8))
     assert pe["applied_board_ms"][1] - pe["applied_board_ms"][0] == 500
     assert rep["steps_without_law"] == 0 and rep["link"]["bad_frames"] == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
