@@ -123,6 +123,8 @@ def test_saturated_plant_inputs_within_the_propeller_limits_and_coarse_predictio
     (["--objective", "energy"], "--objective: energy is not an objective of the line target"),
     (["--target", "circle", "--constrained"], "--objective: itse --constrained is not an objective of the circle"),
     (["--constrained", "--saturate"], "--constrained: the input limits are constraints of the outer problem"),
+    (["--unlimited", "--saturate"], "--unlimited: leaves the propeller limits out; it cannot go with --saturate"),
+    (["--unlimited", "--constrained"], "--unlimited: leaves the propeller limits out; it cannot go with --constrained"),
     (["--blocks", "7"], "--blocks: must be an integer in [1, 20] dividing the 300 prediction steps"),
     (["--method", "newton"], "--method: unknown method 'newton'"),
     (["--iterations", "0"], "--iterations: must be >= 1, got 0"),
@@ -293,3 +295,25 @@ def test_a_failed_outer_solve_keeps_the_last_parameters_and_the_inner_law_runs_o
         assert all(ev[n][i] == ev[n][i - 1] for n in rep["tuned"])       # the last parameters kept
     assert not ev["failed"][1] and not ev["failed"][-1]
     assert len(ser["cascade"]["t"]) == 400 and np.all(np.isfinite(ser["cascade"]["u"]))   # never stopped
+
+
+def test_cli_default_is_the_boat_with_its_propeller_limits(tmp_path):
+    """Without --unlimited or --constrained the run clips at the propeller limits of the model
+    (f_max, T_max): the applied inputs of both controllers stay within them and reach them; with
+    --unlimited the cascade's demanded forces exceed them (the unclipped Chapter 3 loop)."""
+    import json
+
+    reps = {}
+    for flag in ([], ["--unlimited"]):
+        js = tmp_path / f"r{len(flag)}.json"
+        code = main(["simulate", "usv-cascade", "--target", "line", "--horizon", "0.5", "--duration", "1.5",
+                     "--vm", *flag, "--json", str(js), "--quiet"])
+        assert code in (0, 1)
+        reps[bool(flag)] = json.loads(js.read_text())
+    lim = reps[False]["input_limits"]
+    assert reps[False]["saturate"] is True and reps[True]["saturate"] is False
+    for who in ("cascade", "fixed_gain_smc"):
+        peak = reps[False][who]["max_abs_input"]
+        assert all(p <= l * (1 + 1e-6) for p, l in zip(peak, lim)), (who, peak, lim)
+    assert max(p / l for p, l in zip(reps[False]["cascade"]["max_abs_input"], lim)) > 0.99
+    assert max(p / l for p, l in zip(reps[True]["cascade"]["max_abs_input"], lim)) > 1.5

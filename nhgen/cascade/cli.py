@@ -1,7 +1,7 @@
 """``nhgen simulate usv-cascade``: the predictive sliding-mode cascade (thesis Chapter 5).
 
 ``--target line|circle --objective itse|time|energy [--constrained --horizon S --outer-period S
---predict-period S --blocks N --iterations N --first-iterations N --method gn|es --vm --saturate --candidates N --seed N
+--predict-period S --blocks N --iterations N --first-iterations N --method gn|es --vm --saturate|--unlimited --candidates N --seed N
 --duration S --bound NAME=LO,HI --plot FILE --json FILE --quiet]``.  Runs the cascade and
 the fixed-gain SMC (the controller file's gains) on the same plant; prints the costs; exit code 0
 when the cascade's tracking error stays within the scenario's tracking tolerance over the last
@@ -116,6 +116,12 @@ def plot(report, ser, path):
 
 
 def cmd_cascade(args) -> int:
+    if args.unlimited and (args.saturate or args.constrained):
+        raise ArgumentError("--unlimited", "leaves the propeller limits out; it cannot go with "
+                            + ("--saturate" if args.saturate else "--constrained"))
+    # the boat's propeller limits are on by default: clipped on the plant and in the law, or, with
+    # --constrained, constraints of the outer problem; --unlimited is the unclipped Chapter 3 loop
+    saturate = args.saturate or not (args.constrained or args.unlimited)
     check_objective(args.target, args.objective, args.constrained, args.saturate)
     if args.method not in METHODS:
         raise ArgumentError("--method", f"unknown method {args.method!r} (known: {', '.join(METHODS)})")
@@ -137,7 +143,7 @@ def cmd_cascade(args) -> int:
             print(f"\rnhgen simulate usv-cascade: {100 * k // n}%", end="" if k < n else "\n", file=sys.stderr)
 
     report, ser = simulate(args.target, args.objective, horizon, period, duration, candidates, seed, bounds,
-                           DEFAULT_TUNED, progress, args.saturate, predict, method=args.method, blocks=blocks,
+                           DEFAULT_TUNED, progress, saturate, predict, method=args.method, blocks=blocks,
                            iterations=iterations, constrained=args.constrained, compile=not args.vm,
                            first_iterations=first)
     if args.json:
@@ -182,7 +188,11 @@ def register_scenarios(subparsers) -> None:
     p.add_argument("--vm", action="store_true", help="evaluate the prediction on the CasADi virtual machine "
                                                      "instead of compiling it to C")
     p.add_argument("--saturate", action="store_true", help="propeller limits f_max, T_max on the plant and in the "
-                                                            "law (the _saturated scenario files)")
+                                                            "law (the _saturated scenario files); the default "
+                                                            "unless --constrained or --unlimited")
+    p.add_argument("--unlimited", action="store_true", help="plant and law without the propeller limits (the "
+                                                             "unclipped Chapter 3 loop; the forces can exceed the "
+                                                             "limits by far)")
     p.add_argument("--predict-period", default=None, help="step of the prediction (s, a whole multiple of the "
                                                            "control period); default the control period")
     p.add_argument("--duration", default=None, help="run duration (s); default that of the scenario file")
