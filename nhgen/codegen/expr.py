@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import sympy as sp
 
 from ..spec.functions import guard, guards_in, spow
+from .cse_basic import memoised
 from ..spec.ir import Argument, FunctionSpec, Output
 
 #: Names no generated identifier may take (C and Python keywords, helper names).
@@ -230,11 +231,14 @@ def _cse_factored(exprs: list, tmp_gen) -> tuple[list, list]:
     The second pass finds products exposed by the factoring; its new temporaries are merged
     into the statement list in dependency order (depth first, deterministic).  On the USV
     tracking law this removes about a third of the operations of a single CSE pass."""
-    rep, red = sp.cse(exprs, symbols=tmp_gen, optimizations="basic", order="canonical")
+    # sympy.cse(optimizations="basic"), its preprocessing once per distinct node (cse_basic)
+    with memoised() as basic:
+        rep, red = sp.cse(exprs, symbols=tmp_gen, optimizations=basic, order="canonical")
     cache: dict = {}
     rep = [(s, factor_sums(e, cache)) for s, e in rep]
     red = [factor_sums(e, cache) for e in red]
-    rep2, red2 = sp.cse([e for _, e in rep] + red, symbols=tmp_gen, optimizations="basic", order="canonical")
+    with memoised() as basic:
+        rep2, red2 = sp.cse([e for _, e in rep] + red, symbols=tmp_gen, optimizations=basic, order="canonical")
     stmts = [(s, e) for (s, _), e in zip(rep, red2[:len(rep)])]
     defs = dict(rep2)
     emitted: set = set()

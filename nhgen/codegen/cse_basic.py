@@ -1,0 +1,184 @@
+"""SymPy's ``cse(optimizations="basic")`` preprocessing, computed once per distinct subexpression.
+
+A derived law is a tree in which the same subexpressions recur many times (the chain rule of
+the trajectory and estimator Jacobians): ``reference/limit_cycle_reference`` has 153,891 tree
+nodes but only 809 distinct ones.  ``sympy.cse`` itself walks the distinct nodes only, but its
+``"basic"`` preprocessing (``cse_opts.sub_pre`` and ``factor_terms``) walks the whole tree, and
+``factor_terms`` calls ``as_content_primitive``, itself a full recursion, at every level of it.
+
+:func:`basic_optimizations` gives the same two steps with every node computed once: the same
+SymPy functions on the same arguments in the same order, each result kept in a table keyed by
+the (structurally compared) node for the duration of one :func:`memoised` block.  The result is
+the expression SymPy's own preprocessing returns (``tests/test_derive_speed.py`` compares the
+two, and ``bench/bench_derive.py`` compares the whole CSE of every registered function).
+"""
+from __future__ import annotations
+
+import contextlib
+
+import sympy as sp
+import sympy.core.sorting as _sorting
+from sympy.core.exprtools import _keep_coeff, gcd_terms
+from sympy.core.sorting import default_sort_key
+from sympy.simplify import cse_opts
+
+#: the classes whose ``as_content_primitive`` recurses into their arguments
+_CONTENT_CLASSES = (sp.Add, sp.Mul, sp.Pow)
+
+
+@contextlib.contextmanager
+def memoised():
+    """Within the block, two pure SymPy helpers that recurse over the whole tree remember their
+    results per node: ``as_content_primitive`` of :data:`_CONTENT_CLASSES` (called by
+    ``factor_terms`` at every level) and ``sympy.core.sorting._node_count`` (the first key of
+    ``ordered``, which ``cse`` and ``gcd_terms`` use to sort arguments).  The originals are
+    restored on leaving, also on an exception.  Yields the optimisation list for ``sympy.cse``."""
+    table: dict = {}
+    saved = {cls: cls.__dict__["as_content_primitive"] for cls in _CONTENT_CLASSES}
+    count = _sorting._node_count
+    counts: dict = {}
+
+    def wrap(orig):
+        def as_content_primitive(self, radical=False, clear=True):
+            key = (self, radical, clear)
+            r = table.get(key)
+            if r is None:
+                r = table[key] = orig(self, radical=radical, clear=clear)
+            return r
+        return as_content_primitive
+
+    def node_count(e):
+        r = counts.get(e)
+        if r is None:
+            r = counts[e] = count(e)
+        return r
+
+    for cls, orig in saved.items():
+        setattr(cls, "as_content_primitive", wrap(orig))
+    _sorting._node_count = node_count
+    try:
+        yield basic_optimizations()
+    finally:
+        for cls, orig in saved.items():
+            setattr(cls, "as_content_primitive", orig)
+        _sorting._node_count = count
+
+
+def xreplace(expr, rule: dict, memo: dict):
+    """``expr.xreplace(rule)`` (SymPy's ``Basic._xreplace``), each distinct node rebuilt once."""
+    return _xreplace(expr, rule, memo)[0]
+
+
+def _xreplace(expr, rule: dict, memo: dict):
+    """(result, whether a replacement occurred below), as ``Basic._xreplace``."""
+    if expr in rule:
+        return rule[expr], True
+    r = memo.get(expr)
+    if r is not None:
+        return r
+    r = (expr, False)
+    if rule:
+        args, changed = [], False
+        for a in expr.args:
+            if isinstance(a, sp.Basic):
+                a, c = _xreplace(a, rule, memo)
+                changed |= c
+            args.append(a)
+        if changed:
+            r = (expr.func(*args), True)
+    memo[expr] = r
+    return r
+
+
+def atoms(expr, cls) -> set:
+    """``expr.atoms(cls)``: the distinct subexpressions of type ``cls``, each node visited once."""
+    seen: set = set()
+    found: set = set()
+    stack = [expr]
+    while stack:
+        e = stack.pop()
+        if e in seen:
+            continue
+        seen.add(e)
+        if isinstance(e, cls):
+            found.add(e)
+        if isinstance(e, sp.Basic):
+            stack.extend(e.args)
+    return found
+
+
+def sub_pre(e):
+    """``sympy.simplify.cse_opts.sub_pre``: ``y - x`` becomes ``-(x - y)`` where -1 can be
+    extracted; the same steps on the distinct nodes."""
+    adds = [a for a in atoms(e, sp.Add) if a.could_extract_minus_sign()]
+    reps = {}
+    ignore = set()
+    for a in adds:
+        na = -a
+        if na.is_Mul:  # e.g. MatExpr
+            ignore.add(a)
+            continue
+        reps[a] = sp.Mul._from_args([sp.S.NegativeOne, na])
+    e = xreplace(e, reps, {})
+    if isinstance(e, sp.Basic):
+        negs = {}
+        for a in sorted(atoms(e, sp.Add), key=default_sort_key):
+            if a in ignore:
+                continue
+            if a in reps:
+                negs[a] = reps[a]
+            elif a.could_extract_minus_sign():
+                negs[a] = sp.Mul._from_args([sp.S.One, sp.S.NegativeOne, -a])
+        e = xreplace(e, negs, {})
+    return e
+
+
+def factor_terms(expr, memo: dict):
+    """``sympy.factor_terms(expr)`` with its default flags (as ``cse`` calls it), each distinct
+    node transformed once (``memo``: node -> result, shared by the expressions of one CSE)."""
+    radical = clear = fraction = False
+    sign = True
+
+    def do(expr):
+        if not isinstance(expr, sp.Basic) or expr.is_Atom:
+            return expr
+        r = memo.get(expr)
+        if r is not None:
+            return r
+        if expr.is_Pow or expr.is_Function or not hasattr(expr, "args_cnc"):
+            args = expr.args
+            newargs = tuple([do(i) for i in args])
+            rv = expr if newargs == args else expr.func(*newargs)
+        elif isinstance(expr, (sp.Sum, sp.Integral)):
+            rv = sp.factor_terms(expr)
+        else:
+            cont, p = expr.as_content_primitive(radical=radical, clear=clear)
+            if p.is_Add:
+                list_args = [do(a) for a in sp.Add.make_args(p)]
+                # a common negative, which gcd_terms does not remove
+                if not any(a.as_coeff_Mul()[0].extract_multiplicatively(-1) is None for a in list_args):
+                    cont = -cont
+                    list_args = [-a for a in list_args]
+                # exp(-(x+2)), which gcd_terms would change to exp(-x-2)
+                special = {}
+                for i, a in enumerate(list_args):
+                    b, e = a.as_base_exp()
+                    if e.is_Mul and e != sp.Mul(*e.args):
+                        list_args[i] = sp.Dummy()
+                        special[list_args[i]] = a
+                p = sp.Add._from_args(list_args)
+                p = gcd_terms(p, isprimitive=True, clear=clear, fraction=fraction).xreplace(special)
+            elif p.args:
+                p = p.func(*[do(a) for a in p.args])
+            rv = _keep_coeff(cont, p, clear=clear, sign=sign)
+        memo[expr] = rv
+        return rv
+
+    return do(sp.sympify(expr))
+
+
+def basic_optimizations() -> list:
+    """``sympy.cse``'s ``"basic"`` list, ``[(sub_pre, sub_post), (factor_terms, None)]``, with
+    the preprocessors above (one ``factor_terms`` table for all expressions of the call)."""
+    memo: dict = {}
+    return [(sub_pre, cse_opts.sub_post), (lambda e: factor_terms(e, memo), None)]
