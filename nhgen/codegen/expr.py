@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import sympy as sp
 
 from ..spec.functions import guard, guards_in, spow
-from .cse_basic import memoised
+from . import dag
+from .dag import memoised
 from ..spec.ir import Argument, FunctionSpec, Output
 
 #: Names no generated identifier may take (C and Python keywords, helper names).
@@ -79,12 +80,17 @@ class FlatFunction:
         return tuple(s for s in self.statements if s.is_guard)
 
     def op_count(self) -> int:
-        """Operations after CSE, counted by ``sympy.count_ops`` (each guard counts as one call)."""
+        """Operations after CSE, counted by ``sympy.count_ops`` (each guard counts as one call);
+        counted once, then remembered (derive and every backend print it)."""
+        n = self.__dict__.get("_op_count")
+        if n is not None:
+            return n
         n = 0
         for s in self.statements:
             n += int(sp.count_ops(s.expr))
         for o in self.outputs:
             n += sum(int(sp.count_ops(e)) for e in o.exprs)
+        self.__dict__["_op_count"] = n      # frozen dataclass: a cache, not a field
         return n
 
 
@@ -231,7 +237,7 @@ def _cse_factored(exprs: list, tmp_gen) -> tuple[list, list]:
     The second pass finds products exposed by the factoring; its new temporaries are merged
     into the statement list in dependency order (depth first, deterministic).  On the USV
     tracking law this removes about a third of the operations of a single CSE pass."""
-    # sympy.cse(optimizations="basic"), its preprocessing once per distinct node (cse_basic)
+    # sympy.cse(optimizations="basic"), its preprocessing once per distinct node (dag.py)
     with memoised() as basic:
         rep, red = sp.cse(exprs, symbols=tmp_gen, optimizations=basic, order="canonical")
     cache: dict = {}
@@ -305,7 +311,7 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     names = input_names(spec)
     for o in spec.outputs:
         for e in o.exprs:
-            free = sorted(e.free_symbols - set(spec.input_symbols), key=sp.default_sort_key)
+            free = sorted(dag.free_symbols(e) - set(spec.input_symbols), key=sp.default_sort_key)
             if free:
                 raise ValueError(
                     f"function {spec.name}: output {o.name} uses symbols that are not inputs: "
@@ -365,13 +371,24 @@ def flatten(spec: FunctionSpec) -> FlatFunction:
     return FlatFunction(spec, tuple(statements), tuple(outputs), names)
 
 
+#: spec_guards results of the last functions rendered: id(spec) -> (spec, guards)
+_SPEC_GUARDS: dict = {}
+
+
 def spec_guards(spec: FunctionSpec) -> list:
-    """The guards of a function as written in its spec (for documentation)."""
+    """The guards of a function as written in its spec (for documentation): ``guards_in`` of
+    each output in turn, each distinct node visited once; remembered for the last few specs
+    (every backend and the manifest ask for them)."""
+    hit = _SPEC_GUARDS.get(id(spec))
+    if hit is not None and hit[0] is spec:
+        return list(hit[1])
     found = []
     for o in spec.outputs:
         for e in o.exprs:
-            for g in guards_in(e):
+            for g in sorted(dag.atoms(e, guard), key=sp.default_sort_key):
                 if g not in found:
                     found.append(g)
+    if len(_SPEC_GUARDS) >= 64:
+        _SPEC_GUARDS.clear()
+    _SPEC_GUARDS[id(spec)] = (spec, tuple(found))
     return found
-

@@ -1,16 +1,19 @@
-"""SymPy's ``cse(optimizations="basic")`` preprocessing, computed once per distinct subexpression.
+"""Tree walks done once per distinct subexpression (the derive-time fast path).
 
 A derived law is a tree in which the same subexpressions recur many times (the chain rule of
 the trajectory and estimator Jacobians): ``reference/limit_cycle_reference`` has 153,891 tree
 nodes but only 809 distinct ones.  ``sympy.cse`` itself walks the distinct nodes only, but its
 ``"basic"`` preprocessing (``cse_opts.sub_pre`` and ``factor_terms``) walks the whole tree, and
-``factor_terms`` calls ``as_content_primitive``, itself a full recursion, at every level of it.
+``factor_terms`` calls ``as_content_primitive``, itself a full recursion, at every level of it;
+so do ``free_symbols``, ``atoms`` and ``preorder_traversal``.
 
-:func:`basic_optimizations` gives the same two steps with every node computed once: the same
-SymPy functions on the same arguments in the same order, each result kept in a table keyed by
-the (structurally compared) node for the duration of one :func:`memoised` block.  The result is
-the expression SymPy's own preprocessing returns (``tests/test_derive_speed.py`` compares the
-two, and ``bench/bench_derive.py`` compares the whole CSE of every registered function).
+Here the same operations visit every distinct node once: :func:`basic_optimizations` (inside
+:func:`memoised`) is SymPy's ``"basic"`` list with the same SymPy functions called on the same
+arguments in the same order, each result kept in a table keyed by the (structurally compared)
+node; :func:`atoms`, :func:`xreplace` and :func:`free_symbols` return what the SymPy methods of
+those names return.  The CSE result is the one ``sympy.cse(optimizations="basic")`` gives
+(``tests/test_derive_speed.py`` compares the two; ``bench/bench_derive.py`` compares the whole
+CSE of every registered function).
 """
 from __future__ import annotations
 
@@ -182,3 +185,30 @@ def basic_optimizations() -> list:
     the preprocessors above (one ``factor_terms`` table for all expressions of the call)."""
     memo: dict = {}
     return [(sub_pre, cse_opts.sub_post), (lambda e: factor_terms(e, memo), None)]
+
+
+def _own_free_symbols(cls) -> bool:
+    """Whether instances of ``cls`` define ``free_symbols`` other than as the union over args."""
+    for k in cls.__mro__:
+        if "free_symbols" in k.__dict__:
+            return k is not sp.Basic
+    return True
+
+
+def free_symbols(expr) -> set:
+    """``expr.free_symbols``, each distinct node visited once (nodes with their own rule, such
+    as symbols or bound variables, are asked directly)."""
+    memo: dict = {}
+    own: dict = {}
+
+    def fs(e):
+        r = memo.get(e)
+        if r is None:
+            cls = type(e)
+            if cls not in own:
+                own[cls] = _own_free_symbols(cls)
+            r = e.free_symbols if own[cls] else set().union(*[fs(a) for a in e.args])
+            memo[e] = r
+        return r
+
+    return set(fs(sp.sympify(expr)))
