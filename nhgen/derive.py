@@ -123,48 +123,164 @@ def _cached_bundle(root: Path, key: str, digest: str, cache: dict) -> dict[str, 
     return out
 
 
+#: at most this many worker processes, whatever ``jobs`` asks for
+MAX_JOBS = 8
+
+
+def default_jobs() -> int:
+    """Worker processes for ``nhgen derive``: the CPUs this process may use, at most 4."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(n, 4))
+
+
+def _derive_bundle(model: str, bname: str) -> dict:
+    """Derive and render one registered bundle: its files, function and op counts, CPU seconds."""
+    from .laws import registry
+
+    t0 = time.perf_counter()
+    bundle = registry()[model][bname]()
+    if bundle.model != model or bundle.name != bname:
+        raise NhgenError(f"law {model}/{bname} returned a bundle named {bundle.model}/{bundle.name}")
+    rb = render_bundle(bundle)
+    return {"files": rb.files, "functions": len(rb.flats), "ops": sum(f.op_count() for f in rb.flats),
+            "seconds": time.perf_counter() - t0}
+
+
+def _worker_init(project_root) -> None:
+    """A worker derives in the parent's project (already so after fork; needed after spawn)."""
+    _project.use(project_root)
+
+
+def _worker(model: str, bname: str) -> dict:
+    """:func:`_derive_bundle` in a worker process.  A user error comes back as its class, message
+    and attributes (``ModelError`` does not pickle through its own constructor) and is raised
+    again in the parent, unchanged."""
+    try:
+        return _derive_bundle(model, bname)
+    except NhgenError as exc:
+        return {"error": (type(exc), str(exc), dict(vars(exc)))}
+
+
+def _raise_worker_error(err) -> None:
+    cls, message, attrs = err
+    exc = cls.__new__(cls)
+    Exception.__init__(exc, message)
+    exc.__dict__.update(attrs)
+    raise exc
+
+
+def _pool(jobs: int):
+    import concurrent.futures
+    import multiprocessing
+
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    return concurrent.futures.ProcessPoolExecutor(
+        max_workers=jobs, mp_context=ctx, initializer=_worker_init,
+        initargs=(str(_project.current().root),))
+
+
+def _derived(todo: list[tuple[str, str]], jobs: int, hints: dict):
+    """Yield ``(key, result)`` of :func:`_derive_bundle` for every ``(model, bundle)`` of ``todo``,
+    in ``todo``'s order.  With ``jobs`` > 1 and more than one bundle, the bundles are derived in
+    that many worker processes, the slowest of the last run (``hints``: key -> seconds) first;
+    the first error in ``todo``'s order is raised and the remaining work cancelled."""
+    jobs = max(1, min(jobs, MAX_JOBS, len(todo)))
+    if jobs == 1:
+        for model, bname in todo:
+            yield f"{model}/{bname}", _derive_bundle(model, bname)
+        return
+    order = sorted(range(len(todo)), key=lambda i: -float(hints.get("/".join(todo[i]), 0.0)))
+    pool = _pool(jobs)
+    try:
+        futures = {}
+        for i in order:
+            futures[i] = pool.submit(_worker, *todo[i])
+        for i, (model, bname) in enumerate(todo):
+            res = futures[i].result()
+            if "error" in res:
+                _raise_worker_error(res["error"])
+            yield f"{model}/{bname}", res
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _hint(entry) -> float:
+    try:
+        return float(entry.get("seconds", 0.0))
+    except (AttributeError, TypeError, ValueError):
+        return 0.0
+
+
 def render_models(models: list[str], progress=True, root: Path | None = None, cache: bool = True,
-                  entries: dict | None = None) -> dict[str, str]:
+                  entries: dict | None = None, jobs: int | None = None) -> dict[str, str]:
     """All files (relative to generated/) for ``models``; raises before anything is written.
 
     With ``cache``, a bundle that the local cache of ``root`` records with the current
-    :func:`inputs_digest`, and whose files are untouched, is taken from disk instead of derived.
+    :func:`inputs_digest`, and whose files are untouched, is taken from disk instead of
+    derived.  The others are derived in ``jobs`` worker processes (default
+    :func:`default_jobs`; 1 derives in this process); the files are the same either way.
     ``entries`` (a dict) receives the cache entries of this run."""
     from .laws import registry
-    from .spec.manifest import sha256_bytes
 
+    if jobs is not None and (not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1):
+        raise ArgumentError("--jobs", f"must be a whole number of at least 1, got {jobs!r}")
     reg = registry()
     digest = inputs_digest()
-    cached = _read_cache(root) if cache else {"bundles": {}}
+    previous = _read_cache(root)
+    cached = previous if cache else {"bundles": {}}
     entries = {} if entries is None else entries
     files: dict[str, str] = {}
+    todo: list[tuple[str, str]] = []
+    hits: dict[str, dict[str, str]] = {}
+    for model in models:
+        for bname in reg[model]:
+            key = f"{model}/{bname}"
+            hit = _cached_bundle(root, key, digest, cached) if (cache and root is not None) else None
+            if hit is None:
+                todo.append((model, bname))
+            else:
+                hits[key] = hit
+    hints = {k: _hint(v) for k, v in previous["bundles"].items()}
+    results = _derived(todo, default_jobs() if jobs is None else jobs, hints)
+    try:
+        _collect(models, reg, files, hits, cached, entries, results, digest, progress)
+    finally:
+        results.close()         # stops the workers if anything above raised
+    if files:
+        files.update(common_files())
+    return files
+
+
+def _collect(models, reg, files, hits, cached, entries, results, digest, progress) -> None:
+    """Files and cache entries of every bundle, in registry order (cached or derived)."""
+    from .spec.manifest import sha256_bytes
+
+    derived: dict[str, dict] = {}
     for model in models:
         if reg[model]:
             files.update(model_files(model, list(reg[model])))
-        for bname, fn in reg[model].items():
-            t0 = time.perf_counter()
+        for bname in reg[model]:
             key = f"{model}/{bname}"
-            hit = _cached_bundle(root, key, digest, cached) if (cache and root is not None) else None
-            if hit is not None:
-                files.update(hit)
+            if key in hits:
+                files.update(hits[key])
                 entries[key] = cached["bundles"][key]
                 if progress:
                     print(f"nhgen derive: {key}: unchanged inputs, not derived", file=sys.stderr)
                 continue
-            bundle = fn()
-            rb = render_bundle(bundle)
-            if bundle.model != model or bundle.name != bname:
-                raise NhgenError(f"law {key} returned a bundle named {bundle.model}/{bundle.name}")
-            files.update(rb.files)
-            entries[key] = {"inputs": digest,
-                            "files": {r: sha256_bytes(x.encode("utf-8")) for r, x in sorted(rb.files.items())}}
+            while key not in derived:
+                k, res = next(results)
+                derived[k] = res
+            res = derived.pop(key)
+            files.update(res["files"])
+            entries[key] = {"inputs": digest, "seconds": round(res["seconds"], 2),
+                            "files": {r: sha256_bytes(x.encode("utf-8")) for r, x in sorted(res["files"].items())}}
             if progress:
-                print(f"nhgen derive: {key}: {len(rb.flats)} function(s), "
-                      f"{sum(f.op_count() for f in rb.flats)} ops, {time.perf_counter() - t0:.1f} s",
-                      file=sys.stderr)
-    if files:
-        files.update(common_files())
-    return files
+                print(f"nhgen derive: {key}: {res['functions']} function(s), {res['ops']} ops, "
+                      f"{res['seconds']:.1f} s", file=sys.stderr)
 
 
 def existing_files(root: Path, model: str) -> list[str]:
@@ -199,7 +315,7 @@ def diff(files: dict[str, str], models: list[str], root: Path) -> dict[str, list
 
 
 def derive(models=(), all_models=False, check=False, root: Path | None = None, progress=True,
-           cache: bool = True) -> int:
+           cache: bool = True, jobs: int | None = None) -> int:
     root = Path(root) if root else _project.current().generated
     if not check:
         rep = recover_tree(root, argument="generated/")
@@ -208,7 +324,7 @@ def derive(models=(), all_models=False, check=False, root: Path | None = None, p
                 print(f"nhgen derive: interrupted earlier write: {kind.replace('_', ' ')}: {rel}", file=sys.stderr)
     names = resolve_models(list(models), all_models)
     entries: dict = {}
-    files = render_models(names, progress=progress, root=root, cache=cache, entries=entries)
+    files = render_models(names, progress=progress, root=root, cache=cache, entries=entries, jobs=jobs)
     d = diff(files, names, root)
     if check:
         bad = [(k, r) for k in ("stale", "missing", "extra") for r in d[k]]

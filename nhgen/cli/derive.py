@@ -11,7 +11,10 @@ def _derive(args) -> int:
         raise ArgumentError("MODEL", "name at least one model, or use --all")
     if args.out is not None and not args.out.strip():
         raise ArgumentError("--out", "empty path")
-    return derive(args.models, all_models=args.all, check=args.check, root=args.out, cache=not args.no_cache)
+    if args.jobs is not None and args.jobs < 1:
+        raise ArgumentError("--jobs", "must be at least 1")
+    return derive(args.models, all_models=args.all, check=args.check, root=args.out, cache=not args.no_cache,
+                  jobs=args.jobs)
 
 
 def _verify(args) -> int:
@@ -35,6 +38,9 @@ def register(subparsers) -> None:
                    help="derive every bundle, even those whose manifest records unchanged inputs")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="write (or check) this folder instead of the project's generated folder")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes for the bundles to derive (default: the usable CPUs, at most 4; "
+                        "1 derives in this process; never more than 8 or than the bundles to derive)")
     p.set_defaults(func=_derive)
 
     v = subparsers.add_parser("verify", help="check every generated backend against SymPy (C also on ARMv4T: qemu, and Unicorn instructions per call; any unaligned access fails)")

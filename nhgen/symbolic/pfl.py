@@ -10,6 +10,8 @@ substituted.  Nothing of (3.17) is typed in.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import dataclass
 
 import sympy as sp
@@ -41,7 +43,41 @@ def _solve_unique(eqs, unknowns, file, key, what):
     return {k: sp.simplify(v) for k, v in sols[0].items()}
 
 
+#: derived forms by (model file, variant, its TOML data, transform name); a few at most
+_DERIVED: dict = {}
+
+
+def _copy(form: PFLForm) -> PFLForm:
+    """``form`` with fresh matrices and dictionaries (a caller may change its copy)."""
+    sysm = form.system
+    return dataclasses.replace(
+        form, coordinates=form.coordinates.copy(), inverse=dict(form.inverse), zdot=form.zdot.copy(),
+        system=dataclasses.replace(sysm, drift=sysm.drift.copy(), fields=tuple(g.copy() for g in sysm.fields)),
+        input_map=dict(form.input_map), abbreviations=dict(form.abbreviations),
+        abbreviation_values=dict(form.abbreviation_values))
+
+
 def derive_pfl(model, name: str = "pfl") -> PFLForm:
+    """The PFL form of ``model`` for its transform ``name``, derived once per model file content
+    (the PFL bundle and every controller on the transform ask for it; the result is the same)."""
+    key = None
+    raw = getattr(model, "raw", None)
+    if raw:         # a model read from a file (one built in memory is derived every time)
+        try:
+            key = (str(model.path), model.variant, name, json.dumps(raw, sort_keys=True, default=str))
+        except (TypeError, ValueError, AttributeError):
+            key = None
+    hit = _DERIVED.get(key) if key is not None else None
+    if hit is None:
+        hit = _derive_pfl(model, name)
+        if key is not None:
+            if len(_DERIVED) >= 8:
+                _DERIVED.clear()
+            _DERIVED[key] = hit
+    return _copy(hit)
+
+
+def _derive_pfl(model, name: str) -> PFLForm:
     if name not in model.transforms:
         raise ModelError(model.path, "transforms", f"model has no transform {name!r}")
     tr = model.transforms[name]
