@@ -67,6 +67,30 @@ def memoised():
         _sorting._node_count = count
 
 
+@contextlib.contextmanager
+def ordered_terms():
+    """Within the block, ``Expr.as_ordered_terms`` (the printers' sort of every sum, asked again
+    by each backend for the same statements) remembers its result per sum and order; callers get
+    a fresh list.  The original method is restored on leaving, also on an exception."""
+    orig = sp.Expr.__dict__["as_ordered_terms"]
+    table: dict = {}
+
+    def as_ordered_terms(self, order=None, data=False):
+        if data:
+            return orig(self, order=order, data=data)
+        key = (self, order)
+        r = table.get(key)
+        if r is None:
+            r = table[key] = tuple(orig(self, order=order))
+        return list(r)
+
+    sp.Expr.as_ordered_terms = as_ordered_terms
+    try:
+        yield
+    finally:
+        sp.Expr.as_ordered_terms = orig
+
+
 def xreplace(expr, rule: dict, memo: dict):
     """``expr.xreplace(rule)`` (SymPy's ``Basic._xreplace``), each distinct node rebuilt once."""
     return _xreplace(expr, rule, memo)[0]

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import jinja2
 
 from ..resources import templates_dir
+from .dag import ordered_terms
 from .expr import FlatFunction, flatten
 from ..spec.ir import Bundle
 
@@ -77,10 +78,11 @@ def render_bundle(bundle: Bundle, configs: dict | None = None, backends=None) ->
     manifest = {"path": manifest_path(bundle.model, bundle.name), "sha": core_sha256(core),
                 "literal": repr(json.dumps(core, sort_keys=True, separators=(",", ":"), ensure_ascii=True))}
     table = _all()
-    for name in (backends or table):
-        b = table[name]
-        cfg = configs.get(name) or b.default_config()
-        out.files.update(b.render(bundle, flats, cfg, manifest))
+    with ordered_terms():        # every backend prints the same sums: sort each once
+        for name in (backends or table):
+            b = table[name]
+            cfg = configs.get(name) or b.default_config()
+            out.files.update(b.render(bundle, flats, cfg, manifest))
     rel, text = manifest_file(core, out.files)
     out.files[rel] = text
     out.manifest = core
