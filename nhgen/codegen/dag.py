@@ -134,14 +134,29 @@ def atoms(expr, cls) -> set:
     return found
 
 
-def sub_pre(e):
+def sub_pre(e, memo: dict | None = None):
     """``sympy.simplify.cse_opts.sub_pre``: ``y - x`` becomes ``-(x - y)`` where -1 can be
-    extracted; the same steps on the distinct nodes."""
-    adds = [a for a in atoms(e, sp.Add) if a.could_extract_minus_sign()]
+    extracted; the same steps on the distinct nodes (``memo``: each sum's
+    ``could_extract_minus_sign`` and negation, shared by the expressions of one CSE)."""
+    memo = {} if memo is None else memo
+
+    def minus(a) -> bool:
+        r = memo.get((a, "minus"))
+        if r is None:
+            r = memo[(a, "minus")] = a.could_extract_minus_sign()
+        return r
+
+    def neg(a):
+        r = memo.get((a, "neg"))
+        if r is None:
+            r = memo[(a, "neg")] = -a
+        return r
+
+    adds = [a for a in atoms(e, sp.Add) if minus(a)]
     reps = {}
     ignore = set()
     for a in adds:
-        na = -a
+        na = neg(a)
         if na.is_Mul:  # e.g. MatExpr
             ignore.add(a)
             continue
@@ -154,8 +169,8 @@ def sub_pre(e):
                 continue
             if a in reps:
                 negs[a] = reps[a]
-            elif a.could_extract_minus_sign():
-                negs[a] = sp.Mul._from_args([sp.S.One, sp.S.NegativeOne, -a])
+            elif minus(a):
+                negs[a] = sp.Mul._from_args([sp.S.One, sp.S.NegativeOne, neg(a)])
         e = xreplace(e, negs, {})
     return e
 
@@ -207,8 +222,9 @@ def factor_terms(expr, memo: dict):
 def basic_optimizations() -> list:
     """``sympy.cse``'s ``"basic"`` list, ``[(sub_pre, sub_post), (factor_terms, None)]``, with
     the preprocessors above (one ``factor_terms`` table for all expressions of the call)."""
+    signs: dict = {}
     memo: dict = {}
-    return [(sub_pre, cse_opts.sub_post), (lambda e: factor_terms(e, memo), None)]
+    return [(lambda e: sub_pre(e, signs), cse_opts.sub_post), (lambda e: factor_terms(e, memo), None)]
 
 
 def _own_free_symbols(cls) -> bool:
