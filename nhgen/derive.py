@@ -244,6 +244,12 @@ def render_models(models: list[str], progress=True, root: Path | None = None, ca
                 todo.append((model, bname))
             else:
                 hits[key] = hit
+    if not previous["bundles"] and root is not None:
+        # a new --out folder: the schedule may still follow the project's last derive
+        try:
+            previous = _read_cache(_project.current().generated)
+        except NhgenError:
+            pass
     hints = {k: _hint(v) for k, v in previous["bundles"].items()}
     results = _derived(todo, default_jobs() if jobs is None else jobs, hints)
     try:
