@@ -6,7 +6,9 @@ before it):
 * ``derive_cold``: ``nhgen derive --all --no-cache --out TMP`` as a subprocess, once per
   ``--jobs`` value, the values interleaved in every repeat: wall seconds, CPU seconds of the
   process and its workers, and whether the tree is byte-identical to the project's generated
-  folder (as committed);
+  folder (as committed).  ``schedule``: "last derive" (the pool starts the bundles that were
+  slowest in the project's last derive first), "none" (a copy of the project without its local
+  cache, as a fresh checkout: registry order);
 * ``derive_warm``: ``nhgen derive --all --out TMP`` and ``nhgen derive --all --check --out TMP``
   on that tree (nothing changed: every bundle from the local cache);
 * ``cse``: per bundle, the first CSE pass of ``nhgen.codegen.expr`` (``sympy.cse`` with the
@@ -79,33 +81,42 @@ def bench_cli(repeats: int, jobs_list: list[int]) -> dict:
     out: dict = {}
     try:
         from nhgen import project
+        from nhgen.derive import CACHE
 
         committed = project.current().generated
+        # a copy of the project without the local derive cache: a fresh checkout, whose pool
+        # has no times of a last derive to schedule by
+        fresh = tmp / "fresh-project"
+        shutil.copytree(project.current().root, fresh, symlinks=True, ignore=shutil.ignore_patterns(
+            ".git", ".venv", "__pycache__", CACHE, "tests", "docs", "bench", "nhgen"))
+        variants = [(j, "last derive") for j in jobs_list] + [(j, "none") for j in jobs_list if j > 1]
         ref = None
-        cold = {j: [] for j in jobs_list}
-        same = {j: True for j in jobs_list}
+        cold = {v: [] for v in variants}
+        same = {v: True for v in variants}
         for r in range(repeats):
-            for j in jobs_list:
+            for v in variants:
+                j, schedule = v
                 d = tmp / f"cold-{j}-{r}"
-                wall, cpu, p = _run(["derive", "--all", "--no-cache", "--out", str(d), "--jobs", str(j)])
+                where = [] if schedule != "none" else ["--project", str(fresh)]
+                wall, cpu, p = _run(where + ["derive", "--all", "--no-cache", "--out", str(d), "--jobs", str(j)])
                 if p.returncode != 0:
                     sys.exit(f"bench_derive: nhgen derive failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
-                cold[j].append((wall, cpu))
-                same[j] = same[j] and _same_tree(committed, d)
+                cold[v].append((wall, cpu))
+                same[v] = same[v] and _same_tree(committed, d)
                 if ref is None:
                     ref = d
                 else:
                     shutil.rmtree(d)
-        for j in jobs_list:
-            walls = [w for w, _ in cold[j]]
-            cpus = [c for _, c in cold[j]]
-            rec = {"bench": "derive_cold", "jobs": j, "load": _load(), "runs": len(walls),
+        for v in variants:
+            walls = [w for w, _ in cold[v]]
+            cpus = [c for _, c in cold[v]]
+            rec = {"bench": "derive_cold", "jobs": v[0], "schedule": v[1], "load": _load(), "runs": len(walls),
                    "wall_s_median": round(statistics.median(walls), 2),
                    "wall_s": [round(w, 2) for w in walls],
                    "cpu_s_median": round(statistics.median(cpus), 2),
-                   "identical_to_committed": same[j]}
+                   "identical_to_committed": same[v]}
             _emit(rec)
-            out[f"cold_jobs_{j}"] = rec
+            out[f"cold_jobs_{v[0]}" + ("_no_schedule" if v[1] == "none" else "")] = rec
         for label, extra in (("derive", []), ("derive_check", ["--check"])):
             walls, cpus, derived = [], [], 0
             for _ in range(repeats):
