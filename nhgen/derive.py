@@ -193,6 +193,8 @@ def _derived(todo: list[tuple[str, str]], jobs: int, hints: dict):
         for model, bname in todo:
             yield f"{model}/{bname}", _derive_bundle(model, bname)
         return
+    from concurrent.futures.process import BrokenProcessPool
+
     order = sorted(range(len(todo)), key=lambda i: -float(hints.get("/".join(todo[i]), 0.0)))
     pool = _pool(jobs)
     try:
@@ -200,7 +202,11 @@ def _derived(todo: list[tuple[str, str]], jobs: int, hints: dict):
         for i in order:
             futures[i] = pool.submit(_worker, *todo[i])
         for i, (model, bname) in enumerate(todo):
-            res = futures[i].result()
+            try:
+                res = futures[i].result()
+            except BrokenProcessPool:
+                raise NhgenError(f"a derive worker process ended abruptly (out of memory?) before {model}/{bname} "
+                                 f"was derived; nothing was written; try --jobs 1") from None
             if "error" in res:
                 _raise_worker_error(res["error"])
             yield f"{model}/{bname}", res

@@ -171,3 +171,19 @@ def test_pool_errors_are_the_serial_errors(monkeypatch, tmp_path, capsys):
         assert not (tmp_path / "demo").exists()                 # nothing half-written
     assert cli.main(["derive", "demo", "--out", str(tmp_path), "--jobs", "0"]) == 2
     assert capsys.readouterr().err.strip() == "nhgen: error: --jobs: must be at least 1"
+
+
+def test_pool_worker_killed_is_one_line(monkeypatch, tmp_path, capsys):
+    """A worker that dies (here: exits at once) is a one-line error, exit 2, nothing written."""
+    from nhgen import cli
+
+    def dies():
+        os._exit(9)
+
+    _registry(monkeypatch, {"toy": sample_bundle, "dies": dies})
+    assert cli.main(["derive", "demo", "--out", str(tmp_path), "--jobs", "2"]) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("nhgen derive: demo/toy: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("nhgen: error: a derive worker process ended abruptly (out of memory?) before demo/")
+    assert not (tmp_path / "demo").exists()
