@@ -187,3 +187,17 @@ def test_pool_worker_killed_is_one_line(monkeypatch, tmp_path, capsys):
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("nhgen: error: a derive worker process ended abruptly (out of memory?) before demo/")
     assert not (tmp_path / "demo").exists()
+
+
+def test_gate_threshold_is_the_chi_square_quantile():
+    """The EKF gate (model/estimator.py) without scipy.stats: equal, bit for bit, to chi2.ppf."""
+    from scipy.stats import chi2
+
+    from nhgen.model.estimator import EstimatorSpec
+
+    for gate in (0.9, 0.95, 0.99, 0.999, 0.9973):
+        for k in range(1, 7):
+            spec = EstimatorSpec.__new__(EstimatorSpec)
+            object.__setattr__(spec, "gate", gate)
+            object.__setattr__(spec, "measures", tuple(f"s{i}" for i in range(k)))
+            assert spec.gate_threshold == float(chi2.ppf(gate, k)), (gate, k)

@@ -84,9 +84,11 @@ class EstimatorSpec:
 
     @property
     def gate_threshold(self) -> float:
-        """NIS threshold: the ``gate`` quantile of chi-square with one degree per measured state."""
-        from scipy.stats import chi2
-        return float(chi2.ppf(self.gate, len(self.measures)))
+        """NIS threshold: the ``gate`` quantile of chi-square with one degree per measured state,
+        ``2 P^-1(k/2, gate)`` (the formula of ``scipy.stats.chi2.ppf``, bit for bit; importing
+        ``scipy.stats`` alone would add 0.4 s to every derive)."""
+        from scipy.special import gammaincinv
+        return float(2 * gammaincinv(len(self.measures) / 2, self.gate))
 
 
 def _keys(table, allowed, path, where):
