@@ -25,6 +25,8 @@ from sympy.core.exprtools import _keep_coeff, gcd_terms
 from sympy.core.sorting import default_sort_key
 from sympy.simplify import cse_opts
 
+from ..spec.walk import atoms, free_symbols  # noqa: F401  (walks of distinct nodes)
+
 #: the classes whose ``as_content_primitive`` recurses into their arguments
 _CONTENT_CLASSES = (sp.Add, sp.Mul, sp.Pow)
 
@@ -115,23 +117,6 @@ def _xreplace(expr, rule: dict, memo: dict):
             r = (expr.func(*args), True)
     memo[expr] = r
     return r
-
-
-def atoms(expr, cls) -> set:
-    """``expr.atoms(cls)``: the distinct subexpressions of type ``cls``, each node visited once."""
-    seen: set = set()
-    found: set = set()
-    stack = [expr]
-    while stack:
-        e = stack.pop()
-        if e in seen:
-            continue
-        seen.add(e)
-        if isinstance(e, cls):
-            found.add(e)
-        if isinstance(e, sp.Basic):
-            stack.extend(e.args)
-    return found
 
 
 def sub_pre(e, memo: dict | None = None):
@@ -225,30 +210,3 @@ def basic_optimizations() -> list:
     signs: dict = {}
     memo: dict = {}
     return [(lambda e: sub_pre(e, signs), cse_opts.sub_post), (lambda e: factor_terms(e, memo), None)]
-
-
-def _own_free_symbols(cls) -> bool:
-    """Whether instances of ``cls`` define ``free_symbols`` other than as the union over args."""
-    for k in cls.__mro__:
-        if "free_symbols" in k.__dict__:
-            return k is not sp.Basic
-    return True
-
-
-def free_symbols(expr) -> set:
-    """``expr.free_symbols``, each distinct node visited once (nodes with their own rule, such
-    as symbols or bound variables, are asked directly)."""
-    memo: dict = {}
-    own: dict = {}
-
-    def fs(e):
-        r = memo.get(e)
-        if r is None:
-            cls = type(e)
-            if cls not in own:
-                own[cls] = _own_free_symbols(cls)
-            r = e.free_symbols if own[cls] else set().union(*[fs(a) for a in e.args])
-            memo[e] = r
-        return r
-
-    return set(fs(sp.sympify(expr)))

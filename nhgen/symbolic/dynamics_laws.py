@@ -12,6 +12,7 @@ import sympy as sp
 
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..spec.plugins import law
+from ..spec.walk import free_symbols
 from ..model import load_model
 from .metadata import model_metadata
 from .pfl import derive_pfl
@@ -19,7 +20,7 @@ from .pfl import derive_pfl
 
 def used_parameters(model, exprs, extra=()) -> Argument:
     """The parameter argument holding the model parameters that ``exprs`` use, in model order."""
-    free = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+    free = free_symbols(*exprs)          # each distinct node once (spec/walk.py)
     params = [p for p in (*model.parameters.values(), *extra) if p.symbol in free]
     return Argument("params", tuple(p.symbol for p in params), "model parameters (nominal values)",
                     is_parameters=True, nominal=tuple(p.value for p in params))

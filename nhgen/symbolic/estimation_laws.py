@@ -24,6 +24,7 @@ from ..model import load_model
 from ..model.estimator import load_estimator
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..spec.plugins import law
+from ..spec.walk import free_symbols
 from . import estimation as E
 from .dynamics_laws import parameter_ranges, ranges_of, used_parameters
 from .metadata import model_metadata
@@ -92,7 +93,7 @@ def ekf_bundle(name: str) -> Bundle:
 
     def params_for(exprs):
         base = used_parameters(m, exprs)
-        free = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+        free = free_symbols(*exprs)          # each distinct node once (spec/walk.py)
         extra = [(s, v) for s, v in zip(noise_syms, noise_nominal) if s in free]
         return Argument("params", (*base.symbols, *(s for s, _ in extra)),
                         "model parameters and declared noises (nominal values)", is_parameters=True,

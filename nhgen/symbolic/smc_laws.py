@@ -21,12 +21,13 @@ import sympy as sp
 from ..errors import ModelError
 from ..spec.ir import Argument, Bundle, FunctionSpec, Output
 from ..spec.plugins import law
+from ..spec.walk import free_symbols
 from .metadata import model_metadata
 from .smc import derive_smc, load_controller
 
 
 def _params_argument(model, ctl, exprs) -> Argument:
-    free = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+    free = free_symbols(*exprs)          # each distinct node once (spec/walk.py)
     syms, vals = [], []
     for p in (*model.parameters.values(), *model.limits.values()):
         if p.symbol in free:

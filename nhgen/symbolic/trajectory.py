@@ -64,6 +64,7 @@ from typing import Iterable, Mapping, Sequence
 import sympy as sp
 
 from ..spec.functions import guard
+from ..spec.walk import free_symbols
 
 __all__ = [
     "t", "ReferenceODE", "signal", "target_tracking", "limit_cycle", "reference_posture",
@@ -157,7 +158,7 @@ class ReferenceODE:
         (always from order 0), then ``time`` if used, then ``params``.
         """
         from ..spec.ir import Argument
-        free = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+        free = free_symbols(*exprs)          # each distinct node once (spec/walk.py)
         args = [Argument("state", self.state, "reference position x_r, y_r (m)")]
         covered = set(self.state)
         for gname, names in self.groups:
