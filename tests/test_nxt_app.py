@@ -176,9 +176,9 @@ def test_wrong_binding_is_caught(tmp_path):
 
 @pytest.mark.arm
 def test_period_too_short_for_the_cycle_count(tmp_path, capsys):
-    """The USV pose step (about 11k ARM7TDMI cycles, 0.23 ms at 48 MHz, with the integer pow and
-    sincos of nh_math.h) is over a 10 % budget of a 1 ms period and is refused; at its 20 ms
-    period it takes about 1 %."""
+    """The USV app's costliest control step, mode track with the tracking law (3.33)-(3.56), about
+    19k ARM7TDMI cycles (0.4 ms at 48 MHz, with the integer pow and sincos of nh_math.h), is over a
+    10 % budget of a 1 ms period and is refused, naming that mode."""
     require_tool("arm-none-eabi-gcc")
     require_tool("py:unicorn")
     from nhgen import project
@@ -189,7 +189,7 @@ def test_period_too_short_for_the_cycle_count(tmp_path, capsys):
     app.write_text(text.replace("max_utilisation = 0.5", "max_utilisation = 0.1"))
     out = tmp_path / "app"
     err = _err(capsys, ["deploy", "nxt", "--app", str(app), "--out", str(out), "--dry-run", "--period", "1"])
-    assert "too short" in err and "instructions" in err and "ARM7TDMI cycles" in err and "mode pose" in err
+    assert "too short" in err and "instructions" in err and "ARM7TDMI cycles" in err and "mode track" in err
     assert "over the 100 us budget (10% of the period)" in err
     cycles = int(re.search(r"(\d+) ARM7TDMI cycles", err).group(1))
     assert 100e-6 * 48e6 < cycles < 500e-6 * 48e6
