@@ -259,6 +259,29 @@ def factor_sums(expr: sp.Expr, cache: dict) -> sp.Expr:
     return e
 
 
+def _dependency_order(stmts: list, defs: dict, outs: list) -> list:
+    """``stmts`` (symbol, expression) in order, each preceded by the CSE temporaries of ``defs`` it
+    uses (depth first, deterministic), then the temporaries only the outputs ``outs`` use."""
+    emitted: set = set()
+    order: list = []
+
+    def emit(sym, expr):
+        for dep in sorted(expr.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+        if sym not in emitted:
+            emitted.add(sym)
+            order.append((sym, expr))
+
+    for sym, e in stmts:
+        emit(sym, e)
+    for e in outs:
+        for dep in sorted(e.free_symbols, key=sp.default_sort_key):
+            if dep in defs and dep not in emitted:
+                emit(dep, defs[dep])
+    return order
+
+
 def _cse_factored(exprs: list, tmp_gen) -> tuple[list, list]:
     """CSE, then :func:`factor_sums` on every statement, then CSE again over the statements.
 
@@ -274,25 +297,8 @@ def _cse_factored(exprs: list, tmp_gen) -> tuple[list, list]:
     with memoised() as basic:
         rep2, red2 = sp.cse([e for _, e in rep] + red, symbols=tmp_gen, optimizations=basic, order="canonical")
     stmts = [(s, e) for (s, _), e in zip(rep, red2[:len(rep)])]
-    defs = dict(rep2)
-    emitted: set = set()
-    order: list = []
-
-    def emit(sym, expr):
-        for dep in sorted(expr.free_symbols, key=sp.default_sort_key):
-            if dep in defs and dep not in emitted:
-                emit(dep, defs[dep])
-        if sym not in emitted:
-            emitted.add(sym)
-            order.append((sym, expr))
-
-    for s, e in stmts:
-        emit(s, e)
     outs = red2[len(rep):]
-    for e in outs:
-        for dep in sorted(e.free_symbols, key=sp.default_sort_key):
-            if dep in defs and dep not in emitted:
-                emit(dep, defs[dep])
+    order = _dependency_order(stmts, dict(rep2), outs)
     # renumber the temporaries in statement order (readable, still deterministic)
     ren = {s: sp.Symbol(f"_tmp{i}") for i, (s, _) in enumerate(order)}
     order = [(ren[s], e.xreplace(ren)) for s, e in order]
@@ -457,26 +463,9 @@ def recse(replacements: list, reduced: list, tmp_gen) -> tuple[list, list]:
         kept.append((sym, e))
     reduced = [e.xreplace(sub) for e in reduced]
     rep, red = sp.cse([e for _, e in kept] + reduced, symbols=tmp_gen, optimizations="basic", order="canonical")
-    defs = dict(rep)
-    emitted: set = set()
-    order: list = []
-
-    def emit(sym, expr):
-        for dep in sorted(expr.free_symbols, key=sp.default_sort_key):
-            if dep in defs and dep not in emitted:
-                emit(dep, defs[dep])
-        if sym not in emitted:
-            emitted.add(sym)
-            order.append((sym, expr))
-
-    for (sym, _), e in zip(kept, red[:len(kept)]):
-        emit(sym, e)
     outs = red[len(kept):]
-    for e in outs:
-        for dep in sorted(e.free_symbols, key=sp.default_sort_key):
-            if dep in defs and dep not in emitted:
-                emit(dep, defs[dep])
-    return order, outs
+    stmts = [(sym, e) for (sym, _), e in zip(kept, red[:len(kept)])]
+    return _dependency_order(stmts, dict(rep), outs), outs
 
 
 def drop_unused(replacements: list, reduced: list) -> list:
