@@ -62,6 +62,11 @@ ROWS = {
     "USV tracking on line and circle, power-law plant": (
         rf"RMS error {_NUM} / {_NUM} mm after convergence",
         [(("usv-track", "--target", t), "rms_position_error", 1000.0) for t in ("line", "circle")]),
+    "USV predictive sliding-mode cascade (Chapter 5), line / circle, propeller limits": (
+        rf"ITSE {_NUM} / {_NUM} of the fixed-gain SMC, reach time {_NUM} / {_NUM} s \(fixed-gain {_NUM} / {_NUM} s\)",
+        [(("usv-cascade", "--target", t), "cost_ratio.itse", 1.0) for t in ("line", "circle")]
+        + [(("usv-cascade", "--target", t), "cascade.reach_time_s", 1.0) for t in ("line", "circle")]
+        + [(("usv-cascade", "--target", t), "fixed_gain_smc.reach_time_s", 1.0) for t in ("line", "circle")]),
     "robot tracking on the generated EKF (encoders + camera)": (
         rf"true pose {_NUM} cm max \(the EKF believes {_NUM} cm, the encoders {_NUM} cm\)",
         [(("robot-ekf",), "true.max_error", 100.0), (("robot-ekf",), "belief.ekf.max_error", 100.0),
