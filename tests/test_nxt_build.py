@@ -421,3 +421,60 @@ def test_upload_without_a_brick_is_a_clear_message(tmp_path, monkeypatch):
     rxe.write_bytes(b"\0" * 16)
     with pytest.raises(NhgenError, match="no NXT brick found over USB or Bluetooth"):
         upload_rxe(rxe)
+
+
+def _nh_math_names(app_dir: Path) -> set[str]:
+    """The out-of-line functions and the tables that nh_math.h defines ``static`` in every unit."""
+    text = (app_dir / "nh_math.h").read_text()
+    funcs = set(re.findall(r"^NH_OUTLINE\s+[\w\s\*]*?\b(nh_\w+)\s*\(", text, re.M))
+    tables = set(re.findall(r"^static\s+const\s+\w+\s+(NH_\w+)\s*\[", text, re.M))
+    assert {"nh_sincosf", "nh_powf", "nh_spowf"} <= funcs and {"NH_POW_INVC"} <= tables
+    return funcs | tables
+
+
+def _symbol_copies(path: Path, names: set[str]) -> dict[str, int]:
+    """How many function or data symbols of each name in ``names`` the ELF holds (pyelftools)."""
+    from elftools.elf.elffile import ELFFile
+    counts: dict[str, int] = {}
+    with open(path, "rb") as fh:
+        for sym in ELFFile(fh).get_section_by_name(".symtab").iter_symbols():
+            if sym.name in names and sym["st_info"]["type"] in ("STT_FUNC", "STT_OBJECT"):
+                counts[sym.name] = counts.get(sym.name, 0) + 1
+    return counts
+
+
+@pytest.mark.arm
+@pytest.mark.parametrize("name", ["robot", "usv"])
+def test_the_app_links_one_copy_of_each_math_function(compiled_apps, name):
+    """The bundle sources are compiled as one unit (nh_laws.c), so nh_math.h's static functions
+    and pow/sincos tables are linked once; the Makefile never names a bundle source itself."""
+    require_tool("py:elftools")
+    app, d, rep = compiled_apps[name]
+    names = _nh_math_names(d)
+    counts = _symbol_copies(rep.elf, names)
+    assert counts and max(counts.values()) == 1, {n: c for n, c in counts.items() if c > 1}
+    assert counts.get("nh_sincosf") == 1 and counts.get("nh_sincosf_fixed") == 1
+    if name == "usv":
+        assert {"nh_powf", "nh_spowf", "nh_powf_fixed", "NH_POW_INVC", "NH_POW_LOGC", "NH_POW_EXP2T"} <= set(counts)
+    srcs = re.search(r"^TARGET_SOURCES\s*=(.*)$", (d / "Makefile").read_text(), re.M).group(1).split()
+    assert "nh_laws.c" in srcs and not set(srcs) & set(app.bundle_sources)
+    assert [o for o in rep.objects] == [*srcs, "kernel_cfg.c"]
+
+
+@pytest.mark.arm
+def test_the_copy_count_sees_bundles_compiled_one_by_one(compiled_apps, tmp_path):
+    """The counter of the test above finds the two copies that compiling setpoint_smc.c and
+    tracking_smc.c as separate units links (the layout before nh_laws.c)."""
+    require_tool("py:elftools")
+    from nhgen.nxt.build import NXTOSEK_FLAGS, NXTOSEK_INLINE_FLAGS
+    _, d, _ = compiled_apps["usv"]
+    objs = []
+    for b in ("setpoint_smc", "tracking_smc"):
+        o = tmp_path / f"{b}.o"
+        subprocess.run(["arm-none-eabi-gcc", *NXTOSEK_FLAGS, *NXTOSEK_INLINE_FLAGS, "-I", str(d), "-I", str(STUB_INCLUDE),
+                        "-c", str(d / f"{b}.c"), "-o", str(o)], check=True)
+        objs.append(str(o))
+    merged = tmp_path / "merged.o"
+    subprocess.run(["arm-none-eabi-gcc", "-r", "-nostdlib", *objs, "-o", str(merged)], check=True)
+    counts = _symbol_copies(merged, _nh_math_names(d))
+    assert counts.get("nh_powf") == 2 and counts.get("nh_sincosf") == 2 and counts.get("NH_POW_INVC") == 2

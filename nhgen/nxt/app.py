@@ -28,6 +28,8 @@ from ..errors import ArgumentError, ModelError, NhgenError
 NXT_TEMPLATES = templates_dir("nxt")   # package data: found in a wheel as in a checkout
 STUB_INCLUDE = NXT_TEMPLATES / "stub"
 HOST_DIR = NXT_TEMPLATES / "host"
+#: the one translation unit that includes every bundle source of an app (nh_laws.c.j2)
+LAWS_UNIT = "nh_laws.c"
 
 PORTS = {"A": "NXT_PORT_A", "B": "NXT_PORT_B", "C": "NXT_PORT_C"}
 #: task priorities: control preempts communication, which preempts background
@@ -163,8 +165,16 @@ class App:
         return [f"{b}.h" for _, b in self.bundles]
 
     @property
+    def bundle_sources(self) -> list[str]:
+        """The controller bundles' .c files, compiled only through :data:`LAWS_UNIT`."""
+        return [f"{b}.c" for _, b in self.bundles]
+
+    @property
     def sources(self) -> list[str]:
-        return [f"{self.name}_app.c", "nh_app.c", "nh_proto.c"] + [f"{b}.c" for _, b in self.bundles]
+        """What the Makefile compiles (``TARGET_SOURCES``): the bundle sources only as the one
+        translation unit :data:`LAWS_UNIT`, so that the nh_math.h functions and tables they
+        share (``static`` in every unit) are linked once."""
+        return [f"{self.name}_app.c", "nh_app.c", "nh_proto.c", LAWS_UNIT]
 
     def manifest(self) -> dict:
         """What the host needs to talk to this app (written as nhgen_app.json)."""
@@ -834,6 +844,7 @@ def render_app(app: App, generated: Path | None = None) -> dict[str, str]:
         "nh_app.c": env.get_template("nh_app.c.j2").render(ctx),
         "nh_proto.h": (NXT_TEMPLATES / "nh_proto.h").read_text(),
         "nh_proto.c": (NXT_TEMPLATES / "nh_proto.c").read_text(),
+        LAWS_UNIT: env.get_template("nh_laws.c.j2").render(ctx),
         "kernel_cfg.c": env.get_template("kernel_cfg.c.j2").render(ctx),
         "kernel_id.h": env.get_template("kernel_id.h.j2").render(ctx),
         "implementation.oil": (NXT_TEMPLATES / "implementation.oil").read_text(),

@@ -1,6 +1,6 @@
 """Checking an nxtOSEK app without a brick.
 
-* :func:`cross_compile` compiles every C file of an app with nxtOSEK's flags
+* :func:`cross_compile` compiles every C file the app's Makefile compiles with nxtOSEK's flags
   (plus -Wextra -Wcast-align=strict -Wdouble-promotion -Werror) against the
   project's declarations-only ECRobot/OSEK headers (templates/nxt/stub), links
   the app's own code with stub definitions to measure its footprint, and checks
@@ -13,6 +13,7 @@
 """
 from __future__ import annotations
 
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,6 +96,25 @@ void nh_footprint_entry(void)
 """
 
 
+_TARGET_SOURCES = re.compile(r"^TARGET_SOURCES\s*=(.*)$", re.M)
+
+
+def compiled_sources(app_dir: Path) -> list[Path]:
+    """The C files that ``make`` compiles for the app in ``app_dir``: the Makefile's
+    ``TARGET_SOURCES`` and ecrobot.mak's ``kernel_cfg.c``.  The bundle sources are among them
+    only through the laws unit (nh_laws.c), which includes them."""
+    app_dir = Path(app_dir)
+    mk = app_dir / "Makefile"
+    m = _TARGET_SOURCES.search(mk.read_text()) if mk.is_file() else None
+    if not m or not m.group(1).split():
+        raise ToolError(f"{mk}: no TARGET_SOURCES line: write the app again with `nhgen deploy nxt`")
+    names = m.group(1).split() + ["kernel_cfg.c"]
+    missing = [n for n in names if not (app_dir / n).is_file()]
+    if missing:
+        raise ToolError(f"{app_dir}: {', '.join(missing)} missing: write the app again with `nhgen deploy nxt`")
+    return [app_dir / n for n in names]
+
+
 def cross_compile(app_dir: Path, work: Path | None = None) -> CrossReport:
     """Compile the app in ``app_dir`` for the NXT; raise ToolError on any warning."""
     app_dir = Path(app_dir)
@@ -103,7 +123,7 @@ def cross_compile(app_dir: Path, work: Path | None = None) -> CrossReport:
     work.mkdir(parents=True, exist_ok=True)
     objs: dict[str, Path] = {}
     warnings = ""
-    for c in sorted(app_dir.glob("*.c")):
+    for c in compiled_sources(app_dir):
         obj = work / (c.stem + ".o")
         warnings += _run([cc, *NXTOSEK_FLAGS, *NXTOSEK_INLINE_FLAGS, *STRICT_FLAGS, "-fstack-usage", "-fcallgraph-info=su",
                           "-I", str(app_dir), "-I", str(STUB_INCLUDE), "-c", str(c), "-o", str(obj)],
@@ -132,7 +152,8 @@ def cross_compile(app_dir: Path, work: Path | None = None) -> CrossReport:
 
 def _logic_sources(app_dir: Path) -> list[Path]:
     """The app's control and protocol logic and the controller, without the OS tasks."""
-    return [c for c in sorted(Path(app_dir).glob("*.c")) if not (c.name.endswith("_app.c") and c.name != "nh_app.c") and c.name != "kernel_cfg.c"]
+    return [c for c in compiled_sources(app_dir)
+            if not (c.name.endswith("_app.c") and c.name != "nh_app.c") and c.name != "kernel_cfg.c"]
 
 
 def build_host(app_dir: Path, kind: str, out: Path) -> Path:
