@@ -24,7 +24,6 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -140,23 +139,19 @@ class ClosedLoopPrediction:
         except ToolError:
             self.note = "CasADi virtual machine: no host C compiler found"
             return
-        cache = _cache_dir()
-        so = cache / f"cascade_{self.key}.so"
-        if not so.is_file():
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(prefix="nhgen-cascade-", dir=cache) as tmp:
-                cg = ca.CodeGenerator(f"cascade_{self.key}.c", {"with_header": False})
-                cg.add(self.F)
-                cg.add(self.J)
-                cg.generate(tmp + os.sep)
-                out = Path(tmp) / so.name
-                try:
-                    gcc.run([cc, *self.cc_flags, str(Path(tmp) / f"cascade_{self.key}.c"), "-o", str(out), "-lm"],
-                            what="cc (cascade prediction)")
-                except ToolError as exc:
-                    self.note = f"CasADi virtual machine: the C build failed ({exc})"
-                    return
-                os.replace(out, so)          # atomic: a cached library is always complete
+        def build(tmp, out):
+            cg = ca.CodeGenerator(f"cascade_{self.key}.c", {"with_header": False})
+            cg.add(self.F)
+            cg.add(self.J)
+            cg.generate(str(tmp) + os.sep)
+            gcc.run([cc, *self.cc_flags, str(tmp / f"cascade_{self.key}.c"), "-o", str(out), "-lm"],
+                    what="cc (cascade prediction)")
+
+        try:
+            so = gcc.cached_build(_cache_dir() / f"cascade_{self.key}.so", build)
+        except ToolError as exc:
+            self.note = f"CasADi virtual machine: the C build failed ({exc})"
+            return
         self.F = ca.external("cascade_predict", str(so))
         self.J = ca.external("cascade_predict_jac", str(so))
         self.backend = "casadi-c"

@@ -28,7 +28,6 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -87,18 +86,13 @@ def _checked_sources(base: Path, mpath: Path, manifest: dict, model: str, bundle
 
 def _build(base: Path, model: str, bundle: str, key: str, libm: bool) -> Path:
     """The cached shared library for ``key``; built (and written atomically) when missing."""
-    from .. import fileio
-
     prefix = f"{_c_ident(model)}.{_c_ident(bundle)}.{'libm' if libm else 'own'}."
     lib = cache_dir() / f"{prefix}{key[:24]}.so"
     if lib.is_file():
         return lib
-    lib.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="nhgen-cbatch-") as tmp:
-        out = Path(tmp) / lib.name
-        gcc.host_batch_library(base / model / "c" / f"{bundle}_batch.c", [base / model / "c", base / "c_common"],
-                               out, defines=["NH_MATH_LIBM"] if libm else [])
-        fileio.atomic_write_bytes(lib, out.read_bytes(), argument="cache")
+    gcc.cached_build(lib, lambda tmp, out: gcc.host_batch_library(
+        base / model / "c" / f"{bundle}_batch.c", [base / model / "c", base / "c_common"], out,
+        defines=["NH_MATH_LIBM"] if libm else []))
     # bounded: the newest CACHE_KEEP libraries of this bundle (and math choice) stay
     mine = re.compile(re.escape(prefix) + r"[0-9a-f]{24}\.so")
     old = sorted((p for p in lib.parent.iterdir() if p != lib and mine.fullmatch(p.name)),

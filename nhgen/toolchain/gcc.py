@@ -1,8 +1,10 @@
 """Finding and running ``arm-none-eabi-gcc`` and the host C compiler with the project's flags."""
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 from . import ToolError, need
@@ -109,6 +111,21 @@ def host_batch_library(source: Path, include_dirs, out: Path, defines=()) -> Pat
          *[f"-I{d}" for d in include_dirs], str(source), "-o", str(out), "-lm"],
         what=f"host C build of {Path(source).name}")
     return Path(out)
+
+
+def cached_build(target: Path, build) -> Path:
+    """``target`` when it is already built; otherwise ``build(tmp, out)`` writes ``out`` in a
+    temporary folder ``tmp`` beside it, which is moved into place atomically, so a cached library is
+    always complete (also with concurrent builders).  Errors of ``build`` propagate; nothing is left."""
+    target = Path(target)
+    if target.is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="nhgen-build-", dir=target.parent) as tmp:
+        out = Path(tmp) / target.name
+        build(Path(tmp), out)
+        os.replace(out, target)
+    return target
 
 
 def link(objs, exe: Path, target: str) -> Path:
