@@ -9,12 +9,11 @@ import os
 import struct
 import subprocess
 import time
-import tty
 from pathlib import Path
 
 from conftest import require_tool
-from nhgen.nxt.app import render_app
 from nhgen.nxt.build import build_host, build_replay_arm
+from nhgen.nxt.hostsim import spawn_host_build
 from nhgen.toolchain import qemu
 from nhgen.nxt.link import Link
 
@@ -88,20 +87,8 @@ class SimRun:
 
     def __init__(self, app, gen, tmp: Path, duration_ms: int, tx_drop_every: int | None = None):
         self.app, self.tmp = app, tmp
-        self.dir = tmp / "app"
-        self.dir.mkdir()
-        for n, t in render_app(app, gen).items():
-            (self.dir / n).write_text(t)
-        sim = build_host(self.dir, "sim", tmp / "sim")
-        master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.log = tmp / "sim.log"
-        argv = [str(sim), str(master), str(duration_ms), str(self.log)]
-        if tx_drop_every:
-            argv.append(str(tx_drop_every))
-        self.proc = subprocess.Popen(argv, pass_fds=[master], stdin=subprocess.PIPE)
-        os.close(master)
-        self.url = os.ttyname(self.slave)
+        self.dir, self.proc, self.slave, self.url, self.log = spawn_host_build(
+            app, tmp, duration_ms, gen, extra=(tx_drop_every,) if tx_drop_every else ())
         self.ports: list[FaultyPort] = []
 
     def link(self, faults: dict[int, str] | None = None) -> Link:

@@ -46,27 +46,36 @@ class CountingPort:
         self.port.close()
 
 
+def spawn_host_build(app, work: Path, duration_ms: int, generated: Path | None = None, extra=(),
+                     stdout=None):
+    """Render ``app`` into ``work/app``, build its host sim (``work/sim``) and start it on the master
+    end of a new pty, with the log ``work/sim.log`` and the sim's further arguments ``extra``.
+    Returns ``(dir, proc, slave, url, log)``: the pty's slave end stays open for the host."""
+    from .app import render_app
+    from .build import build_host
+
+    work = Path(work)
+    app_dir = work / "app"
+    app_dir.mkdir(parents=True, exist_ok=True)
+    for name, text in render_app(app, generated).items():
+        (app_dir / name).write_text(text)
+    exe = build_host(app_dir, "sim", work / "sim")
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    log = work / "sim.log"
+    proc = subprocess.Popen([str(exe), str(master), str(int(duration_ms)), str(log), *map(str, extra)],
+                            pass_fds=[master], stdin=subprocess.PIPE, stdout=stdout)
+    os.close(master)
+    return app_dir, proc, slave, os.ttyname(slave), log
+
+
 class HostSim:
     """An app's host build in lock step on a pty (``url``); :meth:`advance` runs its clock."""
 
     def __init__(self, app, work: Path, duration_ms: int, generated: Path | None = None):
-        from .app import render_app
-        from .build import build_host
-
         self.app = app
-        work = Path(work)
-        self.dir = work / "app"
-        self.dir.mkdir(parents=True, exist_ok=True)
-        for name, text in render_app(app, generated).items():
-            (self.dir / name).write_text(text)
-        exe = build_host(self.dir, "sim", work / "sim")
-        master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.log = work / "sim.log"
-        self.proc = subprocess.Popen([str(exe), str(master), str(int(duration_ms)), str(self.log), "0", "lockstep"],
-                                     pass_fds=[master], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-        os.close(master)
-        self.url = os.ttyname(self.slave)
+        self.dir, self.proc, self.slave, self.url, self.log = spawn_host_build(
+            app, work, duration_ms, generated, extra=("0", "lockstep"), stdout=subprocess.PIPE)
         self.port: CountingPort | None = None
         self.now_ms = 0
 
